@@ -1,0 +1,156 @@
+"""Integral backstepping (thesis §4.1, eq. 4.19, 4.32, 4.44, 4.56, 4.69, 4.81; Table 4.1).
+
+For each subsystem ẋ1 = x2, ẋ2 = f(x) + g·u the thesis defines ε_a = x1 − x1d,
+ε_b = x2 − ẋ1d + κa·ε_a and chooses (eq. 4.56 for roll)::
+
+    U2 = (1/b1)·(−κ8·ε8 − ε7 − a1·ψ̇ϑ̇ − a2·Ω̄·ϑ̇ + Kφ·|φ̇|·φ̇ + φ̈d − κ7·(φ̇ − φ̇d))
+
+giving V̇ = −κa·ε_a² − κb·ε_b², i.e. the error dynamics
+ε̈ + (κa + κb)·ε̇ + (1 + κa·κb)·ε = 0. The thesis's laws have no integral term despite
+the name (SPEC §7.6); Bouabdallah's integral backstepping adds λ·∫ε_a to the stabilising
+function, α = ẋ1d − κa·ε_a − λ·χ with χ = ∫ε_a, which adds −λ·ε_a to the law. λ = 0 (the
+default of both presets) reproduces the thesis exactly. Drag appears as K·|v|·v
+(SPEC §7.4); the desired-attitude derivatives φ̇d, φ̈d of a position-derived setpoint are
+taken as zero (the setpoint is treated as piecewise constant), as is common practice.
+Section 4.1.2's κ1 in eq. 4.37 is read as κ5, eq. 4.81's "U3" as U4 (SPEC §7.7).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+from flightcore.controllers.base import (
+    Controller,
+    ControllerInputs,
+    clamp,
+    register,
+    tilt_from_virtual,
+    virtual_from_accel,
+    wrap_pi,
+)
+from flightcore.params import ParamDef
+from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
+
+_AXES = (("X", "K1", "K2"), ("Y", "K3", "K4"), ("Z", "K5", "K6"),
+         ("RLL", "K7", "K8"), ("PIT", "K9", "K10"), ("YAW", "K11", "K12"))
+
+_THESIS = {
+    "BS_X_K1": 11.235, "BS_X_K2": 3.025, "BS_Y_K3": 8.953, "BS_Y_K4": 4.356,
+    "BS_Z_K5": 9.025, "BS_Z_K6": 4.0254, "BS_RLL_K7": 3.565, "BS_RLL_K8": 3.582,
+    "BS_PIT_K9": 3.258, "BS_PIT_K10": 3.612, "BS_YAW_K11": 4.265, "BS_YAW_K12": 3.254,
+}
+# tuned: error dynamics ε̈ + (κa+κb)ε̇ + (1+κaκb)ε = 0 placed with a time-scale separation
+# of about 4 between the loops: attitude ωn ≈ 9 rad/s (κ = 8, ζ ≈ 0.94), z ωn ≈ 3.2 rad/s,
+# x/y ωn ≈ 1.8 rad/s — under the attitude loop, unlike the thesis's x gains.
+_TUNED = {
+    "BS_X_K1": 1.5, "BS_X_K2": 1.5, "BS_Y_K3": 1.5, "BS_Y_K4": 1.5,
+    "BS_Z_K5": 3.0, "BS_Z_K6": 3.0, "BS_RLL_K7": 8.0, "BS_RLL_K8": 8.0,
+    "BS_PIT_K9": 8.0, "BS_PIT_K10": 8.0, "BS_YAW_K11": 4.0, "BS_YAW_K12": 4.0,
+}
+_LAMBDA_TUNED = {"X": 0.0, "Y": 0.0, "Z": 0.5, "RLL": 0.0, "PIT": 0.0, "YAW": 0.0}
+
+
+def _presets() -> dict[str, dict[str, float]]:
+    thesis = dict(_THESIS)
+    tuned = dict(_TUNED)
+    for axis, _, _ in _AXES:
+        thesis[f"BS_{axis}_LAM"] = 0.0
+        tuned[f"BS_{axis}_LAM"] = _LAMBDA_TUNED[axis]
+    return {"thesis": thesis, "tuned": tuned}
+
+
+class _Axis:
+    """One backstepping subsystem: errors and the acceleration the law demands."""
+
+    __slots__ = ("ka", "kb", "lam", "chi")
+
+    def __init__(self) -> None:
+        self.ka = self.kb = self.lam = 0.0
+        self.chi = 0.0
+
+    def demand(self, e: float, e_dot: float, acc_ref: float, dt: float, hold: bool) -> float:
+        """The "v" that the law makes ẍ1 equal (before the plant terms are cancelled):
+        v = −κb·ε_b − ε_a + ẍ1d − κa·ε̇_a − λ·ε_a, ε_b = ε̇_a + κa·ε_a + λ·χ."""
+        if self.lam and not hold:
+            self.chi = clamp(self.chi + e * dt, -5.0, 5.0)
+        eb = e_dot + self.ka * e + self.lam * self.chi
+        return -self.kb * eb - e + acc_ref - self.ka * e_dot - self.lam * e
+
+
+@register
+class BacksteppingController(Controller):
+    name = "backstepping"
+    number = 1
+    PRESETS: ClassVar[dict[str, dict[str, float]]] = _presets()
+
+    @classmethod
+    def param_defs(cls) -> list[ParamDef]:
+        tuned = cls.PRESETS["tuned"]
+        defs = []
+        for axis, ka, kb in _AXES:
+            for k, what in ((ka, "first"), (kb, "second")):
+                n = f"BS_{axis}_{k}"
+                defs.append(ParamDef(n, tuned[n], 0.0, 100.0, "1/s",
+                                     f"Backstepping {axis.lower()} {what} gain κ{k[1:]} (Table 4.1)"))
+            n = f"BS_{axis}_LAM"
+            defs.append(ParamDef(n, tuned[n], 0.0, 50.0, "1/s^2",
+                                 f"Backstepping {axis.lower()} integral gain λ (0 = thesis law)"))
+        return defs
+
+    def configure(self) -> None:
+        p = self.params
+        self.ax = {}
+        for axis, ka, kb in _AXES:
+            a = getattr(self, "ax", {}).get(axis) or _Axis()
+            a.ka = p[f"BS_{axis}_{ka}"]
+            a.kb = p[f"BS_{axis}_{kb}"]
+            a.lam = p[f"BS_{axis}_LAM"]
+            self.ax[axis] = a
+        self._x, self._y, self._z = self.ax["X"], self.ax["Y"], self.ax["Z"]
+        self._r, self._p, self._w = self.ax["RLL"], self.ax["PIT"], self.ax["YAW"]
+
+    def reset(self) -> None:
+        for a in self.ax.values():
+            a.chi = 0.0
+
+    def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
+        m = self.model
+        dt, hold = inp.dt_s, inp.limited
+        phi, theta, psi = est.euler_rad
+        phid, thetad, psid = est.euler_rate_rads
+        vx, vy, vz = est.vel_nwu_ms
+
+        # z (eq. 4.44): U1 = m/(cϑcφ)·(v + g + Kz|ż|ż)
+        if ref.z_mode == ZMode.POSITION:
+            v = self._z.demand(est.pos_nwu_m[2] - ref.pos_nwu_m[2], vz - ref.vel_nwu_ms[2],
+                               ref.acc_nwu_mss[2], dt, hold)
+            c = max(math.cos(phi) * math.cos(theta), 0.5)
+            u1 = m.m / c * (v + m.g + m.kz * abs(vz) * vz)
+        else:
+            u1 = ref.thrust_n
+        u1 = clamp(u1, 0.0, m.max_thrust_n)
+
+        # x, y (eq. 4.19, 4.32): ux = m/U1·(v + Kx|ẋ|ẋ)
+        if ref.xy_mode == XyMode.POSITION:
+            ax_ = self._x.demand(est.pos_nwu_m[0] - ref.pos_nwu_m[0], vx - ref.vel_nwu_ms[0],
+                                 ref.acc_nwu_mss[0], dt, hold) + m.kx * abs(vx) * vx
+            ay_ = self._y.demand(est.pos_nwu_m[1] - ref.pos_nwu_m[1], vy - ref.vel_nwu_ms[1],
+                                 ref.acc_nwu_mss[1], dt, hold) + m.ky * abs(vy) * vy
+            ux, uy = virtual_from_accel(m.m, ax_, ay_, u1)
+            phi_d, theta_d = tilt_from_virtual(ux, uy, psi, inp.max_tilt_rad)
+        else:
+            phi_d = clamp(ref.roll_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
+            theta_d = clamp(ref.pitch_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
+
+        wbar = inp.omega_bar_rads
+        # roll (eq. 4.56)
+        v = self._r.demand(phi - phi_d, phid, 0.0, dt, hold)
+        u2 = (v - m.a1 * psid * thetad - m.a2 * wbar * thetad + m.kphi * abs(phid) * phid) / m.b1
+        # pitch (eq. 4.69)
+        v = self._p.demand(theta - theta_d, thetad, 0.0, dt, hold)
+        u3 = (v - m.a3 * psid * phid - m.a4 * wbar * phid + m.ktheta * abs(thetad) * thetad) / m.b2
+        # yaw (eq. 4.81, the thesis's "U3" read as U4)
+        v = self._w.demand(wrap_pi(psi - ref.yaw_rad), psid - ref.yaw_rate_rads, 0.0, dt, hold)
+        u4 = (v - m.a5 * thetad * phid + m.kpsi * abs(psid) * psid) / m.b3
+        return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)

@@ -1,0 +1,143 @@
+"""PID control (thesis ch. 3, eq. 3.2–3.5, Table 3.2).
+
+Each loop is U = κp·ξ + κi·∫ξ + κd·ξ̇ with ξ = desired − actual (eq. 3.2–3.5). What a real
+loop needs and the thesis leaves out (SPEC §4), as implemented here:
+
+- the derivative acts on the error rate built from the measured rate and the reference
+  rate (ξ̇ = ẋd − ẋ), never on a differentiated noisy angle: no derivative kick;
+- integrators are clamped to ±IMAX and frozen while the mixer saturates (anti-windup);
+- U1 carries the hover feed-forward m·g/(cosφ·cosϑ) and the z PID adds to it (eq. 3.5
+  alone would need its integrator to build up the whole weight);
+- x, y (not in the thesis) use a PID on position giving an acceleration demand
+  a = κp·ξ + κi·∫ξ + κd·ξ̇ + ẍd, turned into ux, uy (ẍ = ux·U1/m) and then φd, ϑd.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+from flightcore.controllers.base import (
+    Controller,
+    ControllerInputs,
+    clamp,
+    hover_thrust,
+    register,
+    tilt_from_virtual,
+    virtual_from_accel,
+    wrap_pi,
+)
+from flightcore.params import ParamDef
+from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
+
+_LOOPS = ("RLL", "PIT", "YAW", "Z", "XY")
+
+# tuned: pole placement on the linearised loops (φ̈ = b1·U2 etc.) with the 20 ms rotor lag,
+# closed loop natural frequency ≈ 10 rad/s, damping ≈ 0.8 for attitude (phase margin
+# ≥ 45° at crossover, checked in tests/test_tuning.py); z at ≈ 3.5 rad/s; x/y at ≈ 1.6 rad/s.
+_TUNED = {
+    "PID_RLL_P": 3.3, "PID_RLL_I": 0.8, "PID_RLL_D": 0.55,
+    "PID_PIT_P": 3.3, "PID_PIT_I": 0.8, "PID_PIT_D": 0.55,
+    "PID_YAW_P": 1.0, "PID_YAW_I": 0.1, "PID_YAW_D": 0.2,
+    "PID_Z_P": 8.0, "PID_Z_I": 2.0, "PID_Z_D": 4.5,
+    "PID_XY_P": 2.5, "PID_XY_I": 0.1, "PID_XY_D": 2.6,
+}
+# thesis: Table 3.2 verbatim; x/y are not in the thesis and keep the tuned values
+_THESIS = {
+    "PID_RLL_P": 52.0, "PID_RLL_I": 9.0, "PID_RLL_D": 3.0,
+    "PID_PIT_P": 148.0, "PID_PIT_I": 22.0, "PID_PIT_D": 3.0,
+    "PID_YAW_P": 152.0, "PID_YAW_I": 17.0, "PID_YAW_D": 1.0,
+    "PID_Z_P": 102.0, "PID_Z_I": 21.0, "PID_Z_D": 2.0,
+    "PID_XY_P": 2.5, "PID_XY_I": 0.1, "PID_XY_D": 2.6,
+}
+_UNITS = {"RLL": "N/rad", "PIT": "N/rad", "YAW": "N m/rad", "Z": "N/m", "XY": "m/s^2/m"}
+_WHAT = {"RLL": "roll→U2", "PIT": "pitch→U3", "YAW": "yaw→U4", "Z": "z→U1", "XY": "x,y→accel"}
+
+
+@register
+class PidController(Controller):
+    name = "pid"
+    number = 0
+    PRESETS: ClassVar[dict[str, dict[str, float]]] = {"tuned": _TUNED, "thesis": _THESIS}
+
+    @classmethod
+    def param_defs(cls) -> list[ParamDef]:
+        defs = []
+        for loop in _LOOPS:
+            for term, hi, word in (("P", 1000.0, "proportional"), ("I", 500.0, "integral"),
+                                   ("D", 200.0, "derivative")):
+                n = f"PID_{loop}_{term}"
+                defs.append(ParamDef(n, _TUNED[n], 0.0, hi, _UNITS[loop],
+                                     f"PID {_WHAT[loop]} {word} gain κ{term.lower()} (eq. 3.2-3.5)"))
+        defs += [
+            ParamDef("PID_ATT_IMAX", 0.3, 0.0, 10.0, "rad s",
+                     "PID attitude integrator limit (anti-windup)"),
+            ParamDef("PID_Z_IMAX", 2.0, 0.0, 20.0, "m s", "PID z integrator limit"),
+            ParamDef("PID_XY_IMAX", 2.0, 0.0, 20.0, "m s", "PID x/y integrator limit"),
+        ]
+        return defs
+
+    def configure(self) -> None:
+        p = self.params
+        self.k = {n: p[n] for n in _TUNED}
+        self.imax_att = p["PID_ATT_IMAX"]
+        self.imax_z = p["PID_Z_IMAX"]
+        self.imax_xy = p["PID_XY_IMAX"]
+
+    def reset(self) -> None:
+        self.i_roll = self.i_pitch = self.i_yaw = self.i_z = self.i_x = self.i_y = 0.0
+
+    def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
+        k = self.k
+        dt = inp.dt_s
+        hold = inp.limited
+        phi, theta, psi = est.euler_rad
+        phid, thetad, psid = est.euler_rate_rads
+        m = self.model
+
+        # z → U1 (eq. 3.5 + hover feed-forward)
+        if ref.z_mode == ZMode.POSITION:
+            ez = ref.pos_nwu_m[2] - est.pos_nwu_m[2]
+            ezd = ref.vel_nwu_ms[2] - est.vel_nwu_ms[2]
+            if not hold:
+                self.i_z = clamp(self.i_z + ez * dt, -self.imax_z, self.imax_z)
+            u1 = hover_thrust(m, phi, theta) + (
+                k["PID_Z_P"] * ez + k["PID_Z_I"] * self.i_z + k["PID_Z_D"] * ezd
+                + m.m * ref.acc_nwu_mss[2]
+            )
+        else:
+            u1 = ref.thrust_n
+        u1 = clamp(u1, 0.0, m.max_thrust_n)
+
+        # x, y → ux, uy → φd, ϑd
+        if ref.xy_mode == XyMode.POSITION:
+            ex = ref.pos_nwu_m[0] - est.pos_nwu_m[0]
+            ey = ref.pos_nwu_m[1] - est.pos_nwu_m[1]
+            if not hold:
+                lim = self.imax_xy
+                self.i_x = clamp(self.i_x + ex * dt, -lim, lim)
+                self.i_y = clamp(self.i_y + ey * dt, -lim, lim)
+            kp, ki, kd = k["PID_XY_P"], k["PID_XY_I"], k["PID_XY_D"]
+            ax = kp * ex + ki * self.i_x + kd * (ref.vel_nwu_ms[0] - est.vel_nwu_ms[0]) \
+                + ref.acc_nwu_mss[0]
+            ay = kp * ey + ki * self.i_y + kd * (ref.vel_nwu_ms[1] - est.vel_nwu_ms[1]) \
+                + ref.acc_nwu_mss[1]
+            ux, uy = virtual_from_accel(m.m, ax, ay, u1)
+            phi_d, theta_d = tilt_from_virtual(ux, uy, psi, inp.max_tilt_rad)
+        else:
+            phi_d = clamp(ref.roll_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
+            theta_d = clamp(ref.pitch_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
+
+        # attitude (eq. 3.2-3.4)
+        e_r = phi_d - phi
+        e_p = theta_d - theta
+        e_y = wrap_pi(ref.yaw_rad - psi)
+        if not hold:
+            lim = self.imax_att
+            self.i_roll = clamp(self.i_roll + e_r * dt, -lim, lim)
+            self.i_pitch = clamp(self.i_pitch + e_p * dt, -lim, lim)
+            self.i_yaw = clamp(self.i_yaw + e_y * dt, -lim, lim)
+        u2 = k["PID_RLL_P"] * e_r + k["PID_RLL_I"] * self.i_roll - k["PID_RLL_D"] * phid
+        u3 = k["PID_PIT_P"] * e_p + k["PID_PIT_I"] * self.i_pitch - k["PID_PIT_D"] * thetad
+        u4 = (k["PID_YAW_P"] * e_y + k["PID_YAW_I"] * self.i_yaw
+              + k["PID_YAW_D"] * (ref.yaw_rate_rads - psid))
+        return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)

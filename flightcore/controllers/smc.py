@@ -1,0 +1,158 @@
+"""Sliding mode control (thesis §4.3, eq. 4.97, 4.103, 4.108, 4.113, 4.118, 4.123;
+Table 4.2).
+
+Each subsystem has the surface s = ε̇ + η·ε (eq. 4.93) and the law "continuous part that
+makes ṡ = 0, plus switching part −ζ_odd·sign(s) − ζ_even·s" (eq. 4.95). For roll
+(eq. 4.113)::
+
+    U2 = (1/b1)·(−ζ7·sign(s4) − ζ8·s4 − a1·ψ̇ϑ̇ − a2·Ω̄·ϑ̇ + Kφ·|φ̇|·φ̇ + φ̈d − η4·ε̇φ)
+
+On the surface the error decays as e^(−η·t); the linear term ζ_even pulls onto it at rate
+ζ_even. The thesis gives no η (chosen below, parameters SMC_*_ETA). sign() chatters in a
+discrete loop with sensor noise; sign is replaced by sat(s/Φ) with boundary layer Φ
+(SMC_*_PHI; Φ = 0 is the thesis's pure sign()).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+from flightcore.controllers.base import (
+    Controller,
+    ControllerInputs,
+    clamp,
+    register,
+    sat,
+    tilt_from_virtual,
+    virtual_from_accel,
+    wrap_pi,
+)
+from flightcore.params import ParamDef
+from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
+
+_AXES = (("X", "ZETA1", "ZETA2"), ("Y", "ZETA3", "ZETA4"), ("Z", "ZETA5", "ZETA6"),
+         ("RLL", "ZETA7", "ZETA8"), ("PIT", "ZETA9", "ZETA10"), ("YAW", "ZETA11", "ZETA12"))
+
+_THESIS = {
+    "SMC_X_ZETA1": 2.658, "SMC_X_ZETA2": 6.356, "SMC_Y_ZETA3": 1.365, "SMC_Y_ZETA4": 6.324,
+    "SMC_Z_ZETA5": 1.321, "SMC_Z_ZETA6": 4.125, "SMC_RLL_ZETA7": 0.698,
+    "SMC_RLL_ZETA8": 7.005, "SMC_PIT_ZETA9": 0.365, "SMC_PIT_ZETA10": 11.023,
+    "SMC_YAW_ZETA11": 0.025, "SMC_YAW_ZETA12": 12.025,
+}
+# η for the thesis preset (the thesis gives none): the surface slopes that make the
+# sliding-phase rise time 2.2/η match Table 4.3's rise times where that is physically
+# possible (roll 1 s, pitch 0.62 s, yaw 0.82 s), 2 for z and 1 for x/y; Φ = 0 (pure sign).
+_THESIS_ETA = {"X": 1.0, "Y": 1.0, "Z": 2.0, "RLL": 2.2, "PIT": 3.5, "YAW": 2.7}
+_THESIS_PHI = {"X": 0.0, "Y": 0.0, "Z": 0.0, "RLL": 0.0, "PIT": 0.0, "YAW": 0.0}
+# tuned: error poles at −ζ_even and −η (ε̈ + (ζ_even+η)ε̇ + ζ_even·η·ε = 0 inside the
+# boundary layer) separated by about 4 between loops: attitude (10, 6), z (4, 2.5),
+# x/y (2.5, 1.2); small switching gains in a boundary layer wide enough that sensor
+# noise does not chatter the rotors.
+_TUNED = {
+    "SMC_X_ZETA1": 0.3, "SMC_X_ZETA2": 2.5, "SMC_Y_ZETA3": 0.3, "SMC_Y_ZETA4": 2.5,
+    "SMC_Z_ZETA5": 0.5, "SMC_Z_ZETA6": 4.0, "SMC_RLL_ZETA7": 1.0,
+    "SMC_RLL_ZETA8": 10.0, "SMC_PIT_ZETA9": 1.0, "SMC_PIT_ZETA10": 10.0,
+    "SMC_YAW_ZETA11": 0.5, "SMC_YAW_ZETA12": 6.0,
+}
+_TUNED_ETA = {"X": 1.2, "Y": 1.2, "Z": 2.5, "RLL": 6.0, "PIT": 6.0, "YAW": 3.0}
+_TUNED_PHI = {"X": 0.5, "Y": 0.5, "Z": 0.5, "RLL": 0.5, "PIT": 0.5, "YAW": 0.5}
+
+
+def _presets() -> dict[str, dict[str, float]]:
+    thesis, tuned = dict(_THESIS), dict(_TUNED)
+    for axis, _, _ in _AXES:
+        thesis[f"SMC_{axis}_ETA"] = _THESIS_ETA[axis]
+        thesis[f"SMC_{axis}_PHI"] = _THESIS_PHI[axis]
+        tuned[f"SMC_{axis}_ETA"] = _TUNED_ETA[axis]
+        tuned[f"SMC_{axis}_PHI"] = _TUNED_PHI[axis]
+    return {"thesis": thesis, "tuned": tuned}
+
+
+class _Surface:
+    __slots__ = ("zsw", "zlin", "eta", "phi")
+
+    def __init__(self) -> None:
+        self.zsw = self.zlin = self.eta = self.phi = 0.0
+
+    def demand(self, e: float, e_dot: float, acc_ref: float) -> float:
+        """v = −ζsw·sat(s/Φ) − ζlin·s + ẍd − η·ε̇, with s = ε̇ + η·ε (eq. 4.93, 4.95)."""
+        s = e_dot + self.eta * e
+        return -self.zsw * sat(s, self.phi) - self.zlin * s + acc_ref - self.eta * e_dot
+
+
+@register
+class SlidingModeController(Controller):
+    name = "smc"
+    number = 2
+    PRESETS: ClassVar[dict[str, dict[str, float]]] = _presets()
+
+    @classmethod
+    def param_defs(cls) -> list[ParamDef]:
+        tuned = cls.PRESETS["tuned"]
+        defs = []
+        for axis, zsw, zlin in _AXES:
+            a = axis.lower()
+            defs.append(ParamDef(f"SMC_{axis}_{zsw}", tuned[f"SMC_{axis}_{zsw}"], 0.0, 100.0,
+                                 "1/s^2", f"SMC {a} switching gain ζ{zsw[4:]} (Table 4.2)"))
+            defs.append(ParamDef(f"SMC_{axis}_{zlin}", tuned[f"SMC_{axis}_{zlin}"], 0.0, 200.0,
+                                 "1/s", f"SMC {a} linear reaching gain ζ{zlin[4:]} (Table 4.2)"))
+            defs.append(ParamDef(f"SMC_{axis}_ETA", tuned[f"SMC_{axis}_ETA"], 0.01, 100.0,
+                                 "1/s", f"SMC {a} sliding surface slope η (s = ė + η·e)"))
+            defs.append(ParamDef(f"SMC_{axis}_PHI", tuned[f"SMC_{axis}_PHI"], 0.0, 100.0,
+                                 "", f"SMC {a} boundary layer Φ (0 = pure sign)"))
+        return defs
+
+    def configure(self) -> None:
+        p = self.params
+        self.sf: dict[str, _Surface] = {}
+        for axis, zsw, zlin in _AXES:
+            s = _Surface()
+            s.zsw = p[f"SMC_{axis}_{zsw}"]
+            s.zlin = p[f"SMC_{axis}_{zlin}"]
+            s.eta = p[f"SMC_{axis}_ETA"]
+            s.phi = p[f"SMC_{axis}_PHI"]
+            self.sf[axis] = s
+        self._x, self._y, self._z = self.sf["X"], self.sf["Y"], self.sf["Z"]
+        self._r, self._p, self._w = self.sf["RLL"], self.sf["PIT"], self.sf["YAW"]
+
+    def reset(self) -> None:
+        """Sliding mode keeps no memory between ticks."""
+
+    def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
+        m = self.model
+        phi, theta, psi = est.euler_rad
+        phid, thetad, psid = est.euler_rate_rads
+        vx, vy, vz = est.vel_nwu_ms
+
+        # z (eq. 4.108)
+        if ref.z_mode == ZMode.POSITION:
+            v = self._z.demand(est.pos_nwu_m[2] - ref.pos_nwu_m[2], vz - ref.vel_nwu_ms[2],
+                               ref.acc_nwu_mss[2])
+            c = max(math.cos(phi) * math.cos(theta), 0.5)
+            u1 = m.m / c * (v + m.g + m.kz * abs(vz) * vz)
+        else:
+            u1 = ref.thrust_n
+        u1 = clamp(u1, 0.0, m.max_thrust_n)
+
+        # x, y (eq. 4.97, 4.103)
+        if ref.xy_mode == XyMode.POSITION:
+            ax_ = self._x.demand(est.pos_nwu_m[0] - ref.pos_nwu_m[0], vx - ref.vel_nwu_ms[0],
+                                 ref.acc_nwu_mss[0]) + m.kx * abs(vx) * vx
+            ay_ = self._y.demand(est.pos_nwu_m[1] - ref.pos_nwu_m[1], vy - ref.vel_nwu_ms[1],
+                                 ref.acc_nwu_mss[1]) + m.ky * abs(vy) * vy
+            ux, uy = virtual_from_accel(m.m, ax_, ay_, u1)
+            phi_d, theta_d = tilt_from_virtual(ux, uy, psi, inp.max_tilt_rad)
+        else:
+            phi_d = clamp(ref.roll_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
+            theta_d = clamp(ref.pitch_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
+
+        wbar = inp.omega_bar_rads
+        # roll (eq. 4.113), pitch (eq. 4.118), yaw (eq. 4.123)
+        v = self._r.demand(phi - phi_d, phid, 0.0)
+        u2 = (v - m.a1 * psid * thetad - m.a2 * wbar * thetad + m.kphi * abs(phid) * phid) / m.b1
+        v = self._p.demand(theta - theta_d, thetad, 0.0)
+        u3 = (v - m.a3 * psid * phid - m.a4 * wbar * phid + m.ktheta * abs(thetad) * thetad) / m.b2
+        v = self._w.demand(wrap_pi(psi - ref.yaw_rad), psid - ref.yaw_rate_rads, 0.0)
+        u4 = (v - m.a5 * thetad * phid + m.kpsi * abs(psid) * psid) / m.b3
+        return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)

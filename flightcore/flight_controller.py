@@ -1,0 +1,681 @@
+"""The flight controller: one fixed-rate tick, read top to bottom (see :meth:`tick`).
+
+    sensors → estimator → flight mode → controller → mixer → supervisor → motors
+
+It never reads the plant: it receives a :class:`SensorFrame` per tick and commands (from
+the bridge, a CLI or a test) between ticks, and returns rotor speed commands and, on
+request, a :class:`Telemetry` snapshot. Commands and parameter changes made between two
+ticks take effect at the top of the next one. All time comes from the frames' stamps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+from flightcore import controllers as _controllers  # noqa: F401  (registers controllers)
+from flightcore.controllers.base import (
+    REGISTRY,
+    Controller,
+    ControllerInputs,
+    PlantModel,
+    controller_by_number,
+)
+from flightcore.estimator import Estimator
+from flightcore.mission import MissionItem, validate_mission
+from flightcore.mixer import Mixer
+from flightcore.modes import MODE_BY_NUMBER, MODES, LandMode, Mode, ScriptMode, Shaper
+from flightcore.params import ParamDef, ParamStore
+from flightcore.types import (
+    ControlEffort,
+    MixerOutput,
+    Reference,
+    SensorFrame,
+    StateEstimate,
+    StatusEvent,
+    Telemetry,
+    Vec3,
+    Vec4,
+    ZMode,
+)
+
+PRESETS = ("tuned", "thesis")
+
+
+def flight_param_defs() -> list[ParamDef]:
+    """The flight core's own parameters (ArduCopter names where one exists, SI units)."""
+    return [
+        ParamDef("CTRL_TYPE", 0, 0, len(REGISTRY) - 1, "",
+                 "Active controller: 0 PID, 1 backstepping, 2 sliding mode", is_int=True),
+        ParamDef("CTRL_PRESET", 0, 0, 1, "",
+                 "Gain preset written to all gains when set: 0 tuned, 1 thesis", is_int=True),
+        ParamDef("ANGLE_MAX", 0.6, 0.1, 1.2, "rad", "Maximum tilt commanded by any mode"),
+        ParamDef("WPNAV_SPEED", 5.0, 0.1, 20.0, "m/s", "Horizontal speed in AUTO/GUIDED/RTL"),
+        ParamDef("WPNAV_SPEED_UP", 2.5, 0.1, 10.0, "m/s", "Climb speed in AUTO/GUIDED/RTL"),
+        ParamDef("WPNAV_SPEED_DN", 1.5, 0.1, 10.0, "m/s", "Descent speed in AUTO/GUIDED/RTL"),
+        ParamDef("WPNAV_ACCEL", 2.5, 0.2, 10.0, "m/s^2", "Acceleration of the reference"),
+        ParamDef("WPNAV_RADIUS", 1.0, 0.05, 50.0, "m", "Waypoint acceptance radius"),
+        ParamDef("LAND_SPEED", 0.5, 0.1, 3.0, "m/s", "Final descent speed when landing"),
+        ParamDef("LAND_SPEED_HIGH", 1.5, 0.1, 5.0, "m/s", "Descent speed above LAND_ALT_LOW"),
+        ParamDef("LAND_ALT_LOW", 5.0, 0.5, 50.0, "m", "Height below which landing slows"),
+        ParamDef("RTL_ALT", 15.0, 1.0, 300.0, "m", "Return altitude above home"),
+        ParamDef("PILOT_SPEED_UP", 2.5, 0.1, 10.0, "m/s", "Climb rate at full stick"),
+        ParamDef("PILOT_SPEED_DN", 1.5, 0.1, 10.0, "m/s", "Descent rate at zero stick"),
+        ParamDef("PILOT_Y_RATE", 1.5, 0.1, 10.0, "rad/s", "Yaw rate at full stick"),
+        ParamDef("LOIT_SPEED", 5.0, 0.1, 20.0, "m/s", "Horizontal speed at full stick in LOITER"),
+        ParamDef("MOT_SPIN_ARM", 0.1, 0.0, 0.3, "", "Rotor speed when armed on the ground, "
+                 "share of Ω_max"),
+        ParamDef("DISARM_DELAY", 10.0, 0.0, 127.0, "s",
+                 "Disarm after this long landed with throttle low (0 = never)"),
+        ParamDef("GUID_TIMEOUT", 3.0, 0.1, 30.0, "s",
+                 "Velocity/attitude setpoint stream timeout: then hold position"),
+        ParamDef("SUP_TILT_MAX", 1.4, 0.5, 3.2, "rad",
+                 "Supervisor: tilt beyond this in flight stops the motors"),
+        ParamDef("SUP_RATE_MAX", 20.0, 1.0, 100.0, "rad/s",
+                 "Supervisor: body rate beyond this stops the motors"),
+    ]
+
+
+def all_param_defs() -> list[ParamDef]:
+    defs = flight_param_defs()
+    for cls in REGISTRY.values():
+        defs += cls.param_defs()
+    return defs
+
+
+@dataclass(frozen=True, slots=True)
+class CommandResult:
+    ok: bool
+    reason: str = ""
+    in_progress: bool = False
+
+
+OK = CommandResult(True)
+
+
+@dataclass(slots=True)
+class Sticks:
+    """Pilot input, normalised: roll/pitch/yaw in [−1, 1] (right, forward, clockwise
+    positive), throttle in [0, 1]. ``present`` is False until an RC source has spoken."""
+
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+    throttle: float = 0.5
+    present: bool = False
+    stamp_s: float = -1e9
+
+    def climb_rate(self, up: float, down: float, deadband: float = 0.1) -> float:
+        """ArduCopter's ALT_HOLD throttle: mid stick holds, above climbs, below sinks."""
+        if not self.present:
+            return 0.0
+        t = self.throttle - 0.5
+        if abs(t) <= deadband:
+            return 0.0
+        scale = (abs(t) - deadband) / (0.5 - deadband)
+        return scale * up if t > 0 else -scale * down
+
+
+@dataclass(slots=True)
+class GuidedState:
+    kind: str = "position"
+    """"position", "velocity" or "attitude"."""
+    pos_nwu_m: Vec3 = (0.0, 0.0, 0.0)
+    vel_nwu_ms: Vec3 = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+    yaw_rate_rads: float = 0.0
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    thrust_frac: float | None = None
+    climb_rate_ms: float = 0.0
+    taking_off: bool = False
+    stamp_s: float = 0.0
+    yaw_target_rad: float | None = None
+
+
+@dataclass(slots=True)
+class _Stats:
+    ticks_airborne: int = 0
+    ticks_saturated: int = 0
+    overruns: int = 0
+    events: deque[StatusEvent] = field(default_factory=lambda: deque(maxlen=64))
+    reached: deque[int] = field(default_factory=lambda: deque(maxlen=64))
+
+
+class FlightController:
+    """The flight core. Construct, then call :meth:`tick` at the loop rate."""
+
+    def __init__(
+        self,
+        model: PlantModel,
+        params: ParamStore,
+        estimator: Estimator,
+        loop_rate_hz: float = 400.0,
+        omega_min_rads: float = 0.0,
+    ) -> None:
+        self.model = model
+        self.params = params
+        self.estimator = estimator
+        self.dt_s = 1.0 / loop_rate_hz
+        self.mixer = Mixer(model.b, model.d, omega_min_rads, model.omega_max_rads)
+        self._param_cache: dict[str, float] = params.values()
+        self.controllers: dict[int, Controller] = {
+            cls.number: cls(model, params) for cls in REGISTRY.values()
+        }
+        self.controller = self.controllers[int(params["CTRL_TYPE"])]
+        params.subscribe(self._on_param)
+
+        self.t_s = 0.0
+        self.armed = False
+        self.landed = True
+        self.failsafe_reason = ""
+        self.est = StateEstimate()
+        self.frame: SensorFrame | None = None
+        self.sticks = Sticks()
+        self.guided = GuidedState()
+        self.shaper = Shaper()
+        self.pilot_yaw_rad = 0.0
+        self.home_nwu_m: Vec3 = (0.0, 0.0, 0.0)
+        self.speed_xy = params["WPNAV_SPEED"]
+        self.mission_items: list[MissionItem] = []
+        self.mission_current = 0
+        self.stats = _Stats()
+        self.reference = Reference()
+        self.effort = ControlEffort(0.0, 0.0, 0.0, 0.0)
+        self.mix = MixerOutput((0.0, 0.0, 0.0, 0.0))
+        self.omega_cmd: Vec4 = (0.0, 0.0, 0.0, 0.0)
+        self._landed_since: float | None = 0.0
+        self._low_thrust_since: float | None = None
+        self.mode: Mode = MODES["STABILIZE"]()
+        self.mode.enter(self)
+
+    # ================================================================== the loop
+    def tick(self, frame: SensorFrame) -> Vec4:
+        """One iteration of the flight loop; returns rotor speed commands M1..M4 [rad/s]."""
+        self.t_s = frame.t_s
+        self.frame = frame
+        est = self.estimator.update(frame, self.dt_s)                      # 1 estimator
+        self.est = est
+        ref = self.mode.run(self, est, self.dt_s)                          # 2 flight mode
+        w = self.omega_cmd
+        inputs = ControllerInputs(
+            dt_s=self.dt_s,
+            omega_bar_rads=w[0] + w[2] - w[1] - w[3],
+            max_tilt_rad=self.p("ANGLE_MAX"),
+            limited=self.mix.saturated and not self.landed,
+        )
+        effort = self.controller.update(est, ref, inputs)                  # 3 controller
+        mix = self.mixer.mix(effort)                                       # 4 mixer
+        self.omega_cmd = self._supervise(est, effort, mix)                 # 5 supervisor
+        self.reference, self.effort, self.mix = ref, effort, mix
+        self._detect_landing(est, effort)                                  # 6 housekeeping
+        return self.omega_cmd
+
+    def _supervise(self, est: StateEstimate, effort: ControlEffort, mix: MixerOutput) -> Vec4:
+        """The last word before the motors."""
+        # disarmed means stopped, whatever any stage computed
+        if not self.armed:
+            return (0.0, 0.0, 0.0, 0.0)
+        # a NaN/inf anywhere upstream must never reach an ESC: stop and say why
+        w = mix.omega_cmd_rads
+        if not all(math.isfinite(v) for v in (*w, effort.u1_n, effort.u2_n, effort.u3_n,
+                                              effort.u4_nm)):
+            self._emergency_stop("non-finite controller output")
+            return (0.0, 0.0, 0.0, 0.0)
+        # a vehicle tumbling or spinning away cannot be saved by more thrust: stop it
+        if not self.landed:
+            phi, th, _ = est.euler_rad
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th))))
+            rate = max(abs(v) for v in est.body_rate_flu_rads)
+            if tilt > self.p("SUP_TILT_MAX") or not math.isfinite(tilt):
+                self._emergency_stop(f"tilt {tilt:.2f} rad beyond SUP_TILT_MAX")
+                return (0.0, 0.0, 0.0, 0.0)
+            if rate > self.p("SUP_RATE_MAX") or not math.isfinite(rate):
+                self._emergency_stop(f"body rate {rate:.1f} rad/s beyond SUP_RATE_MAX")
+                return (0.0, 0.0, 0.0, 0.0)
+            self.stats.ticks_airborne += 1
+            if mix.saturated:
+                self.stats.ticks_saturated += 1
+        return w
+
+    def _emergency_stop(self, why: str) -> None:
+        self.failsafe_reason = why
+        self.event(0, f"Motors stopped: {why}")
+        self.armed = False
+
+    def _detect_landing(self, est: StateEstimate, effort: ControlEffort) -> None:
+        """ArduCopter's land detector, simplified: thrust well below hover and no vertical
+        motion for 0.5 s means landed; then landing modes disarm at once and others after
+        DISARM_DELAY."""
+        if not self.armed:
+            return
+        hover = self.model.hover_thrust_n
+        quiet = abs(est.vel_nwu_ms[2]) < 0.25 and effort.u1_n < 0.75 * hover
+        if not self.landed:
+            if quiet:
+                if self._low_thrust_since is None:
+                    self._low_thrust_since = self.t_s
+                elif self.t_s - self._low_thrust_since > 0.5:
+                    self.landed = True
+                    self._landed_since = self.t_s
+                    self.event(6, "Landed")
+                    if self.mode.is_landing or getattr(self.mode, "item", None) is not None:
+                        if self.mode.is_landing or self.mode.name == "AUTO":
+                            self.disarm(reason="landed")
+            else:
+                self._low_thrust_since = None
+        elif self._landed_since is not None:
+            delay = self.p("DISARM_DELAY")
+            if delay > 0 and self.t_s - self._landed_since > delay and not self.guided.taking_off:
+                self.disarm(reason="landed, auto-disarm")
+
+    # ================================================================== helpers for modes
+    def p(self, name: str) -> float:
+        """A parameter's value (cached; refreshed on every change)."""
+        return self._param_cache[name]
+
+    @property
+    def idle_thrust_n(self) -> float:
+        w = self.p("MOT_SPIN_ARM") * self.model.omega_max_rads
+        return 4.0 * self.model.b * w * w
+
+    def throttle_to_thrust(self, throttle: float) -> float:
+        """Throttle in [0, 1] → U1 [N]: 0 → 0, 0.5 → hover, 1 → maximum (piecewise
+        linear, ArduCopter's MOT_THST_HOVER at mid stick)."""
+        t = max(0.0, min(1.0, throttle))
+        hover, top = self.model.hover_thrust_n, self.model.max_thrust_n
+        return 2.0 * t * hover if t <= 0.5 else hover + (t - 0.5) * 2.0 * (top - hover)
+
+    def mark_flying(self) -> None:
+        if self.landed and self.armed:
+            self.landed = False
+            self._landed_since = None
+            self._low_thrust_since = None
+
+    def hold_here(self) -> None:
+        """Make the guided target the present position (and yaw)."""
+        e = self.est
+        self.guided = GuidedState(kind="position", pos_nwu_m=e.pos_nwu_m,
+                                  yaw_rad=e.euler_rad[2], stamp_s=self.t_s)
+        self.shaper.reset(e.pos_nwu_m, e.vel_nwu_ms)
+
+    def shaper_hold_alt(self, dt: float, climb: float) -> Reference:
+        self.shaper.step((math.nan, math.nan, math.nan), dt, 0.0, self.p("WPNAV_SPEED_UP"),
+                         self.p("WPNAV_SPEED_DN"), self.p("WPNAV_ACCEL"), (0.0, 0.0, climb))
+        return self.shaper.reference(self.est.euler_rad[2])
+
+    def descend(self, xy: tuple[float, float], yaw: float, dt: float) -> Reference:
+        """Hold x, y and sink at LAND_SPEED_HIGH, then LAND_SPEED below LAND_ALT_LOW."""
+        z = self.est.pos_nwu_m[2]
+        rate = self.p("LAND_SPEED") if z < self.p("LAND_ALT_LOW") else self.p("LAND_SPEED_HIGH")
+        self.shaper.step((xy[0], xy[1], math.nan), dt, self.speed_xy, self.p("WPNAV_SPEED_UP"),
+                         max(rate, 0.1), self.p("WPNAV_ACCEL"), (0.0, 0.0, -rate))
+        return self.shaper.reference(yaw)
+
+    def advance_yaw(self, yaw: float, rate: float, dt: float) -> float:
+        g = self.guided
+        if g.yaw_target_rad is not None:
+            err = math.atan2(math.sin(g.yaw_target_rad - yaw), math.cos(g.yaw_target_rad - yaw))
+            step = max(abs(g.yaw_rate_rads), 0.1) * dt
+            if abs(err) <= step:
+                g.yaw_target_rad = None
+                g.yaw_rate_rads = 0.0
+                return yaw + err
+            return yaw + math.copysign(step, err)
+        return yaw + rate * dt
+
+    def event(self, severity: int, text: str) -> None:
+        self.stats.events.append(StatusEvent(severity, text[:50]))
+
+    def mission_reached(self, seq: int) -> None:
+        self.stats.reached.append(seq)
+
+    # ================================================================== parameters
+    def _on_param(self, name: str, value: float) -> None:
+        self._param_cache[name] = value
+        if name == "CTRL_PRESET":
+            self.apply_preset(PRESETS[int(value)])
+            return
+        if name == "CTRL_TYPE":
+            new = self.controllers[int(value)]
+            if new is not self.controller:
+                new.reset()
+                self.controller = new
+                self.event(6, f"Controller: {new.name}")
+            return
+        if name == "WPNAV_SPEED":
+            self.speed_xy = value
+        for c in self.controllers.values():
+            if name in c.PRESETS["tuned"]:
+                c.configure()
+
+    def apply_preset(self, preset: str) -> None:
+        """Write a gain preset ("tuned" or "thesis") into every controller's gains."""
+        for c in self.controllers.values():
+            for n, v in c.PRESETS[preset].items():
+                self.params.set(n, v, save=False)
+        if self.params.path is not None:
+            self.params.save(self.params.path)
+        self.event(6, f"Gains: {preset} preset")
+
+    def reload_params(self) -> None:
+        """Re-read every parameter (after loading a file)."""
+        self._param_cache = self.params.values()
+        for c in self.controllers.values():
+            c.configure()
+        self.controller = self.controllers[int(self.p("CTRL_TYPE"))]
+        self.speed_xy = self.p("WPNAV_SPEED")
+
+    # ================================================================== commands
+    def arm(self, force: bool = False) -> CommandResult:
+        """Arm with ArduCopter's checks (refused with the reason where one fails)."""
+        if self.armed:
+            return OK
+        if not force:
+            reason = self.prearm_failure()
+            if reason:
+                self.event(3, f"Arm: {reason}")
+                return CommandResult(False, reason)
+        self.armed = True
+        self.landed = True
+        self._landed_since = self.t_s
+        self.failsafe_reason = ""
+        self.stats.ticks_airborne = self.stats.ticks_saturated = 0
+        self.controller.reset()
+        self.home_nwu_m = (self.est.pos_nwu_m[0], self.est.pos_nwu_m[1], 0.0)
+        self.shaper.reset(self.est.pos_nwu_m)
+        self.pilot_yaw_rad = self.est.euler_rad[2]
+        self.guided = GuidedState(pos_nwu_m=self.est.pos_nwu_m, yaw_rad=self.est.euler_rad[2],
+                                  stamp_s=self.t_s)
+        self.event(6, "Arming motors")
+        return OK
+
+    def prearm_failure(self) -> str:
+        e = self.est
+        if not e.attitude_ok:
+            return "AHRS not healthy"
+        if not e.altitude_ok:
+            return "Altitude estimate not ready"
+        if self.mode.needs_position and not e.position_ok:
+            return "Need Position Estimate"
+        if not self.mode.allows_arming:
+            return f"Mode {self.mode.name} not armable"
+        if self.sticks.present and self.mode.name in ("STABILIZE", "ALT_HOLD", "LOITER") \
+                and self.sticks.throttle > 0.1 and self.mode.name == "STABILIZE":
+            return "Throttle too high"
+        phi, th, _ = e.euler_rad
+        if math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th)))) > 0.43:
+            return "Leaning"
+        return ""
+
+    def disarm(self, force: bool = False, reason: str = "") -> CommandResult:
+        """Disarm; refused in flight unless forced (ArduCopter's 21196 magic)."""
+        if not self.armed:
+            return OK
+        if not self.landed and not force:
+            self.event(3, "Disarm refused: flying")
+            return CommandResult(False, "flying")
+        self.armed = False
+        self.guided.taking_off = False
+        self.event(6, f"Disarming motors{': ' + reason if reason else ''}")
+        return OK
+
+    def set_mode(self, mode: str | int | Mode) -> CommandResult:
+        """Switch flight mode by ArduCopter name or number (or a Mode instance)."""
+        if isinstance(mode, Mode):
+            new = mode
+        else:
+            cls = MODE_BY_NUMBER.get(mode) if isinstance(mode, int) else MODES.get(str(mode))
+            if cls is None:
+                return CommandResult(False, f"unknown mode {mode}")
+            if self.mode.name == cls.name and not isinstance(self.mode, ScriptMode):
+                return OK
+            new = cls()
+        if new.needs_position and not self.est.position_ok:
+            self.event(3, f"Mode change to {new.name} failed: need position estimate")
+            return CommandResult(False, "need position estimate")
+        reason = new.enter(self)
+        if reason:
+            self.event(3, f"Mode change to {new.name} failed: {reason}")
+            return CommandResult(False, reason)
+        self.mode.exit(self)
+        self.mode = new
+        self.event(6, f"Mode {new.name}")
+        return OK
+
+    def takeoff(self, alt_m: float) -> CommandResult:
+        """Take off to ``alt_m`` above home (GUIDED, armed, landed), as NAV_TAKEOFF."""
+        if not math.isfinite(alt_m) or alt_m <= 0.0:
+            return CommandResult(False, "take-off altitude must be positive")
+        if self.mode.name != "GUIDED":
+            return CommandResult(False, "take-off needs GUIDED mode")
+        if not self.armed:
+            return CommandResult(False, "not armed")
+        if not self.landed:
+            return CommandResult(False, "already flying")
+        e = self.est
+        self.shaper.reset(e.pos_nwu_m)
+        self.guided = GuidedState(kind="position",
+                                  pos_nwu_m=(e.pos_nwu_m[0], e.pos_nwu_m[1], alt_m),
+                                  yaw_rad=e.euler_rad[2], taking_off=True, stamp_s=self.t_s)
+        self.event(6, f"Takeoff to {alt_m:.1f} m")
+        return CommandResult(True, in_progress=True)
+
+    def land(self) -> CommandResult:
+        return self.set_mode("LAND")
+
+    def rtl(self) -> CommandResult:
+        return self.set_mode("RTL")
+
+    def set_guided_target(
+        self,
+        pos_nwu_m: Vec3 | None = None,
+        vel_nwu_ms: Vec3 | None = None,
+        yaw_rad: float | None = None,
+        yaw_rate_rads: float | None = None,
+    ) -> CommandResult:
+        """Position and/or velocity target (GUIDED). A None part is "not given"; with a
+        position the velocity is ignored (the reference shaper makes its own), with a
+        velocity alone the vehicle flies it until GUID_TIMEOUT passes without a new one."""
+        if "position" not in self.mode.accepts:
+            return CommandResult(False, f"{self.mode.name} takes no position targets")
+        vals = [*(pos_nwu_m or ()), *(vel_nwu_ms or ())]
+        vals += [v for v in (yaw_rad, yaw_rate_rads) if v is not None]
+        if not all(math.isfinite(v) for v in vals):
+            return CommandResult(False, "non-finite setpoint")
+        if pos_nwu_m is None and vel_nwu_ms is None and yaw_rad is None and yaw_rate_rads is None:
+            return CommandResult(False, "empty setpoint")
+        g = self.guided
+        if g.kind == "attitude":
+            self.hold_here()
+            g = self.guided
+        if pos_nwu_m is not None:
+            g.kind = "position"
+            g.pos_nwu_m = pos_nwu_m
+            g.vel_nwu_ms = (0.0, 0.0, 0.0)
+            g.taking_off = False
+        elif vel_nwu_ms is not None:
+            g.kind = "velocity"
+            g.vel_nwu_ms = vel_nwu_ms
+            g.pos_nwu_m = (math.nan, math.nan, math.nan)
+        if yaw_rad is not None:
+            g.yaw_target_rad = yaw_rad
+            g.yaw_rate_rads = max(abs(yaw_rate_rads or 0.0), 1.0)
+        elif yaw_rate_rads is not None:
+            g.yaw_target_rad = None
+            g.yaw_rate_rads = yaw_rate_rads
+        g.stamp_s = self.t_s
+        if not self.landed:
+            self.mark_flying()
+        return OK
+
+    def set_attitude_target(
+        self,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float | None,
+        yaw_rate_rads: float | None = None,
+        thrust_frac: float | None = None,
+        climb_rate_ms: float = 0.0,
+    ) -> CommandResult:
+        """Attitude (+ thrust in [0, 1], or None to hold altitude) in GUIDED, STABILIZE or
+        ALT_HOLD; in the latter two it acts as the pilot's sticks would."""
+        vals = [roll_rad, pitch_rad] + [v for v in (yaw_rad, yaw_rate_rads, thrust_frac)
+                                        if v is not None]
+        if not all(math.isfinite(v) for v in vals):
+            return CommandResult(False, "non-finite setpoint")
+        if thrust_frac is not None and not 0.0 <= thrust_frac <= 1.0:
+            return CommandResult(False, "thrust outside [0, 1]")
+        amax = self.p("ANGLE_MAX")
+        if abs(roll_rad) > amax + 1e-6 or abs(pitch_rad) > amax + 1e-6:
+            return CommandResult(False, f"tilt beyond ANGLE_MAX {amax:.2f} rad")
+        if "attitude" not in self.mode.accepts:
+            return CommandResult(False, f"{self.mode.name} takes no attitude targets")
+        if self.mode.name in ("STABILIZE", "ALT_HOLD"):
+            s = self.sticks
+            s.roll, s.pitch = roll_rad / amax, pitch_rad / amax
+            if thrust_frac is not None:
+                s.throttle = thrust_frac
+            s.present = True
+            s.stamp_s = self.t_s
+            if yaw_rad is not None:
+                self.pilot_yaw_rad = yaw_rad
+            return OK
+        g = self.guided
+        if g.kind != "attitude":
+            self.shaper.reset(self.est.pos_nwu_m, self.est.vel_nwu_ms)
+        g.kind = "attitude"
+        g.roll_rad, g.pitch_rad = roll_rad, pitch_rad
+        g.yaw_rad = yaw_rad if yaw_rad is not None else self.est.euler_rad[2]
+        g.yaw_rate_rads = yaw_rate_rads or 0.0
+        g.thrust_frac = thrust_frac
+        g.climb_rate_ms = climb_rate_ms
+        g.stamp_s = self.t_s
+        if thrust_frac is not None and thrust_frac > 0.3:
+            self.mark_flying()
+        return OK
+
+    def set_manual(self, roll: float, pitch: float, yaw: float, throttle: float) -> CommandResult:
+        """Pilot sticks (MANUAL_CONTROL, RC override): roll/pitch/yaw in [−1, 1], throttle
+        in [0, 1]."""
+        vals = (roll, pitch, yaw, throttle)
+        if not all(math.isfinite(v) for v in vals):
+            return CommandResult(False, "non-finite stick input")
+        s = self.sticks
+        s.roll = max(-1.0, min(1.0, roll))
+        s.pitch = max(-1.0, min(1.0, pitch))
+        s.yaw = max(-1.0, min(1.0, yaw))
+        s.throttle = max(0.0, min(1.0, throttle))
+        s.present = True
+        s.stamp_s = self.t_s
+        return OK
+
+    def set_speed(self, speed_ms: float) -> CommandResult:
+        """DO_CHANGE_SPEED: horizontal speed for AUTO/GUIDED/RTL [m/s]."""
+        if not math.isfinite(speed_ms) or not 0.1 <= speed_ms <= 20.0:
+            return CommandResult(False, "speed outside [0.1, 20] m/s")
+        self.speed_xy = speed_ms
+        return OK
+
+    def condition_yaw(self, yaw_rad: float, rate_rads: float, direction: int,
+                      relative: bool) -> CommandResult:
+        """MAV_CMD_CONDITION_YAW: turn to a heading (thesis ψ, counter-clockwise positive)
+        at a rate; ``direction`` +1 counter-clockwise, −1 clockwise, 0 shortest."""
+        if self.mode.name not in ("GUIDED", "AUTO"):
+            return CommandResult(False, f"{self.mode.name} does not take yaw commands")
+        if not (math.isfinite(yaw_rad) and math.isfinite(rate_rads)):
+            return CommandResult(False, "non-finite yaw")
+        g = self.guided
+        target = g.yaw_rad + direction * abs(yaw_rad) if relative else yaw_rad
+        g.yaw_target_rad = math.atan2(math.sin(target), math.cos(target))
+        g.yaw_rate_rads = abs(rate_rads) if rate_rads > 0 else 1.0
+        if hasattr(self.mode, "yaw"):
+            self.mode.yaw = g.yaw_target_rad  # type: ignore[attr-defined]
+        return OK
+
+    def reposition(self, pos_nwu_m: Vec3) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION: go to a point (switching to GUIDED, as ArduCopter)."""
+        if not all(math.isfinite(v) for v in pos_nwu_m):
+            return CommandResult(False, "non-finite position")
+        if not self.armed or self.landed:
+            return CommandResult(False, "not flying")
+        if self.mode.name != "GUIDED":
+            r = self.set_mode("GUIDED")
+            if not r.ok:
+                return r
+        return self.set_guided_target(pos_nwu_m=pos_nwu_m)
+
+    def set_mission(self, items: list[MissionItem]) -> CommandResult:
+        reason = validate_mission(items)
+        if reason:
+            return CommandResult(False, reason)
+        self.mission_items = list(items)
+        self.mission_current = 0 if not items else min(self.mission_current, len(items) - 1)
+        if self.mode.name == "AUTO":
+            self.set_mode("LOITER")
+        return OK
+
+    def set_mission_current(self, seq: int) -> CommandResult:
+        if not 0 <= seq < max(1, len(self.mission_items)):
+            return CommandResult(False, f"no mission item {seq}")
+        self.mission_current = seq
+        if self.mode.name == "AUTO":
+            self.mode._start(self, seq)  # type: ignore[attr-defined]
+        return OK
+
+    def fly_reference(self, reference) -> CommandResult:
+        """Fly a scripted reference (function of time → Reference), bypassing the modes
+        (step scenarios and controller tests)."""
+        return self.set_mode(ScriptMode(reference))
+
+    # ================================================================== outputs
+    def drain_events(self) -> list[StatusEvent]:
+        out = list(self.stats.events)
+        self.stats.events.clear()
+        return out
+
+    def drain_mission_reached(self) -> list[int]:
+        out = list(self.stats.reached)
+        self.stats.reached.clear()
+        return out
+
+    def note_overrun(self) -> None:
+        self.stats.overruns += 1
+
+    def telemetry(self) -> Telemetry:
+        f = self.frame
+        st = self.stats
+        e = self.est
+        return Telemetry(
+            t_s=self.t_s,
+            armed=self.armed,
+            mode=self.mode.name,
+            mode_number=self.mode.number,
+            landed=self.landed,
+            estimate=e,
+            reference=self.reference,
+            effort=self.effort,
+            mixer=MixerOutput(self.omega_cmd, self.mix.saturated, self.mix.limit_yaw,
+                              self.mix.limit_thrust_upper, self.mix.limit_thrust_lower,
+                              self.mix.limit_rp),
+            controller=self.controller.name,
+            home_nwu_m=self.home_nwu_m,
+            imu=f.imu if f else None,
+            baro=f.baro if f else None,
+            gps=f.gps if f else None,
+            mag=f.mag if f else None,
+            saturation_fraction=st.ticks_saturated / st.ticks_airborne if st.ticks_airborne else 0.0,
+            loop_overruns=st.overruns,
+            failsafe_reason=self.failsafe_reason,
+            mission_seq=self.mission_current,
+            sensors_healthy={"gyro": e.attitude_ok, "accel": e.attitude_ok,
+                             "mag": e.attitude_ok, "baro": e.altitude_ok, "gps": e.position_ok},
+        )
+
+
+# keep the names a caller needs at hand
+__all__ = [
+    "CommandResult", "FlightController", "LandMode", "PRESETS", "all_param_defs",
+    "controller_by_number", "ZMode",
+]

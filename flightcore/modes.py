@@ -1,0 +1,461 @@
+"""Flight modes, one class each, with ArduCopter's numbers and behaviour (SPEC §6).
+
+A mode turns pilot/ground-station intent into this tick's :class:`Reference` for the
+controller. Each says what it allows: arming in it, whether it needs a position
+estimate, which setpoints it accepts. Modes read the flight controller's command state
+through :class:`ModeContext` and never touch controllers, the mixer or the bridge.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar
+
+from flightcore.mission import MissionCmd, MissionItem
+from flightcore.types import Reference, StateEstimate, Vec3, XyMode, ZMode
+
+if TYPE_CHECKING:
+    from flightcore.flight_controller import FlightController
+
+ModeContext = "FlightController"
+
+
+# --------------------------------------------------------------------------- shaping
+
+
+@dataclass(slots=True)
+class Shaper:
+    """A moving reference point that chases a target with limited speed and acceleration
+    (the "carrot" of a waypoint controller); gives position, velocity, acceleration."""
+
+    pos: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    vel: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    acc: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def reset(self, pos: Vec3, vel: Vec3 = (0.0, 0.0, 0.0)) -> None:
+        self.pos = list(pos)
+        self.vel = list(vel)
+        self.acc = [0.0, 0.0, 0.0]
+
+    def step(
+        self, target: Vec3, dt: float, speed_xy: float, speed_up: float, speed_dn: float,
+        accel: float, vel_ff: Vec3 = (0.0, 0.0, 0.0),
+    ) -> None:
+        """Move toward ``target`` (or along ``vel_ff`` where the target is NaN)."""
+        want = [0.0, 0.0, 0.0]
+        # horizontal: speed that still lets it stop at the target, v = sqrt(2·a·d)
+        dx = target[0] - self.pos[0] if math.isfinite(target[0]) else 0.0
+        dy = target[1] - self.pos[1] if math.isfinite(target[1]) else 0.0
+        dist = math.hypot(dx, dy)
+        if dist > 1e-9:
+            v = min(speed_xy, math.sqrt(2.0 * accel * dist), dist / dt)
+            want[0] = v * dx / dist
+            want[1] = v * dy / dist
+        if not math.isfinite(target[0]):
+            want[0] = vel_ff[0]
+        if not math.isfinite(target[1]):
+            want[1] = vel_ff[1]
+        if math.isfinite(target[2]):
+            dz = target[2] - self.pos[2]
+            lim = speed_up if dz > 0 else speed_dn
+            want[2] = math.copysign(min(lim, math.sqrt(2.0 * accel * abs(dz)), abs(dz) / dt), dz)
+        else:
+            want[2] = max(-speed_dn, min(speed_up, vel_ff[2]))
+        dv_max = accel * dt
+        for i in range(3):
+            dv = max(-dv_max, min(dv_max, want[i] - self.vel[i]))
+            self.acc[i] = dv / dt
+            self.vel[i] += dv
+            self.pos[i] += self.vel[i] * dt
+
+    def reference(self, yaw_rad: float, yaw_rate_rads: float = 0.0) -> Reference:
+        return Reference(
+            xy_mode=XyMode.POSITION,
+            z_mode=ZMode.POSITION,
+            pos_nwu_m=(self.pos[0], self.pos[1], self.pos[2]),
+            vel_nwu_ms=(self.vel[0], self.vel[1], self.vel[2]),
+            acc_nwu_mss=(self.acc[0], self.acc[1], self.acc[2]),
+            yaw_rad=yaw_rad,
+            yaw_rate_rads=yaw_rate_rads,
+        )
+
+
+# --------------------------------------------------------------------------- base
+
+
+class Mode:
+    name: ClassVar[str]
+    number: ClassVar[int]
+    allows_arming: ClassVar[bool] = True
+    needs_position: ClassVar[bool] = False
+    accepts: ClassVar[frozenset[str]] = frozenset()
+    """Setpoint kinds it takes: "position", "velocity", "attitude", "manual"."""
+    is_landing: ClassVar[bool] = False
+    """Disarm once landed."""
+
+    def enter(self, fc: FlightController) -> str:
+        """Prepare; return "" or why the mode cannot be entered now."""
+        return ""
+
+    def exit(self, fc: FlightController) -> None:
+        """Leave the mode."""
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        raise NotImplementedError
+
+    # shared pieces -----------------------------------------------------------------
+    @staticmethod
+    def idle(fc: FlightController, est: StateEstimate) -> Reference:
+        """On the ground, armed, not taking off: rotors at spin-arm speed, level."""
+        return Reference(thrust_n=fc.idle_thrust_n, yaw_rad=est.euler_rad[2])
+
+    @staticmethod
+    def manual_attitude(fc: FlightController, est: StateEstimate, dt: float) -> tuple[float, float]:
+        """Roll/pitch setpoints from the sticks; advances the pilot's yaw target."""
+        s = fc.sticks
+        amax = fc.p("ANGLE_MAX")
+        fc.pilot_yaw_rad = _wrap(fc.pilot_yaw_rad + s.yaw * fc.p("PILOT_Y_RATE") * dt)
+        # stick forward (pitch > 0) means nose down = positive thesis ϑ; roll right = +φ
+        return s.roll * amax, s.pitch * amax
+
+
+class StabilizeMode(Mode):
+    name = "STABILIZE"
+    number = 0
+    accepts = frozenset({"manual", "attitude"})
+
+    def enter(self, fc: FlightController) -> str:
+        fc.pilot_yaw_rad = fc.est.euler_rad[2]
+        return ""
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        roll, pitch = self.manual_attitude(fc, est, dt)
+        thrust = fc.throttle_to_thrust(fc.sticks.throttle if fc.sticks.present else 0.0)
+        if fc.landed and thrust < fc.idle_thrust_n:
+            thrust = fc.idle_thrust_n
+        return Reference(roll_rad=roll, pitch_rad=pitch, yaw_rad=fc.pilot_yaw_rad,
+                         thrust_n=thrust)
+
+
+class AltHoldMode(Mode):
+    name = "ALT_HOLD"
+    number = 2
+    accepts = frozenset({"manual", "attitude"})
+
+    def enter(self, fc: FlightController) -> str:
+        fc.pilot_yaw_rad = fc.est.euler_rad[2]
+        fc.shaper.reset(fc.est.pos_nwu_m, (0.0, 0.0, fc.est.vel_nwu_ms[2]))
+        return ""
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        roll, pitch = self.manual_attitude(fc, est, dt)
+        climb = fc.sticks.climb_rate(fc.p("PILOT_SPEED_UP"), fc.p("PILOT_SPEED_DN"))
+        if fc.landed and climb <= 0.0:
+            fc.shaper.reset(est.pos_nwu_m)
+            return self.idle(fc, est)
+        fc.shaper.step((math.nan, math.nan, math.nan), dt, 0.0, fc.p("PILOT_SPEED_UP"),
+                       fc.p("PILOT_SPEED_DN"), fc.p("WPNAV_ACCEL"), (0.0, 0.0, climb))
+        fc.mark_flying()
+        r = fc.shaper.reference(fc.pilot_yaw_rad)
+        r.xy_mode = XyMode.ATTITUDE
+        r.roll_rad, r.pitch_rad = roll, pitch
+        return r
+
+
+class GuidedMode(Mode):
+    """Position/velocity/attitude targets from a ground station or script (GUIDED)."""
+
+    name = "GUIDED"
+    number = 4
+    needs_position = True
+    accepts = frozenset({"position", "velocity", "attitude"})
+
+    def enter(self, fc: FlightController) -> str:
+        fc.hold_here()
+        return ""
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        g = fc.guided
+        if fc.landed and not g.taking_off:
+            fc.shaper.reset(est.pos_nwu_m)
+            return self.idle(fc, est)
+        now = fc.t_s
+        if g.kind in ("velocity", "attitude") and now - g.stamp_s > fc.p("GUID_TIMEOUT"):
+            # a setpoint stream that stops: hold position, as ArduCopter does
+            fc.event(4, f"Guided {g.kind} setpoints timed out: holding position")
+            fc.hold_here()
+        if g.kind == "attitude":
+            r = fc.shaper_hold_alt(dt, g.climb_rate_ms)
+            r.xy_mode = XyMode.ATTITUDE
+            r.roll_rad, r.pitch_rad = g.roll_rad, g.pitch_rad
+            r.yaw_rad = g.yaw_rad
+            r.yaw_rate_rads = g.yaw_rate_rads
+            if g.thrust_frac is not None:
+                r.z_mode = ZMode.THRUST
+                r.thrust_n = fc.throttle_to_thrust(g.thrust_frac)
+            return r
+        target = g.pos_nwu_m if g.kind == "position" else (math.nan, math.nan, math.nan)
+        if g.kind == "velocity" and math.isfinite(g.pos_nwu_m[2]):
+            target = (math.nan, math.nan, g.pos_nwu_m[2])
+        fc.shaper.step(target, dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"), fc.p("WPNAV_SPEED_DN"),
+                       fc.p("WPNAV_ACCEL"), g.vel_nwu_ms)
+        if g.taking_off and fc.shaper.pos[2] >= g.pos_nwu_m[2] - 0.05:
+            g.taking_off = False
+        if not fc.landed or fc.shaper.pos[2] > 0.2:
+            fc.mark_flying()
+        g.yaw_rad = fc.advance_yaw(g.yaw_rad, g.yaw_rate_rads, dt)
+        return fc.shaper.reference(g.yaw_rad, g.yaw_rate_rads)
+
+
+class LoiterMode(Mode):
+    """Hold position; sticks move the target (LOITER)."""
+
+    name = "LOITER"
+    number = 5
+    needs_position = True
+    accepts = frozenset({"manual"})
+
+    def enter(self, fc: FlightController) -> str:
+        fc.hold_here()
+        fc.pilot_yaw_rad = fc.est.euler_rad[2]
+        return ""
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        s = fc.sticks
+        climb = s.climb_rate(fc.p("PILOT_SPEED_UP"), fc.p("PILOT_SPEED_DN"))
+        if fc.landed and climb <= 0.0:
+            fc.shaper.reset(est.pos_nwu_m)
+            fc.guided.pos_nwu_m = tuple(est.pos_nwu_m)  # type: ignore[assignment]
+            return self.idle(fc, est)
+        fc.mark_flying()
+        fc.pilot_yaw_rad = _wrap(fc.pilot_yaw_rad + s.yaw * fc.p("PILOT_Y_RATE") * dt)
+        speed = fc.p("LOIT_SPEED")
+        psi = est.euler_rad[2]
+        # stick forward → along the heading; stick right → to the right (−y in FLU)
+        vb_x, vb_y = s.pitch * speed, -s.roll * speed
+        vx = math.cos(psi) * vb_x - math.sin(psi) * vb_y
+        vy = math.sin(psi) * vb_x + math.cos(psi) * vb_y
+        if abs(s.pitch) > 0.05 or abs(s.roll) > 0.05 or abs(climb) > 0.0:
+            fc.shaper.step((math.nan, math.nan, math.nan), dt, speed, fc.p("PILOT_SPEED_UP"),
+                           fc.p("PILOT_SPEED_DN"), fc.p("WPNAV_ACCEL"), (vx, vy, climb))
+            fc.guided.pos_nwu_m = tuple(fc.shaper.pos)  # type: ignore[assignment]
+        else:
+            fc.shaper.step(fc.guided.pos_nwu_m, dt, speed, fc.p("PILOT_SPEED_UP"),
+                           fc.p("PILOT_SPEED_DN"), fc.p("WPNAV_ACCEL"))
+        return fc.shaper.reference(fc.pilot_yaw_rad)
+
+
+class BrakeMode(Mode):
+    """Stop as fast as allowed and hold there (BRAKE)."""
+
+    name = "BRAKE"
+    number = 17
+    needs_position = True
+    allows_arming = False
+
+    def enter(self, fc: FlightController) -> str:
+        fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
+        self.yaw = fc.est.euler_rad[2]
+        return ""
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        if fc.landed:
+            return self.idle(fc, est)
+        # target = where it is going: the shaper then decelerates at WPNAV_ACCEL
+        fc.shaper.step((math.nan, math.nan, math.nan), dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"),
+                       fc.p("WPNAV_SPEED_DN"), 2.0 * fc.p("WPNAV_ACCEL"))
+        return fc.shaper.reference(self.yaw)
+
+
+class LandMode(Mode):
+    name = "LAND"
+    number = 9
+    allows_arming = False
+    is_landing = True
+
+    def enter(self, fc: FlightController) -> str:
+        fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
+        self.xy = (fc.est.pos_nwu_m[0], fc.est.pos_nwu_m[1])
+        self.yaw = fc.est.euler_rad[2]
+        return ""
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        if fc.landed:
+            return self.idle(fc, est)
+        return fc.descend(self.xy, self.yaw, dt)
+
+
+class RtlMode(Mode):
+    """Climb to RTL_ALT, fly home, land (RTL)."""
+
+    name = "RTL"
+    number = 6
+    needs_position = True
+    allows_arming = False
+    is_landing = True
+
+    def enter(self, fc: FlightController) -> str:
+        fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
+        self.alt = max(fc.p("RTL_ALT"), fc.est.pos_nwu_m[2])
+        self.phase = "climb"
+        self.yaw = fc.est.euler_rad[2]
+        return ""
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        if fc.landed:
+            return self.idle(fc, est)
+        home = fc.home_nwu_m
+        if self.phase == "climb":
+            target = (fc.shaper.pos[0], fc.shaper.pos[1], self.alt)
+            if est.pos_nwu_m[2] >= self.alt - 0.3:
+                self.phase = "return"
+        elif self.phase == "return":
+            target = (home[0], home[1], self.alt)
+            if math.hypot(est.pos_nwu_m[0] - home[0], est.pos_nwu_m[1] - home[1]) < 0.5:
+                self.phase = "land"
+        else:
+            return fc.descend((home[0], home[1]), self.yaw, dt)
+        fc.shaper.step(target, dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"), fc.p("WPNAV_SPEED_DN"),
+                       fc.p("WPNAV_ACCEL"))
+        return fc.shaper.reference(self.yaw)
+
+
+class AutoMode(Mode):
+    """Fly the stored mission (AUTO)."""
+
+    name = "AUTO"
+    number = 3
+    needs_position = True
+    allows_arming = False
+
+    def enter(self, fc: FlightController) -> str:
+        if not fc.mission_items:
+            return "no mission"
+        fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
+        self.yaw = fc.est.euler_rad[2]
+        self.jumps_done: dict[int, int] = {}
+        self._start(fc, fc.mission_current)
+        return ""
+
+    def _start(self, fc: FlightController, seq: int) -> None:
+        """Begin item ``seq``, running DO_ items at once until a NAV item."""
+        items = fc.mission_items
+        guard = 0
+        while 0 <= seq < len(items) and not items[seq].is_nav and guard < 1000:
+            it = items[seq]
+            guard += 1
+            if it.cmd == MissionCmd.DO_CHANGE_SPEED:
+                if math.isfinite(it.param2) and it.param2 > 0:
+                    fc.speed_xy = it.param2
+                fc.mission_reached(seq)
+                seq += 1
+            elif it.cmd == MissionCmd.DO_JUMP:
+                done = self.jumps_done.get(seq, 0)
+                if it.param2 < 0 or done < it.param2:
+                    self.jumps_done[seq] = done + 1
+                    seq = int(it.param1)
+                else:
+                    seq += 1
+            else:
+                seq += 1
+        fc.mission_current = seq
+        self.item: MissionItem | None = items[seq] if 0 <= seq < len(items) else None
+        self.hold_until: float | None = None
+        self.sub: Mode | None = None
+        if self.item is None:
+            fc.event(6, "Mission complete: holding position")
+            fc.hold_here()
+            return
+        fc.event(6, f"Mission: {seq} {self.item.cmd.name}")
+        if self.item.cmd == MissionCmd.NAV_RETURN_TO_LAUNCH:
+            self.sub = RtlMode()
+            self.sub.enter(fc)
+        elif self.item.cmd == MissionCmd.NAV_LAND:
+            self.sub = None
+            p = self.item.pos_nwu_m
+            self.land_xy = (p[0], p[1]) if math.isfinite(p[0]) and math.isfinite(p[1]) \
+                else (fc.est.pos_nwu_m[0], fc.est.pos_nwu_m[1])
+            self.land_phase = "approach"
+        if math.isfinite(self.item.param4) and self.item.cmd == MissionCmd.NAV_WAYPOINT:
+            self.yaw = self.item.param4
+
+    def _next(self, fc: FlightController) -> None:
+        fc.mission_reached(fc.mission_current)
+        self._start(fc, fc.mission_current + 1)
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        it = self.item
+        if it is None:
+            if fc.landed:
+                return self.idle(fc, est)
+            fc.shaper.step(fc.guided.pos_nwu_m, dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"),
+                           fc.p("WPNAV_SPEED_DN"), fc.p("WPNAV_ACCEL"))
+            return fc.shaper.reference(self.yaw)
+        if self.sub is not None:
+            r = self.sub.run(fc, est, dt)
+            if fc.landed:
+                self._next(fc)
+            return r
+        pos = est.pos_nwu_m
+        if it.cmd == MissionCmd.NAV_TAKEOFF:
+            alt = it.pos_nwu_m[2]
+            if fc.landed:
+                fc.shaper.reset(pos)
+            fc.mark_flying()
+            target = (fc.shaper.pos[0], fc.shaper.pos[1], alt)
+            if pos[2] >= alt - 0.3:
+                self._next(fc)
+        elif it.cmd == MissionCmd.NAV_LAND:
+            if fc.landed:
+                self._next(fc)
+                return self.idle(fc, est)
+            if self.land_phase == "approach":
+                target = (self.land_xy[0], self.land_xy[1], fc.shaper.pos[2])
+                if math.hypot(pos[0] - self.land_xy[0], pos[1] - self.land_xy[1]) < 0.5:
+                    self.land_phase = "descend"
+            else:
+                return fc.descend(self.land_xy, self.yaw, dt)
+        else:  # NAV_WAYPOINT, NAV_LOITER_TIME
+            target = it.pos_nwu_m
+            radius = it.param2 if it.cmd == MissionCmd.NAV_WAYPOINT and it.param2 > 0 \
+                else fc.p("WPNAV_RADIUS")
+            d = math.dist(pos, target)
+            if self.hold_until is None and d <= radius:
+                self.hold_until = fc.t_s + max(0.0, it.param1)
+            if self.hold_until is not None and fc.t_s >= self.hold_until:
+                self._next(fc)
+        if fc.landed and it.cmd != MissionCmd.NAV_TAKEOFF:
+            return self.idle(fc, est)
+        fc.shaper.step(target, dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"), fc.p("WPNAV_SPEED_DN"),
+                       fc.p("WPNAV_ACCEL"))
+        return fc.shaper.reference(self.yaw)
+
+
+class ScriptMode(Mode):
+    """Not a MAVLink mode: a reference given as a function of time, for the step
+    scenarios and tests that exercise a controller directly."""
+
+    name = "SCRIPT"
+    number = 99
+    allows_arming = True
+
+    def __init__(self, reference: Callable[[float], Reference]) -> None:
+        self.reference = reference
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        fc.mark_flying()
+        return self.reference(fc.t_s)
+
+
+MODES: dict[str, type[Mode]] = {
+    m.name: m
+    for m in (StabilizeMode, AltHoldMode, AutoMode, GuidedMode, LoiterMode, RtlMode,
+              LandMode, BrakeMode)
+}
+MODE_BY_NUMBER: dict[int, type[Mode]] = {m.number: m for m in MODES.values()}
+
+
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))

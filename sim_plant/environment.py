@@ -1,0 +1,116 @@
+"""Disturbances acting on the plant: wind, scheduled force/torque impulses, motor faults.
+
+Wind is a force on the airframe in the NWU frame [N]: a constant part plus gusts, each
+gust a (1 − cos) pulse as in MIL-F-8785C's discrete gust, at seeded random times. The
+thesis's "after adding disturbance" runs (Fig. 4.5, 4.10) are torque/force impulses at a
+given time; motor faults scale one rotor's thrust and torque by an efficiency in [0, 1]
+from a given time on (0 = failed).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+from flightcore.types import Vec3, Vec4
+
+
+@dataclass(frozen=True, slots=True)
+class Impulse:
+    """A rectangular force/torque pulse from ``t_s`` for ``duration_s``."""
+
+    t_s: float
+    duration_s: float
+    force_nwu_n: Vec3 = (0.0, 0.0, 0.0)
+    torque_n: Vec3 = (0.0, 0.0, 0.0)
+    """Torque about the thesis body axes (φ, ϑ, ψ) [N m]."""
+
+
+@dataclass(frozen=True, slots=True)
+class MotorFault:
+    t_s: float
+    motor: int
+    """1..4 (front, right, rear, left)."""
+    efficiency: float
+    """Remaining share of thrust and torque, 0 = motor failed."""
+
+
+@dataclass(frozen=True, slots=True)
+class Disturbance:
+    force_nwu_n: Vec3
+    torque_n: Vec3
+    motor_eff: Vec4
+
+
+NO_DISTURBANCE = Disturbance((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0, 1.0))
+
+
+@dataclass(slots=True)
+class Environment:
+    """Everything outside the vehicle. Deterministic for a seed."""
+
+    wind_force_nwu_n: Vec3 = (0.0, 0.0, 0.0)
+    gust_peak_n: float = 0.0
+    """Peak gust force magnitude [N] (0 = no gusts)."""
+    gust_period_s: float = 5.0
+    """Mean time between gust starts [s]."""
+    gust_duration_s: float = 1.0
+    impulses: list[Impulse] = field(default_factory=list)
+    motor_faults: list[MotorFault] = field(default_factory=list)
+    seed: int = 0
+    _gusts: list[tuple[float, Vec3]] = field(default_factory=list, init=False)
+    _gust_horizon_s: float = field(default=0.0, init=False)
+    _rng: random.Random = field(init=False)
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.seed ^ 0x5EED)
+
+    @property
+    def is_calm(self) -> bool:
+        return (
+            self.wind_force_nwu_n == (0.0, 0.0, 0.0)
+            and self.gust_peak_n == 0.0
+            and not self.impulses
+            and not self.motor_faults
+        )
+
+    def _extend_gusts(self, t_s: float) -> None:
+        while self._gust_horizon_s <= t_s + self.gust_duration_s:
+            self._gust_horizon_s += self._rng.expovariate(1.0 / self.gust_period_s)
+            az = self._rng.uniform(-math.pi, math.pi)
+            mag = self.gust_peak_n * self._rng.uniform(0.3, 1.0)
+            self._gusts.append(
+                (self._gust_horizon_s, (mag * math.cos(az), mag * math.sin(az), 0.0))
+            )
+        # forget gusts long past, so nothing grows over a long flight
+        while self._gusts and self._gusts[0][0] + self.gust_duration_s < t_s:
+            self._gusts.pop(0)
+
+    def at(self, t_s: float) -> Disturbance:
+        """The disturbance in force at time ``t_s``."""
+        if self.is_calm:
+            return NO_DISTURBANCE
+        fx, fy, fz = self.wind_force_nwu_n
+        tx = ty = tz = 0.0
+        if self.gust_peak_n > 0.0:
+            self._extend_gusts(t_s)
+            for t0, (gx, gy, gz) in self._gusts:
+                if t0 <= t_s < t0 + self.gust_duration_s:
+                    k = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t_s - t0) / self.gust_duration_s))
+                    fx += k * gx
+                    fy += k * gy
+                    fz += k * gz
+        for imp in self.impulses:
+            if imp.t_s <= t_s < imp.t_s + imp.duration_s:
+                fx += imp.force_nwu_n[0]
+                fy += imp.force_nwu_n[1]
+                fz += imp.force_nwu_n[2]
+                tx += imp.torque_n[0]
+                ty += imp.torque_n[1]
+                tz += imp.torque_n[2]
+        eff = [1.0, 1.0, 1.0, 1.0]
+        for fault in self.motor_faults:
+            if t_s >= fault.t_s:
+                eff[fault.motor - 1] = fault.efficiency
+        return Disturbance((fx, fy, fz), (tx, ty, tz), (eff[0], eff[1], eff[2], eff[3]))

@@ -1,0 +1,229 @@
+"""The simulated quadcopter: rigid body + rotors + ground, stepped at its own fixed rate.
+
+The flight controller never sees this object; the sensor models read it, and the
+wiring in ``tools.simulation`` hands the sensors' samples to the flight controller.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from flightcore.types import TruthSample, Vec3, Vec4
+from sim_plant.dynamics import (
+    IPHI,
+    IPHID,
+    IPSI,
+    IPSID,
+    ITH,
+    ITHD,
+    IX,
+    IXD,
+    IY,
+    IYD,
+    IZ,
+    IZD,
+    N_STATES,
+    ModelCoefficients,
+    derivative,
+    rk4_step,
+    rotor_inputs,
+)
+from sim_plant.environment import NO_DISTURBANCE, Disturbance, Environment
+from sim_plant.vehicle import Vehicle
+
+
+@dataclass(slots=True)
+class GroundEvent:
+    t_s: float
+    kind: str
+    """"takeoff", "touchdown" or "crash"."""
+    speed_ms: float
+    tilt_rad: float
+
+
+class Plant:
+    """12-state thesis rigid body with rotor lag, limits, ground contact, disturbances."""
+
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        environment: Environment | None = None,
+        substeps: int = 1,
+    ) -> None:
+        self.vehicle = vehicle
+        self.coeffs = ModelCoefficients.from_airframe(vehicle.airframe)
+        self.environment = environment or Environment()
+        self.substeps = int(substeps)
+        m = vehicle.motors
+        self.tau_s = m.time_constant_s if m.model == "lag" else 0.0
+        self.omega_min = m.omega_min_rads
+        self.omega_max = m.omega_max_rads
+        self.t_s = 0.0
+        self._n_steps = 0
+        self.state: list[float] = [0.0] * N_STATES
+        self.omega_rads: list[float] = [0.0, 0.0, 0.0, 0.0]
+        self.omega_cmd_rads: Vec4 = (0.0, 0.0, 0.0, 0.0)
+        self.on_ground = True
+        self.crashed = False
+        self.events: list[GroundEvent] = []
+        self._last_disturbance: Disturbance = NO_DISTURBANCE
+        self._accel_nwu: Vec3 = (0.0, 0.0, 0.0)
+
+    # ------------------------------------------------------------------ set-up
+    def reset(
+        self,
+        pos_nwu_m: Vec3 = (0.0, 0.0, 0.0),
+        vel_nwu_ms: Vec3 = (0.0, 0.0, 0.0),
+        euler_rad: Vec3 = (0.0, 0.0, 0.0),
+        euler_rate_rads: Vec3 = (0.0, 0.0, 0.0),
+        omega_rads: Vec4 | None = None,
+    ) -> None:
+        """Place the vehicle (airborne if z > 0), rotors at ``omega_rads`` (default: hover
+        speed when airborne, stopped on the ground)."""
+        x, y, z = pos_nwu_m
+        self.state = [
+            x, vel_nwu_ms[0], y, vel_nwu_ms[1], z, vel_nwu_ms[2],
+            euler_rad[0], euler_rate_rads[0], euler_rad[1], euler_rate_rads[1],
+            euler_rad[2], euler_rate_rads[2],
+        ]
+        self.on_ground = z <= 0.0
+        if omega_rads is None:
+            w = 0.0 if self.on_ground else self.vehicle.airframe.hover_omega_rads
+            omega_rads = (w, w, w, w)
+        self.omega_rads = list(omega_rads)
+        self.omega_cmd_rads = tuple(omega_rads)  # type: ignore[assignment]
+        self.crashed = False
+        self.events.clear()
+
+    # ------------------------------------------------------------------ stepping
+    def set_motor_commands(self, omega_cmd_rads: Vec4) -> None:
+        """Rotor speed commands M1..M4 [rad/s], clamped to the motors' limits; a
+        non-finite command stops that motor (as an ESC does on a bad signal)."""
+        lo, hi = self.omega_min, self.omega_max
+        cmds = []
+        for w in omega_cmd_rads:
+            if not math.isfinite(w):
+                w = 0.0
+            cmds.append(lo if w < lo else hi if w > hi else w)
+        self.omega_cmd_rads = (cmds[0], cmds[1], cmds[2], cmds[3])
+
+    def step(self, dt_s: float) -> None:
+        """Advance the plant by ``dt_s`` in ``substeps`` RK4 steps."""
+        h = dt_s / self.substeps
+        for _ in range(self.substeps):
+            dist = self.environment.at(self.t_s)
+            self._last_disturbance = dist
+            if self.crashed:
+                # a crashed vehicle lies where it fell; rotors spin down
+                self.omega_cmd_rads = (0.0, 0.0, 0.0, 0.0)
+            new_state, new_omega = rk4_step(
+                self.coeffs, self.state, self.omega_rads, self.omega_cmd_rads,
+                self.tau_s, h, dist.motor_eff, dist.force_nwu_n, dist.torque_n,
+            )
+            self.omega_rads = new_omega
+            if self.on_ground:
+                self._ground_step(new_state)
+            else:
+                self.state = new_state
+                if new_state[IZ] < 0.0:
+                    self._touch_down()
+            self._n_steps += 1
+            # time from a step count, not a running sum: no drift over long flights
+            self.t_s = self._n_steps * h
+        self._accel_nwu = self._kinematic_accel()
+
+    def _ground_step(self, new_state: list[float]) -> None:
+        """Resting on the ground: the ground holds the vehicle up (no sinking, no
+        bouncing); it lifts off when the thrust's vertical part exceeds the weight."""
+        if new_state[IZ] > 0.0 and not self.crashed:
+            self.on_ground = False
+            self.state = new_state
+            self.events.append(GroundEvent(self.t_s, "takeoff", new_state[IZD], 0.0))
+            return
+        s = self.state
+        s[IXD] = s[IYD] = s[IZD] = 0.0
+        s[IZ] = 0.0
+        s[IPHI] = s[ITH] = 0.0
+        s[IPHID] = s[ITHD] = s[IPSID] = 0.0
+
+    def _touch_down(self) -> None:
+        s = self.state
+        speed = -s[IZD]
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(s[IPHI]) * math.cos(s[ITH]))))
+        g = self.vehicle.ground
+        kind = "crash" if (speed > g.crash_speed_ms or tilt > g.crash_tilt_rad) else "touchdown"
+        if kind == "crash":
+            self.crashed = True
+        self.events.append(GroundEvent(self.t_s, kind, speed, tilt))
+        self.on_ground = True
+        s[IZ] = 0.0
+        s[IXD] = s[IYD] = s[IZD] = 0.0
+        s[IPHI] = s[ITH] = 0.0
+        s[IPHID] = s[ITHD] = s[IPSID] = 0.0
+
+    # ------------------------------------------------------------------ outputs
+    def _kinematic_accel(self) -> Vec3:
+        if self.on_ground:
+            return (0.0, 0.0, 0.0)
+        d = self._last_disturbance
+        u = rotor_inputs(self.coeffs, *self.omega_rads, *d.motor_eff)
+        ds = derivative(self.coeffs, self.state, *u, *d.force_nwu_n, *d.torque_n)
+        return (ds[IXD], ds[IYD], ds[IZD])
+
+    @property
+    def accel_nwu_mss(self) -> Vec3:
+        """Kinematic acceleration of the body in the earth frame at the end of the last
+        step [m/s²] (zero while resting)."""
+        return self._accel_nwu
+
+    def truth(self) -> TruthSample:
+        s = self.state
+        return TruthSample(
+            t_s=self.t_s,
+            pos_nwu_m=(s[IX], s[IY], s[IZ]),
+            vel_nwu_ms=(s[IXD], s[IYD], s[IZD]),
+            euler_rad=(s[IPHI], s[ITH], wrap_pi(s[IPSI])),
+            euler_rate_rads=(s[IPHID], s[ITHD], s[IPSID]),
+        )
+
+    def body_rate_flu_rads(self) -> Vec3:
+        """Body angular rate (p, q, r) from the Euler rates (ZYX kinematics)."""
+        s = self.state
+        phi, th = s[IPHI], s[ITH]
+        phid, thd, psid = s[IPHID], s[ITHD], s[IPSID]
+        cph, sph = math.cos(phi), math.sin(phi)
+        cth, sth = math.cos(th), math.sin(th)
+        return (
+            phid - sth * psid,
+            cph * thd + sph * cth * psid,
+            -sph * thd + cph * cth * psid,
+        )
+
+    def specific_force_flu_mss(self) -> Vec3:
+        """What an ideal accelerometer reads: Cᵀ·(a − g_vec), body FLU [m/s²]."""
+        ax, ay, az = self._accel_nwu
+        az += self.coeffs.g
+        return earth_to_body(self.state[IPHI], self.state[ITH], self.state[IPSI], (ax, ay, az))
+
+
+def wrap_pi(a: float) -> float:
+    """Wrap an angle to (−π, π]."""
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+def earth_to_body(phi: float, th: float, psi: float, v: Vec3) -> Vec3:
+    """Cᵀ·v with C = Rz(ψ)·Ry(ϑ)·Rx(φ) (eq. 2.4): an NWU vector in body FLU."""
+    cph, sph = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(th), math.sin(th)
+    cps, sps = math.cos(psi), math.sin(psi)
+    x, y, z = v
+    # rows of Cᵀ are the columns of C
+    return (
+        cth * cps * x + cth * sps * y - sth * z,
+        (sph * sth * cps - cph * sps) * x + (sph * sth * sps + cph * cps) * y + sph * cth * z,
+        (cph * sth * cps + sph * sps) * x + (cph * sth * sps - sph * cps) * y + cph * cth * z,
+    )

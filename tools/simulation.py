@@ -1,0 +1,244 @@
+"""Where the parts are wired together: plant, sensors, flight controller, bridge; and the
+fixed-rate runner that paces them in real time, at a speed-up, or in lockstep.
+
+One tick, in order::
+
+    bridge.poll()                  commands, setpoints, parameter changes (top of tick)
+    frame = sensors.sample(plant)  what the hardware would measure now
+    omega = fc.tick(frame)         estimator → mode → controller → mixer → supervisor
+    plant.set_motor_commands(omega); plant.step(dt)
+    bridge.send_due()              telemetry due at the new simulated time
+
+Simulated time is the plant's (a step count times dt); the bridge and the flight
+controller get it through the frames and the injected clock, never from the wall.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from array import array
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from flightcore.controllers.base import REGISTRY, PlantModel
+from flightcore.estimator import ComplementaryEstimator, EstimatorGains, TruthEstimator
+from flightcore.flight_controller import PRESETS, FlightController, all_param_defs
+from flightcore.params import ParamStore
+from flightcore.types import SensorFrame
+from sim_plant.environment import Environment
+from sim_plant.plant import Plant
+from sim_plant.sensors import PerfectSensing, SensorSuite
+from sim_plant.vehicle import Vehicle, load_vehicle
+
+
+class SensorModel(Protocol):
+    def sample(self, plant: Plant) -> SensorFrame: ...
+
+
+@dataclass(slots=True)
+class SimConfig:
+    loop_rate_hz: float = 400.0
+    physics_substeps: int = 1
+    """Plant RK4 steps per flight-loop tick (see README: 1 is within 1e-6 m of scipy)."""
+    controller: str = "pid"
+    gains: str = "tuned"
+    sensors: str = "noisy"
+    """"noisy": the IMU/baro/mag/GPS models and the estimator; "perfect": true state."""
+    seed: int = 0
+    vehicle_file: Path | None = None
+    params_file: Path | None = None
+    environment: Environment | None = None
+    initial_alt_m: float = 0.0
+
+
+def plant_model_of(vehicle: Vehicle) -> PlantModel:
+    """The flight controller's nominal airframe model, from the vehicle description."""
+    a = vehicle.airframe
+    return PlantModel(
+        m=a.mass_kg, g=a.gravity_mss, l=a.arm_length_m, b=a.thrust_coeff_b,
+        d=a.drag_coeff_d, ixx=a.ixx_kgm2, iyy=a.iyy_kgm2, izz=a.izz_kgm2,
+        ir=a.rotor_inertia_kgm2, kx=a.kx, ky=a.ky, kz=a.kz, kphi=a.kphi, ktheta=a.ktheta,
+        kpsi=a.kpsi, omega_max_rads=vehicle.motors.omega_max_rads,
+    )
+
+
+class Simulation:
+    """The whole vehicle: plant + sensors + flight controller (+ an optional bridge)."""
+
+    def __init__(self, cfg: SimConfig | None = None) -> None:
+        cfg = cfg or SimConfig()
+        self.cfg = cfg
+        self.vehicle = load_vehicle(cfg.vehicle_file)
+        self.dt_s = 1.0 / cfg.loop_rate_hz
+        self.plant = Plant(self.vehicle, cfg.environment or Environment(seed=cfg.seed),
+                           substeps=cfg.physics_substeps)
+        self.plant.reset(pos_nwu_m=(0.0, 0.0, cfg.initial_alt_m))
+        if cfg.sensors == "perfect":
+            self.sensors: SensorModel = PerfectSensing(self.vehicle.sensors)
+            estimator: Any = TruthEstimator()
+        elif cfg.sensors == "noisy":
+            self.sensors = SensorSuite(self.vehicle.sensors, seed=cfg.seed)
+            estimator = ComplementaryEstimator(EstimatorGains())
+        else:
+            raise ValueError(f"unknown sensor model {cfg.sensors!r} (perfect or noisy)")
+        self.params = ParamStore(all_param_defs(), path=cfg.params_file)
+        self.fc = FlightController(plant_model_of(self.vehicle), self.params, estimator,
+                                   cfg.loop_rate_hz, self.vehicle.motors.omega_min_rads)
+        if cfg.gains not in PRESETS:
+            raise ValueError(f"unknown gain preset {cfg.gains!r}: {PRESETS}")
+        if cfg.controller not in REGISTRY:
+            raise ValueError(f"unknown controller {cfg.controller!r}: {sorted(REGISTRY)}")
+        if cfg.gains != "tuned":
+            self.params.set("CTRL_PRESET", PRESETS.index(cfg.gains), save=False)
+        self.params.set("CTRL_TYPE", REGISTRY[cfg.controller].number, save=False)
+        self.fc.drain_events()
+        self.bridge: Any = None
+        self.ticks = 0
+        self.hooks: list[Callable[[Simulation], None]] = []
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time since boot [s]."""
+        return self.plant.t_s
+
+    def clock(self) -> float:
+        return self.plant.t_s
+
+    def attach_bridge(self, bridge: Any) -> None:
+        self.bridge = bridge
+
+    def tick(self) -> None:
+        """One flight-loop iteration (see the module docstring)."""
+        bridge = self.bridge
+        if bridge is not None:
+            bridge.poll()
+        for hook in self.hooks:
+            hook(self)
+        frame = self.sensors.sample(self.plant)
+        omega = self.fc.tick(frame)
+        self.plant.set_motor_commands(omega)
+        self.plant.step(self.dt_s)
+        self.ticks += 1
+        if bridge is not None:
+            bridge.send_due()
+
+    def run_for(self, seconds: float) -> None:
+        """Lockstep: ``seconds`` of simulated time as fast as the machine goes."""
+        n = int(round(seconds / self.dt_s))
+        tick = self.tick
+        for _ in range(n):
+            tick()
+
+    def run_until(self, predicate: Callable[[Simulation], bool], timeout_s: float) -> bool:
+        end = self.t_s + timeout_s
+        while self.t_s < end:
+            self.tick()
+            if predicate(self):
+                return True
+        return False
+
+
+# --------------------------------------------------------------------------- pacing
+
+
+@dataclass(slots=True)
+class PacingStats:
+    """Real-time pacing figures: lateness of each tick's start against its absolute
+    deadline (kept for the last ``window`` ticks, so memory stays bounded)."""
+
+    window: int = 24000
+    lateness_s: array = field(default_factory=lambda: array("d"))
+    ticks: int = 0
+    missed: int = 0
+    """Ticks that started more than one period late."""
+    resyncs: int = 0
+    """Times the schedule was abandoned and restarted (more than 0.5 s behind)."""
+    wall_start_s: float = 0.0
+    sim_start_s: float = 0.0
+
+    def record(self, late_s: float, period_s: float) -> None:
+        self.ticks += 1
+        if late_s > period_s:
+            self.missed += 1
+        if len(self.lateness_s) < self.window:
+            self.lateness_s.append(late_s)
+        else:
+            self.lateness_s[self.ticks % self.window] = late_s
+
+    def summary(self, wall_now_s: float, sim_now_s: float, speedup: float) -> dict[str, float]:
+        import numpy as np
+
+        lat = np.asarray(self.lateness_s) * 1e6 if len(self.lateness_s) else np.zeros(1)
+        wall = wall_now_s - self.wall_start_s
+        sim = sim_now_s - self.sim_start_s
+        return {
+            "ticks": self.ticks,
+            "lateness_p50_us": float(np.percentile(lat, 50)),
+            "lateness_p99_us": float(np.percentile(lat, 99)),
+            "lateness_max_us": float(lat.max()),
+            "missed_deadlines": self.missed,
+            "missed_fraction": self.missed / max(1, self.ticks),
+            "resyncs": self.resyncs,
+            "drift_ms": (wall * speedup - sim) * 1e3,
+        }
+
+
+class Runner:
+    """Paces a :class:`Simulation`: ``speedup`` None = lockstep (as fast as possible),
+    1 = real time, X = X times real time. Deadlines are absolute (t0 + k·dt/X), so time
+    does not drift; a late tick runs at once and the next keeps its own deadline; more than
+    0.5 s behind, the schedule restarts and the resync is counted (and reported)."""
+
+    SPIN_S = 0.0002
+    """Sleep until this long before a deadline, then spin: p99 lateness ≤ 250 µs at 400 Hz
+    needs better than the ~60-100 µs overshoot of a plain sleep under load."""
+
+    def __init__(
+        self,
+        sim: Simulation,
+        speedup: float | None,
+        wall: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        self.sim = sim
+        self.speedup = speedup
+        self.wall = wall
+        self.sleep = sleep
+        self.stats = PacingStats()
+        self.stop_requested = False
+
+    def run(self, duration_s: float | None = None) -> None:
+        sim = self.sim
+        end = math.inf if duration_s is None else sim.t_s + duration_s - 1e-9
+        if self.speedup is None:
+            tick = sim.tick
+            while sim.t_s < end and not self.stop_requested:
+                tick()
+            return
+        period = sim.dt_s / self.speedup
+        wall, sleep, stats = self.wall, self.sleep, self.stats
+        t0 = wall()
+        stats.wall_start_s, stats.sim_start_s = t0, sim.t_s
+        k = 0
+        while sim.t_s < end and not self.stop_requested:
+            deadline = t0 + k * period
+            now = wall()
+            if deadline - now > self.SPIN_S:
+                sleep(deadline - now - self.SPIN_S)
+            while wall() < deadline:
+                pass
+            late = wall() - deadline
+            if late > 0.5:
+                stats.resyncs += 1
+                t0 = wall() - k * period
+            stats.record(late, period)
+            if late > period:
+                sim.fc.note_overrun()
+            sim.tick()
+            k += 1
+
+    def pacing(self) -> dict[str, float]:
+        return self.stats.summary(self.wall(), self.sim.t_s, self.speedup or 1.0)
