@@ -28,7 +28,11 @@ from flightcore.mixer import Mixer
 from flightcore.modes import MODE_BY_NUMBER, MODES, LandMode, Mode, ScriptMode, Shaper
 from flightcore.params import ParamDef, ParamStore
 from flightcore.types import (
+    BaroSample,
     ControlEffort,
+    GpsSample,
+    ImuSample,
+    MagSample,
     MixerOutput,
     Reference,
     SensorFrame,
@@ -171,7 +175,10 @@ class FlightController:
         self.landed = True
         self.failsafe_reason = ""
         self.est = StateEstimate()
-        self.frame: SensorFrame | None = None
+        self.last_imu: ImuSample | None = None
+        self.last_baro: BaroSample | None = None
+        self.last_gps: GpsSample | None = None
+        self.last_mag: MagSample | None = None
         self.sticks = Sticks()
         self.guided = GuidedState()
         self.shaper = Shaper()
@@ -184,6 +191,7 @@ class FlightController:
         self.reference = Reference()
         self.effort = ControlEffort(0.0, 0.0, 0.0, 0.0)
         self.mix = MixerOutput((0.0, 0.0, 0.0, 0.0))
+        self._inputs = ControllerInputs(self.dt_s, 0.0, 0.0, False)
         self.omega_cmd: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self._landed_since: float | None = 0.0
         self._low_thrust_since: float | None = None
@@ -194,23 +202,32 @@ class FlightController:
     def tick(self, frame: SensorFrame) -> Vec4:
         """One iteration of the flight loop; returns rotor speed commands M1..M4 [rad/s]."""
         self.t_s = frame.t_s
-        self.frame = frame
+        self._keep_samples(frame)
         est = self.estimator.update(frame, self.dt_s)                      # 1 estimator
         self.est = est
         ref = self.mode.run(self, est, self.dt_s)                          # 2 flight mode
         w = self.omega_cmd
-        inputs = ControllerInputs(
-            dt_s=self.dt_s,
-            omega_bar_rads=w[0] + w[2] - w[1] - w[3],
-            max_tilt_rad=self.p("ANGLE_MAX"),
-            limited=self.mix.saturated and not self.landed,
-        )
+        inputs = self._inputs
+        inputs.omega_bar_rads = w[0] + w[2] - w[1] - w[3]
+        inputs.max_tilt_rad = self._param_cache["ANGLE_MAX"]
+        inputs.limited = self.mix.saturated and not self.landed
         effort = self.controller.update(est, ref, inputs)                  # 3 controller
         mix = self.mixer.mix(effort)                                       # 4 mixer
         self.omega_cmd = self._supervise(est, effort, mix)                 # 5 supervisor
         self.reference, self.effort, self.mix = ref, effort, mix
         self._detect_landing(est, effort)                                  # 6 housekeeping
         return self.omega_cmd
+
+    def _keep_samples(self, frame: SensorFrame) -> None:
+        """Remember the latest sample of each sensor (they run at their own rates)."""
+        if frame.imu is not None:
+            self.last_imu = frame.imu
+        if frame.baro is not None:
+            self.last_baro = frame.baro
+        if frame.gps is not None:
+            self.last_gps = frame.gps
+        if frame.mag is not None:
+            self.last_mag = frame.mag
 
     def _supervise(self, est: StateEstimate, effort: ControlEffort, mix: MixerOutput) -> Vec4:
         """The last word before the motors."""
@@ -219,15 +236,17 @@ class FlightController:
             return (0.0, 0.0, 0.0, 0.0)
         # a NaN/inf anywhere upstream must never reach an ESC: stop and say why
         w = mix.omega_cmd_rads
-        if not all(math.isfinite(v) for v in (*w, effort.u1_n, effort.u2_n, effort.u3_n,
-                                              effort.u4_nm)):
+        # (one isfinite on the sum: any inf or NaN term makes the sum non-finite)
+        if not math.isfinite(w[0] + w[1] + w[2] + w[3] + effort.u1_n + effort.u2_n
+                             + effort.u3_n + effort.u4_nm):
             self._emergency_stop("non-finite controller output")
             return (0.0, 0.0, 0.0, 0.0)
         # a vehicle tumbling or spinning away cannot be saved by more thrust: stop it
         if not self.landed:
             phi, th, _ = est.euler_rad
             tilt = math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th))))
-            rate = max(abs(v) for v in est.body_rate_flu_rads)
+            p, q, r = est.body_rate_flu_rads
+            rate = max(abs(p), abs(q), abs(r))
             if tilt > self.p("SUP_TILT_MAX") or not math.isfinite(tilt):
                 self._emergency_stop(f"tilt {tilt:.2f} rad beyond SUP_TILT_MAX")
                 return (0.0, 0.0, 0.0, 0.0)
@@ -644,7 +663,6 @@ class FlightController:
         self.stats.overruns += 1
 
     def telemetry(self) -> Telemetry:
-        f = self.frame
         st = self.stats
         e = self.est
         return Telemetry(
@@ -661,11 +679,12 @@ class FlightController:
                               self.mix.limit_rp),
             controller=self.controller.name,
             home_nwu_m=self.home_nwu_m,
-            imu=f.imu if f else None,
-            baro=f.baro if f else None,
-            gps=f.gps if f else None,
-            mag=f.mag if f else None,
-            saturation_fraction=st.ticks_saturated / st.ticks_airborne if st.ticks_airborne else 0.0,
+            imu=self.last_imu,
+            baro=self.last_baro,
+            gps=self.last_gps,
+            mag=self.last_mag,
+            saturation_fraction=(st.ticks_saturated / st.ticks_airborne
+                                 if st.ticks_airborne else 0.0),
             loop_overruns=st.overruns,
             failsafe_reason=self.failsafe_reason,
             mission_seq=self.mission_current,

@@ -47,35 +47,33 @@ class Mixer:
         k_roll = u.u2_n / (2.0 * b)
         k_pitch = u.u3_n / (2.0 * b)
         k_yaw = u.u4_nm / (4.0 * d)
-
-        rp = [fr * k_roll + fp * k_pitch for fr, fp, _ in MOTOR_TABLE]
+        # straight-line form of MOTOR_TABLE (this runs every tick: no loops, no lists)
+        r1, r2, r3, r4 = -k_pitch, -k_roll, k_pitch, k_roll
         limit_rp = False
-        rp_span = max(rp) - min(rp)
+        rp_span = max(r1, r2, r3, r4) - min(r1, r2, r3, r4)
         if rp_span > span:
             scale = span / rp_span
-            rp = [v * scale for v in rp]
-            rp_span = span
+            r1, r2, r3, r4 = r1 * scale, r2 * scale, r3 * scale, r4 * scale
             limit_rp = True
-
-        yaw = [fy * k_yaw for _, _, fy in MOTOR_TABLE]
+        y1, y2, y3, y4 = -k_yaw, k_yaw, -k_yaw, k_yaw
+        m1, m2, m3, m4 = r1 + y1, r2 + y2, r3 + y3, r4 + y4
         limit_yaw = False
-        both = [r + y for r, y in zip(rp, yaw, strict=True)]
-        if max(both) - min(both) > span:
+        if max(m1, m2, m3, m4) - min(m1, m2, m3, m4) > span:
             # largest yaw share that still fits beside roll/pitch (bisection on the scale:
-            # the spread is piecewise linear in it, 20 halvings give 1e-6 of the range)
+            # the spread is piecewise linear in it; 20 halvings give 1e-6 of the range)
             a, z = 0.0, 1.0
             for _ in range(20):
                 mid = 0.5 * (a + z)
-                trial = [r + mid * y for r, y in zip(rp, yaw, strict=True)]
-                if max(trial) - min(trial) <= span:
+                t1, t2, t3, t4 = r1 + mid * y1, r2 + mid * y2, r3 + mid * y3, r4 + mid * y4
+                if max(t1, t2, t3, t4) - min(t1, t2, t3, t4) <= span:
                     a = mid
                 else:
                     z = mid
-            both = [r + a * y for r, y in zip(rp, yaw, strict=True)]
+            m1, m2, m3, m4 = r1 + a * y1, r2 + a * y2, r3 + a * y3, r4 + a * y4
             limit_yaw = True
 
-        c_min = lo - min(both)
-        c_max = hi - max(both)
+        c_min = lo - min(m1, m2, m3, m4)
+        c_max = hi - max(m1, m2, m3, m4)
         limit_upper = limit_lower = False
         if collective > c_max:
             collective = c_max
@@ -83,15 +81,20 @@ class Mixer:
         if collective < c_min:
             collective = c_min
             limit_lower = True
-
-        w = [math.sqrt(max(lo, min(hi, collective + v))) for v in both]
+        sq = math.sqrt
+        w = (
+            sq(min(hi, max(lo, collective + m1))),
+            sq(min(hi, max(lo, collective + m2))),
+            sq(min(hi, max(lo, collective + m3))),
+            sq(min(hi, max(lo, collective + m4))),
+        )
         return MixerOutput(
-            omega_cmd_rads=(w[0], w[1], w[2], w[3]),
-            saturated=limit_rp or limit_yaw or limit_upper or limit_lower,
-            limit_yaw=limit_yaw,
-            limit_thrust_upper=limit_upper,
-            limit_thrust_lower=limit_lower,
-            limit_rp=limit_rp,
+            w,
+            limit_rp or limit_yaw or limit_upper or limit_lower,
+            limit_yaw,
+            limit_upper,
+            limit_lower,
+            limit_rp,
         )
 
     def effort_of(self, omega_rads: tuple[float, float, float, float]) -> ControlEffort:

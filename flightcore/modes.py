@@ -43,32 +43,50 @@ class Shaper:
         self, target: Vec3, dt: float, speed_xy: float, speed_up: float, speed_dn: float,
         accel: float, vel_ff: Vec3 = (0.0, 0.0, 0.0),
     ) -> None:
-        """Move toward ``target`` (or along ``vel_ff`` where the target is NaN)."""
-        want = [0.0, 0.0, 0.0]
-        # horizontal: speed that still lets it stop at the target, v = sqrt(2·a·d)
-        dx = target[0] - self.pos[0] if math.isfinite(target[0]) else 0.0
-        dy = target[1] - self.pos[1] if math.isfinite(target[1]) else 0.0
+        """Move toward ``target`` (or along ``vel_ff`` on axes where the target is NaN)."""
+        pos, vel, acc = self.pos, self.vel, self.acc
+        tx, ty, tz = target
+        isf = math.isfinite
+        # settled on a fixed target: nothing to do (the common case, hover)
+        if (tx == pos[0] and ty == pos[1] and tz == pos[2]
+                and vel[0] == 0.0 and vel[1] == 0.0 and vel[2] == 0.0):
+            acc[0] = acc[1] = acc[2] = 0.0
+            return
+        fin_x, fin_y, fin_z = isf(tx), isf(ty), isf(tz)
+        wx, wy = vel_ff[0], vel_ff[1]
+        # horizontal: the speed that still lets it stop at the target, v = sqrt(2·a·d)
+        dx = tx - pos[0] if fin_x else 0.0
+        dy = ty - pos[1] if fin_y else 0.0
         dist = math.hypot(dx, dy)
-        if dist > 1e-9:
-            v = min(speed_xy, math.sqrt(2.0 * accel * dist), dist / dt)
-            want[0] = v * dx / dist
-            want[1] = v * dy / dist
-        if not math.isfinite(target[0]):
-            want[0] = vel_ff[0]
-        if not math.isfinite(target[1]):
-            want[1] = vel_ff[1]
-        if math.isfinite(target[2]):
-            dz = target[2] - self.pos[2]
+        if fin_x or fin_y:
+            if dist > 1e-9:
+                v = min(speed_xy, math.sqrt(2.0 * accel * dist), dist / dt)
+                if fin_x:
+                    wx = v * dx / dist
+                if fin_y:
+                    wy = v * dy / dist
+            else:
+                if fin_x:
+                    wx = 0.0
+                if fin_y:
+                    wy = 0.0
+        if fin_z:
+            dz = tz - pos[2]
             lim = speed_up if dz > 0 else speed_dn
-            want[2] = math.copysign(min(lim, math.sqrt(2.0 * accel * abs(dz)), abs(dz) / dt), dz)
+            wz = math.copysign(min(lim, math.sqrt(2.0 * accel * abs(dz)), abs(dz) / dt), dz)
         else:
-            want[2] = max(-speed_dn, min(speed_up, vel_ff[2]))
+            wz = max(-speed_dn, min(speed_up, vel_ff[2]))
         dv_max = accel * dt
-        for i in range(3):
-            dv = max(-dv_max, min(dv_max, want[i] - self.vel[i]))
-            self.acc[i] = dv / dt
-            self.vel[i] += dv
-            self.pos[i] += self.vel[i] * dt
+        for i, want in ((0, wx), (1, wy), (2, wz)):
+            dv = max(-dv_max, min(dv_max, want - vel[i]))
+            acc[i] = dv / dt
+            vel[i] += dv
+            pos[i] += vel[i] * dt
+        # land exactly on the target once within a step of it, at rest
+        for i, t in ((0, tx), (1, ty), (2, tz)):
+            if isf(t) and abs(t - pos[i]) < 1e-6 and abs(vel[i]) < dv_max:
+                pos[i] = t
+                vel[i] = 0.0
 
     def reference(self, yaw_rad: float, yaw_rate_rads: float = 0.0) -> Reference:
         return Reference(

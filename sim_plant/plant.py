@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from flightcore.types import TruthSample, Vec3, Vec4
 from sim_plant.dynamics import (
     IPHI,
@@ -30,6 +32,7 @@ from sim_plant.dynamics import (
     rotor_inputs,
 )
 from sim_plant.environment import NO_DISTURBANCE, Disturbance, Environment
+from sim_plant.fast_dynamics import HAVE_NUMBA, pack_coefficients, rk4_step_fast
 from sim_plant.vehicle import Vehicle
 
 
@@ -50,9 +53,13 @@ class Plant:
         vehicle: Vehicle,
         environment: Environment | None = None,
         substeps: int = 1,
+        compiled: bool = True,
     ) -> None:
         self.vehicle = vehicle
         self.coeffs = ModelCoefficients.from_airframe(vehicle.airframe)
+        self._packed = pack_coefficients(self.coeffs)
+        self.compiled = compiled and HAVE_NUMBA
+        """Use the numba kernel (fast_dynamics) rather than the reference Python RK4."""
         self.environment = environment or Environment()
         self.substeps = int(substeps)
         m = vehicle.motors
@@ -61,8 +68,12 @@ class Plant:
         self.omega_max = m.omega_max_rads
         self.t_s = 0.0
         self._n_steps = 0
-        self.state: list[float] = [0.0] * N_STATES
-        self.omega_rads: list[float] = [0.0, 0.0, 0.0, 0.0]
+        self.state = np.zeros(N_STATES)
+        self.omega_rads = np.zeros(4)
+        self._cmd = np.zeros(4)
+        self._eff = np.ones(4)
+        self._ext = np.zeros(6)
+        self._acc = np.zeros(3)
         self.omega_cmd_rads: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self.on_ground = True
         self.crashed = False
@@ -82,17 +93,17 @@ class Plant:
         """Place the vehicle (airborne if z > 0), rotors at ``omega_rads`` (default: hover
         speed when airborne, stopped on the ground)."""
         x, y, z = pos_nwu_m
-        self.state = [
+        self.state = np.array([
             x, vel_nwu_ms[0], y, vel_nwu_ms[1], z, vel_nwu_ms[2],
             euler_rad[0], euler_rate_rads[0], euler_rad[1], euler_rate_rads[1],
             euler_rad[2], euler_rate_rads[2],
-        ]
+        ], dtype=np.float64)
         self.on_ground = z <= 0.0
         if omega_rads is None:
             w = 0.0 if self.on_ground else self.vehicle.airframe.hover_omega_rads
             omega_rads = (w, w, w, w)
-        self.omega_rads = list(omega_rads)
-        self.omega_cmd_rads = tuple(omega_rads)  # type: ignore[assignment]
+        self.omega_rads = np.array(omega_rads, dtype=np.float64)
+        self.set_motor_commands(omega_rads)
         self.crashed = False
         self.events.clear()
 
@@ -107,41 +118,53 @@ class Plant:
                 w = 0.0
             cmds.append(lo if w < lo else hi if w > hi else w)
         self.omega_cmd_rads = (cmds[0], cmds[1], cmds[2], cmds[3])
+        self._cmd[:] = self.omega_cmd_rads
 
     def step(self, dt_s: float) -> None:
         """Advance the plant by ``dt_s`` in ``substeps`` RK4 steps."""
         h = dt_s / self.substeps
+        s = self.state
         for _ in range(self.substeps):
             dist = self.environment.at(self.t_s)
-            self._last_disturbance = dist
+            if dist is not self._last_disturbance:
+                self._last_disturbance = dist
+                self._eff[:] = dist.motor_eff
+                self._ext[:3] = dist.force_nwu_n
+                self._ext[3:] = dist.torque_n
             if self.crashed:
                 # a crashed vehicle lies where it fell; rotors spin down
-                self.omega_cmd_rads = (0.0, 0.0, 0.0, 0.0)
-            new_state, new_omega = rk4_step(
-                self.coeffs, self.state, self.omega_rads, self.omega_cmd_rads,
-                self.tau_s, h, dist.motor_eff, dist.force_nwu_n, dist.torque_n,
-            )
-            self.omega_rads = new_omega
-            if self.on_ground:
-                self._ground_step(new_state)
+                self.set_motor_commands((0.0, 0.0, 0.0, 0.0))
+            if self.compiled:
+                rk4_step_fast(self._packed, s, self.omega_rads, self._cmd, self.tau_s, h,
+                              self._eff, self._ext, self._acc)
             else:
-                self.state = new_state
-                if new_state[IZ] < 0.0:
-                    self._touch_down()
+                new_s, new_w = rk4_step(
+                    self.coeffs, s.tolist(), self.omega_rads.tolist(), self.omega_cmd_rads,
+                    self.tau_s, h, dist.motor_eff, dist.force_nwu_n, dist.torque_n,
+                )
+                s[:] = new_s
+                self.omega_rads[:] = new_w
+                self._acc[:] = self._python_accel()
+            if self.on_ground:
+                self._ground_step()
+            elif s[IZ] < 0.0:
+                self._touch_down()
             self._n_steps += 1
             # time from a step count, not a running sum: no drift over long flights
             self.t_s = self._n_steps * h
-        self._accel_nwu = self._kinematic_accel()
+        if self.on_ground:
+            self._acc[:] = 0.0
+        ax, ay, az = self._acc.tolist()
+        self._accel_nwu = (ax, ay, az)
 
-    def _ground_step(self, new_state: list[float]) -> None:
+    def _ground_step(self) -> None:
         """Resting on the ground: the ground holds the vehicle up (no sinking, no
         bouncing); it lifts off when the thrust's vertical part exceeds the weight."""
-        if new_state[IZ] > 0.0 and not self.crashed:
-            self.on_ground = False
-            self.state = new_state
-            self.events.append(GroundEvent(self.t_s, "takeoff", new_state[IZD], 0.0))
-            return
         s = self.state
+        if s[IZ] > 0.0 and not self.crashed:
+            self.on_ground = False
+            self.events.append(GroundEvent(self.t_s, "takeoff", float(s[IZD]), 0.0))
+            return
         s[IXD] = s[IYD] = s[IZD] = 0.0
         s[IZ] = 0.0
         s[IPHI] = s[ITH] = 0.0
@@ -155,7 +178,7 @@ class Plant:
         kind = "crash" if (speed > g.crash_speed_ms or tilt > g.crash_tilt_rad) else "touchdown"
         if kind == "crash":
             self.crashed = True
-        self.events.append(GroundEvent(self.t_s, kind, speed, tilt))
+        self.events.append(GroundEvent(self.t_s, kind, float(speed), float(tilt)))
         self.on_ground = True
         s[IZ] = 0.0
         s[IXD] = s[IYD] = s[IZD] = 0.0
@@ -163,12 +186,10 @@ class Plant:
         s[IPHID] = s[ITHD] = s[IPSID] = 0.0
 
     # ------------------------------------------------------------------ outputs
-    def _kinematic_accel(self) -> Vec3:
-        if self.on_ground:
-            return (0.0, 0.0, 0.0)
+    def _python_accel(self) -> Vec3:
         d = self._last_disturbance
-        u = rotor_inputs(self.coeffs, *self.omega_rads, *d.motor_eff)
-        ds = derivative(self.coeffs, self.state, *u, *d.force_nwu_n, *d.torque_n)
+        u = rotor_inputs(self.coeffs, *self.omega_rads.tolist(), *d.motor_eff)
+        ds = derivative(self.coeffs, self.state.tolist(), *u, *d.force_nwu_n, *d.torque_n)
         return (ds[IXD], ds[IYD], ds[IZD])
 
     @property
@@ -178,7 +199,7 @@ class Plant:
         return self._accel_nwu
 
     def truth(self) -> TruthSample:
-        s = self.state
+        s = self.state.tolist()
         return TruthSample(
             t_s=self.t_s,
             pos_nwu_m=(s[IX], s[IY], s[IZ]),
@@ -189,7 +210,7 @@ class Plant:
 
     def body_rate_flu_rads(self) -> Vec3:
         """Body angular rate (p, q, r) from the Euler rates (ZYX kinematics)."""
-        s = self.state
+        s = self.state.tolist()
         phi, th = s[IPHI], s[ITH]
         phid, thd, psid = s[IPHID], s[ITHD], s[IPSID]
         cph, sph = math.cos(phi), math.sin(phi)
@@ -204,7 +225,8 @@ class Plant:
         """What an ideal accelerometer reads: Cᵀ·(a − g_vec), body FLU [m/s²]."""
         ax, ay, az = self._accel_nwu
         az += self.coeffs.g
-        return earth_to_body(self.state[IPHI], self.state[ITH], self.state[IPSI], (ax, ay, az))
+        s = self.state
+        return earth_to_body(float(s[IPHI]), float(s[ITH]), float(s[IPSI]), (ax, ay, az))
 
 
 def wrap_pi(a: float) -> float:

@@ -158,6 +158,10 @@ class PacingStats:
     """Times the schedule was abandoned and restarted (more than 0.5 s behind)."""
     wall_start_s: float = 0.0
     sim_start_s: float = 0.0
+    first_tick_wall_s: float = 0.0
+    last_tick_wall_s: float = 0.0
+    last_tick_index: int = 0
+    period_s: float = 0.0
 
     def record(self, late_s: float, period_s: float) -> None:
         self.ticks += 1
@@ -172,8 +176,10 @@ class PacingStats:
         import numpy as np
 
         lat = np.asarray(self.lateness_s) * 1e6 if len(self.lateness_s) else np.zeros(1)
-        wall = wall_now_s - self.wall_start_s
-        sim = sim_now_s - self.sim_start_s
+        # drift: how far the last tick's start strayed from where an ideal clock puts it,
+        # counted from the first tick (absolute deadlines keep this at the lateness noise)
+        ideal = self.last_tick_index * self.period_s
+        drift_s = (self.last_tick_wall_s - self.first_tick_wall_s) - ideal
         return {
             "ticks": self.ticks,
             "lateness_p50_us": float(np.percentile(lat, 50)),
@@ -182,7 +188,9 @@ class PacingStats:
             "missed_deadlines": self.missed,
             "missed_fraction": self.missed / max(1, self.ticks),
             "resyncs": self.resyncs,
-            "drift_ms": (wall * speedup - sim) * 1e3,
+            "drift_ms": drift_s * 1e3,
+            "wall_s": wall_now_s - self.wall_start_s,
+            "sim_s": sim_now_s - self.sim_start_s,
         }
 
 
@@ -222,6 +230,7 @@ class Runner:
         wall, sleep, stats = self.wall, self.sleep, self.stats
         t0 = wall()
         stats.wall_start_s, stats.sim_start_s = t0, sim.t_s
+        stats.period_s = period
         k = 0
         while sim.t_s < end and not self.stop_requested:
             deadline = t0 + k * period
@@ -235,6 +244,10 @@ class Runner:
                 stats.resyncs += 1
                 t0 = wall() - k * period
             stats.record(late, period)
+            if k == 0:
+                stats.first_tick_wall_s = deadline + late
+            stats.last_tick_wall_s = deadline + late
+            stats.last_tick_index = k
             if late > period:
                 sim.fc.note_overrun()
             sim.tick()

@@ -79,6 +79,9 @@ class PidController(Controller):
     def configure(self) -> None:
         p = self.params
         self.k = {n: p[n] for n in _TUNED}
+        # the gains as attributes: the update below runs every tick
+        (self.rp, self.ri, self.rd, self.pp, self.pi, self.pd, self.yp, self.yi, self.yd,
+         self.zp, self.zi, self.zd, self.xp, self.xi, self.xd) = (self.k[n] for n in _TUNED)
         self.imax_att = p["PID_ATT_IMAX"]
         self.imax_z = p["PID_Z_IMAX"]
         self.imax_xy = p["PID_XY_IMAX"]
@@ -87,7 +90,6 @@ class PidController(Controller):
         self.i_roll = self.i_pitch = self.i_yaw = self.i_z = self.i_x = self.i_y = 0.0
 
     def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
-        k = self.k
         dt = inp.dt_s
         hold = inp.limited
         phi, theta, psi = est.euler_rad
@@ -101,8 +103,7 @@ class PidController(Controller):
             if not hold:
                 self.i_z = clamp(self.i_z + ez * dt, -self.imax_z, self.imax_z)
             u1 = hover_thrust(m, phi, theta) + (
-                k["PID_Z_P"] * ez + k["PID_Z_I"] * self.i_z + k["PID_Z_D"] * ezd
-                + m.m * ref.acc_nwu_mss[2]
+                self.zp * ez + self.zi * self.i_z + self.zd * ezd + m.m * ref.acc_nwu_mss[2]
             )
         else:
             u1 = ref.thrust_n
@@ -116,7 +117,7 @@ class PidController(Controller):
                 lim = self.imax_xy
                 self.i_x = clamp(self.i_x + ex * dt, -lim, lim)
                 self.i_y = clamp(self.i_y + ey * dt, -lim, lim)
-            kp, ki, kd = k["PID_XY_P"], k["PID_XY_I"], k["PID_XY_D"]
+            kp, ki, kd = self.xp, self.xi, self.xd
             ax = kp * ex + ki * self.i_x + kd * (ref.vel_nwu_ms[0] - est.vel_nwu_ms[0]) \
                 + ref.acc_nwu_mss[0]
             ay = kp * ey + ki * self.i_y + kd * (ref.vel_nwu_ms[1] - est.vel_nwu_ms[1]) \
@@ -136,8 +137,7 @@ class PidController(Controller):
             self.i_roll = clamp(self.i_roll + e_r * dt, -lim, lim)
             self.i_pitch = clamp(self.i_pitch + e_p * dt, -lim, lim)
             self.i_yaw = clamp(self.i_yaw + e_y * dt, -lim, lim)
-        u2 = k["PID_RLL_P"] * e_r + k["PID_RLL_I"] * self.i_roll - k["PID_RLL_D"] * phid
-        u3 = k["PID_PIT_P"] * e_p + k["PID_PIT_I"] * self.i_pitch - k["PID_PIT_D"] * thetad
-        u4 = (k["PID_YAW_P"] * e_y + k["PID_YAW_I"] * self.i_yaw
-              + k["PID_YAW_D"] * (ref.yaw_rate_rads - psid))
+        u2 = self.rp * e_r + self.ri * self.i_roll - self.rd * phid
+        u3 = self.pp * e_p + self.pi * self.i_pitch - self.pd * thetad
+        u4 = self.yp * e_y + self.yi * self.i_yaw + self.yd * (ref.yaw_rate_rads - psid)
         return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)

@@ -1,0 +1,95 @@
+"""Parameters: declarations, validation, crash-safe saving, live changes."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+from flightcore.flight_controller import all_param_defs
+from flightcore.params import ParamDef, ParamStore, write_atomic
+
+
+def test_every_parameter_is_declared_well() -> None:
+    defs = all_param_defs()
+    names = [d.name for d in defs]
+    assert len(names) == len(set(names))
+    for d in defs:
+        assert 0 < len(d.name) <= 16, d.name
+        assert d.description
+        assert d.min <= d.default <= d.max
+
+
+def test_validation_refuses_with_reasons_and_keeps_old_value() -> None:
+    store = ParamStore([ParamDef("A_P", 1.0, 0.0, 10.0, "N", "a gain"),
+                        ParamDef("A_N", 2, 0, 3, "", "a choice", is_int=True)])
+    for bad, why in ((math.nan, "finite"), (math.inf, "finite"), (11.0, "outside"),
+                     (-1.0, "outside"), ("x", "number")):
+        r = store.set("A_P", bad)
+        assert not r.ok and why in r.reason and r.value == 1.0
+    r = store.set("A_N", 1.5)
+    assert not r.ok and "whole" in r.reason
+    assert store.set("A_N", 3.0).ok and store["A_N"] == 3.0
+    assert not store.set("NOPE", 1.0).ok
+
+
+def test_saved_file_round_trips(tmp_path) -> None:
+    path = tmp_path / "p.json"
+    a = ParamStore(all_param_defs(), path=path)
+    assert a.set("PID_RLL_P", 4.5).ok
+    b = ParamStore(all_param_defs(), path=path)
+    assert b["PID_RLL_P"] == 4.5
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_corrupt_file_keeps_defaults_and_says_so(tmp_path) -> None:
+    path = tmp_path / "p.json"
+    path.write_text('{"PID_RLL_P": 4.5, "PID_RLL_I": ')
+    s = ParamStore(all_param_defs(), path=path)
+    assert s.load_errors and s["PID_RLL_P"] == s.definition("PID_RLL_P").default
+    path.write_text(json.dumps({"PID_RLL_P": 1e9, "BOGUS": 1}))
+    s = ParamStore(all_param_defs(), path=path)
+    assert len(s.load_errors) == 2
+
+
+def test_a_crash_while_saving_leaves_the_old_or_the_new_file(tmp_path) -> None:
+    """Kill a writer process at random moments while it rewrites the file in a loop: the
+    file on disk always parses and holds one complete version."""
+    path = tmp_path / "p.json"
+    write_atomic(path, json.dumps({"v": 0, "pad": "x" * 200000}))
+    script = textwrap.dedent(f"""
+        import json, sys
+        sys.path.insert(0, {os.getcwd()!r})
+        from flightcore.params import write_atomic
+        i = 0
+        while True:
+            i += 1
+            write_atomic(__import__('pathlib').Path({str(path)!r}),
+                         json.dumps({{"v": i, "pad": "x" * 200000}}))
+    """)
+    for delay in (0.05, 0.11, 0.23, 0.37):
+        proc = subprocess.Popen([sys.executable, "-c", script])
+        try:
+            proc.wait(timeout=delay)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        data = json.loads(path.read_text())
+        assert len(data["pad"]) == 200000 and data["v"] >= 0
+
+
+def test_preset_switch_writes_gains() -> None:
+    from tools.simulation import SimConfig, Simulation
+
+    sim = Simulation(SimConfig(sensors="perfect"))
+    assert sim.params["PID_RLL_P"] != 52.0
+    assert sim.params.set("CTRL_PRESET", 1).ok
+    assert sim.params["PID_RLL_P"] == 52.0 and sim.params["BS_X_K1"] == 11.235
+    assert sim.fc.controller.rp == 52.0  # the live controller took the change
+    assert sim.params.set("CTRL_PRESET", 0).ok
+    from flightcore.controllers.pid import PidController
+
+    assert sim.params["PID_RLL_P"] == PidController.PRESETS["tuned"]["PID_RLL_P"]

@@ -1,0 +1,191 @@
+"""The plant alone: the integrator against scipy, hover, signs, ground, disturbances."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from sim_plant.dynamics import continuous_rhs
+from sim_plant.environment import Environment, Impulse, MotorFault
+from sim_plant.plant import Plant, earth_to_body
+from sim_plant.vehicle import load_vehicle
+
+VEHICLE = load_vehicle()
+W0 = VEHICLE.airframe.hover_omega_rads
+DT = 1.0 / 400.0
+
+
+def _commands(k: int) -> tuple[float, float, float, float]:
+    t = k * DT
+    return (W0 + 1.5 * math.sin(3 * t), W0 + 1.0 * math.sin(2 * t + 1),
+            W0 + 1.2 * math.sin(2.5 * t + 2) + 3, W0 + 0.8 * math.sin(4 * t + 3) + 1)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_rk4_at_loop_rate_matches_scipy_reference(compiled: bool) -> None:
+    """A tumbling 3 s flight with lagging rotors: RK4 at 400 Hz (one physics step per
+    tick, the default) stays within 1e-6 of DOP853 at rtol 1e-12."""
+    p = Plant(VEHICLE, compiled=compiled)
+    p.reset(pos_nwu_m=(0.0, 0.0, 500.0))
+    y = np.concatenate([p.state.copy(), p.omega_rads.copy()])
+    worst = 0.0
+    for k in range(int(3.0 / DT)):
+        c = _commands(k)
+        p.set_motor_commands(c)
+        sol = solve_ivp(continuous_rhs(p.coeffs, c, p.tau_s), (0.0, DT), y, method="DOP853",
+                        rtol=1e-12, atol=1e-12)
+        y = sol.y[:, -1]
+        p.step(DT)
+        worst = max(worst, float(np.max(np.abs(p.state - y[:12]))))
+    assert abs(p.state[6]) > 1.0, "the test flight should tumble (a demanding reference)"
+    assert worst < 1e-6
+
+
+def test_compiled_kernel_equals_reference_python() -> None:
+    a, b = Plant(VEHICLE, compiled=True), Plant(VEHICLE, compiled=False)
+    for p in (a, b):
+        p.reset(pos_nwu_m=(0.0, 0.0, 100.0))
+    for k in range(800):
+        for p in (a, b):
+            p.set_motor_commands(_commands(k))
+            p.step(DT)
+    assert np.max(np.abs(a.state - b.state)) < 1e-12
+    assert np.max(np.abs(a.omega_rads - b.omega_rads)) < 1e-12
+
+
+def test_hover_equilibrium() -> None:
+    assert W0 == pytest.approx(225.7, abs=0.05)
+    p = Plant(VEHICLE)
+    p.reset(pos_nwu_m=(0.0, 0.0, 10.0))
+    p.set_motor_commands((W0, W0, W0, W0))
+    for _ in range(4000):
+        p.step(DT)
+    t = p.truth()
+    assert t.pos_nwu_m == pytest.approx((0.0, 0.0, 10.0), abs=1e-9)
+    assert t.euler_rad == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
+    # an accelerometer at rest in hover reads +g up in FLU
+    assert p.specific_force_flu_mss() == pytest.approx((0.0, 0.0, 9.81), abs=1e-9)
+
+
+def _fly_open_loop(delta: tuple[float, float, float, float], seconds: float = 1.0):
+    p = Plant(VEHICLE)
+    p.reset(pos_nwu_m=(0.0, 0.0, 50.0))
+    p.set_motor_commands(tuple(W0 + d for d in delta))  # type: ignore[arg-type]
+    for _ in range(int(seconds / DT)):
+        p.step(DT)
+    return p.truth()
+
+
+def test_faster_rear_motor_pitches_nose_down_and_moves_forward() -> None:
+    t = _fly_open_loop((0.0, 0.0, 2.0, 0.0))
+    assert t.euler_rad[1] > 0.1  # ϑ > 0: nose down (SPEC §7.1)
+    assert t.pos_nwu_m[0] > 0.1  # +x: north / forward
+
+
+def test_faster_left_motor_rolls_right_and_moves_minus_y() -> None:
+    t = _fly_open_loop((0.0, 0.0, 0.0, 2.0))
+    assert t.euler_rad[0] > 0.1  # φ > 0: right side down
+    assert t.pos_nwu_m[1] < -0.1  # −y: east / right
+
+
+def test_faster_right_left_pair_yaws_counter_clockwise() -> None:
+    """U4 = d(−Ω1² + Ω2² − Ω3² + Ω4²): M2/M4 faster gives ψ̈ > 0 (counter-clockwise
+    seen from above in NWU; MAVLink's yaw decreases)."""
+    t = _fly_open_loop((-1.0, 1.0, -1.0, 1.0))
+    assert t.euler_rad[2] > 0.05
+    assert abs(t.euler_rad[0]) < 1e-6 and abs(t.euler_rad[1]) < 1e-6
+
+
+def test_rests_on_ground_and_takes_off_when_thrust_exceeds_weight() -> None:
+    p = Plant(VEHICLE)
+    p.reset()
+    p.set_motor_commands((0.9 * W0,) * 4)
+    for _ in range(400):
+        p.step(DT)
+    assert p.on_ground and p.state[4] == 0.0 and p.state[5] == 0.0
+    p.set_motor_commands((1.1 * W0,) * 4)
+    for _ in range(400):
+        p.step(DT)
+    assert not p.on_ground and p.state[4] > 0.1
+    assert [e.kind for e in p.events] == ["takeoff"]
+
+
+def test_gentle_touchdown_is_not_a_crash_and_hard_impact_is() -> None:
+    p = Plant(VEHICLE)
+    p.reset(pos_nwu_m=(0.0, 0.0, 0.2))
+    p.set_motor_commands((0.95 * W0,) * 4)
+    for _ in range(2000):
+        p.step(DT)
+    assert p.on_ground and not p.crashed
+    assert p.events[-1].kind == "touchdown"
+
+    p = Plant(VEHICLE)
+    p.reset(pos_nwu_m=(0.0, 0.0, 10.0))
+    p.set_motor_commands((0.0,) * 4)
+    for _ in range(2000):
+        p.step(DT)
+    assert p.crashed and p.events[-1].kind == "crash"
+    assert p.events[-1].speed_ms > VEHICLE.ground.crash_speed_ms
+    assert p.state[4] == 0.0  # no sinking into the ground, no bounce
+
+
+def test_motor_lag_and_limits() -> None:
+    p = Plant(VEHICLE)
+    p.reset(pos_nwu_m=(0.0, 0.0, 100.0), omega_rads=(0.0, 0.0, 0.0, 0.0))
+    p.set_motor_commands((1000.0, 1000.0, 1000.0, 1000.0))
+    assert p.omega_cmd_rads[0] == VEHICLE.motors.omega_max_rads
+    tau = VEHICLE.motors.time_constant_s
+    n = int(round(tau / DT))
+    for _ in range(n):
+        p.step(DT)
+    # after one time constant a first-order lag has covered 1 − 1/e of the step
+    assert p.omega_rads[0] == pytest.approx(320.0 * (1 - math.exp(-n * DT / tau)), rel=1e-9)
+    p.set_motor_commands((math.nan, 100.0, 100.0, 100.0))
+    assert p.omega_cmd_rads[0] == 0.0  # a bad command stops that motor
+
+
+def test_disturbances_impulse_and_motor_failure() -> None:
+    env = Environment(impulses=[Impulse(t_s=0.5, duration_s=0.1, torque_n=(0.2, 0.0, 0.0))],
+                      motor_faults=[MotorFault(t_s=2.0, motor=3, efficiency=0.0)])
+    p = Plant(VEHICLE, env)
+    p.reset(pos_nwu_m=(0.0, 0.0, 100.0))
+    p.set_motor_commands((W0,) * 4)
+    for _ in range(int(0.45 / DT)):
+        p.step(DT)
+    assert abs(p.state[7]) < 1e-12
+    for _ in range(int(0.2 / DT)):
+        p.step(DT)
+    # 0.2 N m for 0.1 s on Ixx = 7.5e-3: Δφ̇ = 2.67 rad/s
+    assert p.state[7] == pytest.approx(0.2 * 0.1 / 7.5e-3, rel=0.02)
+    rate_before = p.state[9]
+    for _ in range(int(2.0 / DT)):
+        p.step(DT)
+    # rear motor lost: U3 = b(Ω3² − Ω1²) goes negative, pitch accelerates nose up
+    assert p.state[9] < rate_before - 1.0
+
+
+def test_gusts_are_seeded_and_bounded() -> None:
+    a = Environment(gust_peak_n=2.0, seed=3)
+    b = Environment(gust_peak_n=2.0, seed=3)
+    c = Environment(gust_peak_n=2.0, seed=4)
+    fa = [a.at(k * 0.01).force_nwu_n for k in range(3000)]
+    fb = [b.at(k * 0.01).force_nwu_n for k in range(3000)]
+    fc = [c.at(k * 0.01).force_nwu_n for k in range(3000)]
+    assert fa == fb and fa != fc
+    assert max(math.hypot(f[0], f[1]) for f in fa) <= 2.0 * 1.0001 * 2
+    assert len(a._gusts) < 10
+
+
+def test_earth_to_body_rotation_convention() -> None:
+    # nose down by ϑ > 0: the body x axis points below the horizon, so "up" seen from the
+    # body leans backwards (negative forward component)
+    th = 0.3
+    up = earth_to_body(0.0, th, 0.0, (0.0, 0.0, 1.0))
+    assert up[0] == pytest.approx(-math.sin(th))
+    assert up[2] == pytest.approx(math.cos(th))
+    # yaw 90° counter-clockwise: north seen from the body is to the right (−y in FLU)
+    north = earth_to_body(0.0, 0.0, math.pi / 2, (1.0, 0.0, 0.0))
+    assert north == pytest.approx((0.0, -1.0, 0.0), abs=1e-12)

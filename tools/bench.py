@@ -1,0 +1,234 @@
+"""``mavquad bench``: measured figures, printed as JSON (nothing here asserts a target).
+
+- ``lockstep``: simulated seconds per wall second of the full stack at the default rates
+  (400 Hz loop, noisy sensors and the estimator on), hovering at 10 m after a take-off;
+  measured side by side without MAVLink, and with the bridge streaming its default
+  telemetry to one UDP link (a local socket that drains it).
+- ``stages_us``: mean cost per call of each stage (plant step, sensors, estimator, flight
+  mode, controller, mixer, bridge), timed around each call in a separate lockstep run.
+- ``pacing``: a real-time run at 400 Hz: lateness of each tick against its absolute
+  deadline (p50/p99/max), missed deadlines, and drift between wall and simulated time.
+- ``startup_s``: importing the stack and building a vehicle (numba's cache warm).
+- ``memory``: resident memory after the first simulated minute and at the end of a long
+  lockstep flight (``--memory-seconds``, e.g. 3600 for the one-hour check).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+
+def _rss_kib() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return -1
+
+
+def _hovering_sim(bridge: bool = False, sink: socket.socket | None = None):
+    from tools.cli import AutoTakeoff
+    from tools.simulation import SimConfig, Simulation
+
+    sim = Simulation(SimConfig())
+    if bridge:
+        from mavlink_bridge.bridge import Bridge
+
+        assert sink is not None
+        port = sink.getsockname()[1]
+        sim.attach_bridge(Bridge(sim.fc, sim.clock, [f"udpout:127.0.0.1:{port}"]))
+    sim.hooks.append(AutoTakeoff(10.0, lambda _t: None))
+    sim.run_for(20.0)  # estimator ready, airborne, holding 10 m
+    return sim
+
+
+def _drain(sink: socket.socket) -> int:
+    n = 0
+    while True:
+        try:
+            sink.recv(65536)
+            n += 1
+        except BlockingIOError:
+            return n
+
+
+def lockstep_speed(seconds: float) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    sim = _hovering_sim()
+    t0 = time.perf_counter()
+    sim.run_for(seconds)
+    wall = time.perf_counter() - t0
+    out["no_mavlink_x"] = round(seconds / wall, 1)
+    out["hover_alt_m"] = round(sim.plant.truth().pos_nwu_m[2], 3)
+    try:
+        sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sink.bind(("127.0.0.1", 0))
+        sink.setblocking(False)
+        sim = _hovering_sim(bridge=True, sink=sink)
+        _drain(sink)
+        msgs = 0
+        t0 = time.perf_counter()
+        chunk = max(1.0, seconds / 20)
+        done = 0.0
+        while done < seconds:
+            sim.run_for(chunk)
+            done += chunk
+            msgs += _drain(sink)
+        wall = time.perf_counter() - t0
+        msgs += _drain(sink)
+        out["with_telemetry_x"] = round(done / wall, 1)
+        out["telemetry_msgs_per_sim_s"] = round(msgs / done, 1)
+        sim.bridge.close()
+        sink.close()
+    except ImportError as exc:  # the bridge is optional for the flight core
+        out["with_telemetry_x"] = f"unavailable: {exc}"
+    out["sim_seconds"] = seconds
+    return out
+
+
+def stage_costs(seconds: float = 10.0) -> dict[str, float]:
+    """Wrap each stage's call with a timer for one lockstep run; mean µs per call."""
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.setblocking(False)
+    try:
+        sim = _hovering_sim(bridge=True, sink=sink)
+    except ImportError:
+        sim = _hovering_sim()
+    totals: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    clock = time.perf_counter_ns
+
+    class Timed:
+        """Stands in for a stage object: times one method, passes the rest through."""
+
+        def __init__(self, name: str, inner: Any, method: str) -> None:
+            totals[name] = 0.0
+            counts[name] = 0
+            fn = getattr(inner, method)
+
+            def call(*a, **k):
+                t = clock()
+                r = fn(*a, **k)
+                totals[name] += clock() - t
+                counts[name] += 1
+                return r
+
+            self.__dict__["_inner"] = inner
+            self.__dict__[method] = call
+
+        def __getattr__(self, attr: str) -> Any:
+            return getattr(self.__dict__["_inner"], attr)
+
+        def __setattr__(self, attr: str, value: Any) -> None:
+            setattr(self.__dict__["_inner"], attr, value)
+
+    fc = sim.fc
+    plant = sim.plant
+    sensors = Timed("sensors", sim.sensors, "sample")
+    fc.estimator = Timed("estimator", fc.estimator, "update")
+    fc.mode = Timed("mode", fc.mode, "run")
+    fc.controller = Timed("controller", fc.controller, "update")
+    fc.mixer = Timed("mixer", fc.mixer, "mix")
+    for name in ("plant", "flight_controller_tick", "bridge_poll", "bridge_send", "whole_tick"):
+        totals[name] = 0.0
+        counts[name] = 0
+    bridge = sim.bridge
+    dt = sim.dt_s
+    n = int(seconds / dt)
+    for k in range(n):
+        # the same tick as Simulation.tick, with a timer around each stage
+        t_start = clock()
+        if bridge is not None:
+            t = clock()
+            bridge.poll()
+            totals["bridge_poll"] += clock() - t
+            counts["bridge_poll"] += 1
+        frame = sensors.sample(plant)
+        t = clock()
+        omega = fc.tick(frame)
+        totals["flight_controller_tick"] += clock() - t
+        counts["flight_controller_tick"] += 1
+        t = clock()
+        plant.set_motor_commands(omega)
+        plant.step(dt)
+        totals["plant"] += clock() - t
+        counts["plant"] += 1
+        if bridge is not None:
+            t = clock()
+            bridge.send_due()
+            totals["bridge_send"] += clock() - t
+            counts["bridge_send"] += 1
+        totals["whole_tick"] += clock() - t_start
+        counts["whole_tick"] += 1
+        if k % 400 == 0:
+            _drain(sink)
+    if bridge is not None:
+        bridge.close()
+    sink.close()
+    # timer overhead: one perf_counter_ns pair, subtracted from every figure
+    t = clock()
+    for _ in range(10000):
+        clock()
+    overhead = (clock() - t) / 10000
+    return {k: round(max(0.0, totals[k] / counts[k] - overhead) / 1000.0, 2)
+            for k in totals if counts[k]}
+
+
+def pacing(seconds: float) -> dict[str, Any]:
+    from tools.simulation import Runner
+
+    sim = _hovering_sim()
+    runner = Runner(sim, 1.0)
+    runner.run(seconds)
+    out = runner.pacing()
+    out["seconds"] = seconds
+    out["rate_hz"] = 1.0 / sim.dt_s
+    return out
+
+
+def startup() -> dict[str, float]:
+    code = ("import time; t=time.perf_counter();"
+            "from tools.simulation import Simulation, SimConfig; s=Simulation(SimConfig());"
+            "s.run_for(0.01); print(time.perf_counter()-t)")
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, env=env)
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                       text=True, env=env)
+    return {"import_and_build_s": round(float(r.stdout.strip()), 3),
+            "process_total_s": round(time.perf_counter() - t0, 3)}
+
+
+def memory(seconds: float) -> dict[str, Any]:
+    sim = _hovering_sim()
+    sim.run_for(60.0)
+    first = _rss_kib()
+    sim.run_for(max(0.0, seconds - 80.0))
+    last = _rss_kib()
+    return {"sim_seconds": seconds, "rss_after_first_minute_kib": first,
+            "rss_at_end_kib": last, "growth_kib": last - first}
+
+
+def main(args) -> int:
+    report: dict[str, Any] = {"python": sys.version.split()[0]}
+    report["startup_s"] = startup()
+    report["lockstep"] = lockstep_speed(args.lockstep_seconds)
+    report["stages_us"] = stage_costs()
+    report["pacing"] = pacing(args.pacing_seconds)
+    if args.memory_seconds > 0:
+        report["memory"] = memory(args.memory_seconds)
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
