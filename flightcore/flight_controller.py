@@ -212,6 +212,11 @@ class FlightController:
         inputs.max_tilt_rad = self._param_cache["ANGLE_MAX"]
         inputs.limited = self.mix.saturated and not self.landed
         effort = self.controller.update(est, ref, inputs)                  # 3 controller
+        if self.landed and ref.z_mode == ZMode.THRUST and ref.thrust_n <= self.idle_thrust_n:
+            # on the ground at idle: no attitude authority and no integrator wind-up, as
+            # ArduCopter's ground idle (tilting against the ground would only wind up)
+            effort = ControlEffort(ref.thrust_n, 0.0, 0.0, 0.0, 0.0, 0.0, ref.yaw_rad)
+            self.controller.reset()
         mix = self.mixer.mix(effort)                                       # 4 mixer
         self.omega_cmd = self._supervise(est, effort, mix)                 # 5 supervisor
         self.reference, self.effort, self.mix = ref, effort, mix
@@ -279,9 +284,8 @@ class FlightController:
                     self.landed = True
                     self._landed_since = self.t_s
                     self.event(6, "Landed")
-                    if self.mode.is_landing or getattr(self.mode, "item", None) is not None:
-                        if self.mode.is_landing or self.mode.name == "AUTO":
-                            self.disarm(reason="landed")
+                    if self.mode.on_landed(self):
+                        self.disarm(reason="landed")
             else:
                 self._low_thrust_since = None
         elif self._landed_since is not None:

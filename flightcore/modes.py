@@ -123,6 +123,10 @@ class Mode:
     def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
         raise NotImplementedError
 
+    def on_landed(self, fc: FlightController) -> bool:
+        """The land detector fired; return True to disarm (landing modes do)."""
+        return self.is_landing
+
     # shared pieces -----------------------------------------------------------------
     @staticmethod
     def idle(fc: FlightController, est: StateEstimate) -> Reference:
@@ -399,6 +403,14 @@ class AutoMode(Mode):
         if math.isfinite(self.item.param4) and self.item.cmd == MissionCmd.NAV_WAYPOINT:
             self.yaw = self.item.param4
 
+    def on_landed(self, fc: FlightController) -> bool:
+        """Landing items end on touchdown: mark them reached and disarm."""
+        it = self.item
+        if it is not None and it.cmd in (MissionCmd.NAV_LAND, MissionCmd.NAV_RETURN_TO_LAUNCH):
+            self._next(fc)
+            return True
+        return False
+
     def _next(self, fc: FlightController) -> None:
         fc.mission_reached(fc.mission_current)
         self._start(fc, fc.mission_current + 1)
@@ -412,10 +424,7 @@ class AutoMode(Mode):
                            fc.p("WPNAV_SPEED_DN"), fc.p("WPNAV_ACCEL"))
             return fc.shaper.reference(self.yaw)
         if self.sub is not None:
-            r = self.sub.run(fc, est, dt)
-            if fc.landed:
-                self._next(fc)
-            return r
+            return self.sub.run(fc, est, dt)
         pos = est.pos_nwu_m
         if it.cmd == MissionCmd.NAV_TAKEOFF:
             alt = it.pos_nwu_m[2]
@@ -426,9 +435,6 @@ class AutoMode(Mode):
             if pos[2] >= alt - 0.3:
                 self._next(fc)
         elif it.cmd == MissionCmd.NAV_LAND:
-            if fc.landed:
-                self._next(fc)
-                return self.idle(fc, est)
             if self.land_phase == "approach":
                 target = (self.land_xy[0], self.land_xy[1], fc.shaper.pos[2])
                 if math.hypot(pos[0] - self.land_xy[0], pos[1] - self.land_xy[1]) < 0.5:

@@ -72,8 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--controller", default="pid", choices=["pid", "backstepping", "smc"])
-        p.add_argument("--gains", default="tuned", choices=["tuned", "thesis"])
+        p.add_argument("--controller", choices=["pid", "backstepping", "smc"],
+                       help="default: CTRL_TYPE from --params, else pid")
+        p.add_argument("--gains", choices=["tuned", "thesis"],
+                       help="write a gain preset (default: the stored gains, else tuned)")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--sensors", default="noisy", choices=["noisy", "perfect"],
                        help="noisy: IMU/baro/mag/GPS models + estimator; perfect: true state")
@@ -188,7 +190,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
-    log(f"controller {args.controller} ({args.gains} gains), {args.sensors} sensors, "
+    log(f"controller {sim.fc.controller.name} ({args.gains or 'stored'} gains), "
+        f"{args.sensors} sensors, "
         f"{args.rate:g} Hz, speed-up {args.speedup or 'max'}")
     wall0 = time.perf_counter()
     try:

@@ -43,8 +43,10 @@ class SimConfig:
     loop_rate_hz: float = 400.0
     physics_substeps: int = 1
     """Plant RK4 steps per flight-loop tick (see README: 1 is within 1e-6 m of scipy)."""
-    controller: str = "pid"
-    gains: str = "tuned"
+    controller: str | None = None
+    """Registry name; None keeps CTRL_TYPE (from the parameter file, else PID)."""
+    gains: str | None = None
+    """"tuned" or "thesis" written into the gains; None keeps the stored gains."""
     sensors: str = "noisy"
     """"noisy": the IMU/baro/mag/GPS models and the estimator; "perfect": true state."""
     seed: int = 0
@@ -87,13 +89,14 @@ class Simulation:
         self.params = ParamStore(all_param_defs(), path=cfg.params_file)
         self.fc = FlightController(plant_model_of(self.vehicle), self.params, estimator,
                                    cfg.loop_rate_hz, self.vehicle.motors.omega_min_rads)
-        if cfg.gains not in PRESETS:
-            raise ValueError(f"unknown gain preset {cfg.gains!r}: {PRESETS}")
-        if cfg.controller not in REGISTRY:
-            raise ValueError(f"unknown controller {cfg.controller!r}: {sorted(REGISTRY)}")
-        if cfg.gains != "tuned":
+        if cfg.gains is not None:
+            if cfg.gains not in PRESETS:
+                raise ValueError(f"unknown gain preset {cfg.gains!r}: {PRESETS}")
             self.params.set("CTRL_PRESET", PRESETS.index(cfg.gains), save=False)
-        self.params.set("CTRL_TYPE", REGISTRY[cfg.controller].number, save=False)
+        if cfg.controller is not None:
+            if cfg.controller not in REGISTRY:
+                raise ValueError(f"unknown controller {cfg.controller!r}: {sorted(REGISTRY)}")
+            self.params.set("CTRL_TYPE", REGISTRY[cfg.controller].number, save=False)
         self.fc.drain_events()
         self.bridge: Any = None
         self.ticks = 0
