@@ -93,3 +93,9 @@ def test_preset_switch_writes_gains() -> None:
     from flightcore.controllers.pid import PidController
 
     assert sim.params["PID_RLL_P"] == PidController.PRESETS["tuned"]["PID_RLL_P"]
+
+
+def test_parameter_doc_is_generated_from_the_declarations() -> None:
+    from tools import paramdoc
+
+    assert paramdoc.DOC.read_text() == paramdoc.render(), "run python -m tools.paramdoc"
