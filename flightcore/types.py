@@ -56,7 +56,8 @@ class MagSample:
 @dataclass(slots=True)
 class GpsSample:
     t_s: float
-    """Time the fix is stamped with (after its latency) [s]."""
+    """Time the fix was measured [s]; it reaches the flight controller ``gps_latency_s``
+    later (the estimator corrects its state at this time)."""
     pos_nwu_m: Vec3
     """Position relative to home, NWU [m]."""
     vel_nwu_ms: Vec3

@@ -74,6 +74,7 @@ class Plant:
         self._eff = np.ones(4)
         self._ext = np.zeros(6)
         self._acc = np.zeros(3)
+        self._impact: Vec3 = (0.0, 0.0, 0.0)
         self.omega_cmd_rads: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self.on_ground = True
         self.crashed = False
@@ -148,12 +149,13 @@ class Plant:
             if self.on_ground:
                 self._ground_step()
             elif s[IZ] < 0.0:
-                self._touch_down()
+                self._touch_down(h)
             self._n_steps += 1
             # time from a step count, not a running sum: no drift over long flights
             self.t_s = self._n_steps * h
         if self.on_ground:
-            self._acc[:] = 0.0
+            self._acc[:] = self._impact
+            self._impact = (0.0, 0.0, 0.0)
         ax, ay, az = self._acc.tolist()
         self._accel_nwu = (ax, ay, az)
 
@@ -170,9 +172,11 @@ class Plant:
         s[IPHI] = s[ITH] = 0.0
         s[IPHID] = s[ITHD] = s[IPSID] = 0.0
 
-    def _touch_down(self) -> None:
+    def _touch_down(self, h: float) -> None:
         s = self.state
         speed = -s[IZD]
+        # the ground stops the vehicle within this step: an accelerometer feels that
+        impact = (-s[IXD] / h, -s[IYD] / h, speed / h)
         tilt = math.acos(max(-1.0, min(1.0, math.cos(s[IPHI]) * math.cos(s[ITH]))))
         g = self.vehicle.ground
         kind = "crash" if (speed > g.crash_speed_ms or tilt > g.crash_tilt_rad) else "touchdown"
@@ -180,6 +184,7 @@ class Plant:
             self.crashed = True
         self.events.append(GroundEvent(self.t_s, kind, float(speed), float(tilt)))
         self.on_ground = True
+        self._impact = impact
         s[IZ] = 0.0
         s[IXD] = s[IYD] = s[IZD] = 0.0
         s[IPHI] = s[ITH] = 0.0

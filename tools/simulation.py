@@ -80,10 +80,12 @@ class Simulation:
         self.plant.reset(pos_nwu_m=(0.0, 0.0, cfg.initial_alt_m))
         if cfg.sensors == "perfect":
             self.sensors: SensorModel = PerfectSensing(self.vehicle.sensors)
-            estimator: Any = TruthEstimator()
+            estimator: Any = TruthEstimator(self.vehicle.airframe.gravity_mss)
         elif cfg.sensors == "noisy":
             self.sensors = SensorSuite(self.vehicle.sensors, seed=cfg.seed)
-            estimator = ComplementaryEstimator(EstimatorGains())
+            estimator = ComplementaryEstimator(
+                EstimatorGains(), gravity_mss=self.vehicle.airframe.gravity_mss,
+                mag_declination_rad=self.sensors.mag_declination_rad)
         else:
             raise ValueError(f"unknown sensor model {cfg.sensors!r} (perfect or noisy)")
         self.params = ParamStore(all_param_defs(), path=cfg.params_file)
