@@ -249,13 +249,14 @@ class FlightController:
         # a vehicle tumbling or spinning away cannot be saved by more thrust: stop it
         if not self.landed:
             phi, th, _ = est.euler_rad
-            tilt = math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th))))
+            cos_tilt = math.cos(phi) * math.cos(th)
             p, q, r = est.body_rate_flu_rads
             rate = max(abs(p), abs(q), abs(r))
-            if tilt > self.p("SUP_TILT_MAX") or not math.isfinite(tilt):
+            if not cos_tilt >= math.cos(self._param_cache["SUP_TILT_MAX"]):  # (NaN too)
+                tilt = math.acos(max(-1.0, min(1.0, cos_tilt)))
                 self._emergency_stop(f"tilt {tilt:.2f} rad beyond SUP_TILT_MAX")
                 return (0.0, 0.0, 0.0, 0.0)
-            if rate > self.p("SUP_RATE_MAX") or not math.isfinite(rate):
+            if not rate <= self._param_cache["SUP_RATE_MAX"]:  # (NaN too)
                 self._emergency_stop(f"body rate {rate:.1f} rad/s beyond SUP_RATE_MAX")
                 return (0.0, 0.0, 0.0, 0.0)
             self.stats.ticks_airborne += 1

@@ -81,12 +81,14 @@ class Mixer:
         if collective < c_min:
             collective = c_min
             limit_lower = True
+        # collective now keeps every square inside [lo, hi] (to rounding: the max() only
+        # keeps a −1e-13 away from the square root)
         sq = math.sqrt
         w = (
-            sq(min(hi, max(lo, collective + m1))),
-            sq(min(hi, max(lo, collective + m2))),
-            sq(min(hi, max(lo, collective + m3))),
-            sq(min(hi, max(lo, collective + m4))),
+            sq(max(0.0, collective + m1)),
+            sq(max(0.0, collective + m2)),
+            sq(max(0.0, collective + m3)),
+            sq(max(0.0, collective + m4)),
         )
         return MixerOutput(
             w,

@@ -113,13 +113,17 @@ class Plant:
         """Rotor speed commands M1..M4 [rad/s], clamped to the motors' limits; a
         non-finite command stops that motor (as an ESC does on a bad signal)."""
         lo, hi = self.omega_min, self.omega_max
-        cmds = []
-        for w in omega_cmd_rads:
-            if not math.isfinite(w):
-                w = 0.0
-            cmds.append(lo if w < lo else hi if w > hi else w)
-        self.omega_cmd_rads = (cmds[0], cmds[1], cmds[2], cmds[3])
-        self._cmd[:] = self.omega_cmd_rads
+        w1, w2, w3, w4 = omega_cmd_rads
+        if not math.isfinite(w1 + w2 + w3 + w4):
+            w1, w2, w3, w4 = (w if math.isfinite(w) else 0.0 for w in omega_cmd_rads)
+        cmds = (
+            lo if w1 < lo else hi if w1 > hi else w1,
+            lo if w2 < lo else hi if w2 > hi else w2,
+            lo if w3 < lo else hi if w3 > hi else w3,
+            lo if w4 < lo else hi if w4 > hi else w4,
+        )
+        self.omega_cmd_rads = cmds
+        self._cmd[:] = cmds
 
     def step(self, dt_s: float) -> None:
         """Advance the plant by ``dt_s`` in ``substeps`` RK4 steps."""
