@@ -1,0 +1,722 @@
+"""The MAVLink face of the emulator: links in, FlightController calls; telemetry out.
+
+The bridge translates, it does not decide: each incoming message becomes a call on the
+:class:`~flightcore.flight_controller.FlightController` (commands, setpoints, parameters,
+missions) and every outgoing message is built from ``fc.telemetry()``. It runs in the
+emulator's one thread: the runner calls :meth:`Bridge.poll` (non-blocking reads of every
+link, messages handled at once) and :meth:`Bridge.send_due` (streams and queued
+answers due at ``clock()``) on every flight-loop tick.
+
+Identity (SPEC §6): system id ``sysid`` (default 1), component 1, MAV_TYPE_QUADROTOR,
+MAV_AUTOPILOT_ARDUPILOTMEGA, ArduCopter's mode numbers, MAVLink 2 from the first packet,
+HEARTBEAT.mavlink_version = 3. Messages addressed to another system, or to a component
+other than 0 or 1, are left alone; anything from any sender id is served (pymavlink sends
+no heartbeat, and none is required).
+
+Time: nothing the protocol stamps reads the wall clock. ``clock()`` gives simulated
+seconds since boot; ``time_boot_ms`` and every rate and timeout follow it (at 4x speed a
+10 Hz stream is 40 messages per wall second). UNIX times (SYSTEM_TIME, tlog stamps) are
+``boot_epoch_s`` + clock, with the epoch read once at construction unless given.
+
+Replies go to whoever asked (link and address); telemetry, STATUSTEXT and PARAM_SET echoes
+go to every peer of every link. Garbage on a link is parsed past, counted
+(SYS_STATUS.errors_comm), logged once per burst, and never raises.
+
+MAVFTP is not implemented (and not claimed in AUTOPILOT_VERSION): FILE_TRANSFER_PROTOCOL
+requests get an immediate NAK (FileNotFound for opening or listing), so QGroundControl
+and MAVProxy fall back to PARAM_REQUEST_LIST at once.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import select
+import selectors
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavlink_bridge import frames
+from mavlink_bridge.commands import CommandHandler
+from mavlink_bridge.links import Addr, Link, Source, open_link
+from mavlink_bridge.missions import MissionService
+from mavlink_bridge.params import ParamService
+from mavlink_bridge.setpoints import Setpoints
+from mavlink_bridge.telemetry import (
+    STREAM_BY_ID,
+    STREAM_GROUPS,
+    StreamSchedule,
+    TelemetryContext,
+    build_home_position,
+)
+from mavlink_bridge.tlog import TlogWriter
+
+M = mavlink
+
+COMPID = 1
+"""The autopilot's component id (QGC and MAVSDK look for 1)."""
+
+EVENTS_INTERVAL_S = 0.1
+"""How often flight-core events, reached items and home changes are looked at [s]."""
+SETPOINT_REJECT_INTERVAL_S = 1.0
+"""At most one STATUSTEXT per kind of refused setpoint per this time [s]."""
+MAX_REQUEST_DATA_STREAM_HZ = 50.0
+GARBAGE_QUIET_S = 1.0
+"""A new garbage burst is logged after this long without garbage [s]."""
+
+CAPABILITIES = (
+    M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+"""What AUTOPILOT_VERSION claims: only what is implemented (no FTP, fence, rally,
+terrain, signing)."""
+
+FTP_OP_ACK, FTP_OP_NAK = 128, 129
+FTP_ERR_FAIL, FTP_ERR_INVALID_SESSION = 1, 4
+FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
+_FTP_NOT_FOUND_OPS = frozenset({3, 4, 8, 10, 13, 14})
+"""ListDirectory, OpenFileRO, RemoveFile, RemoveDirectory, Rename, CalcFileCRC32."""
+_FTP_SESSION_OPS = frozenset({5, 7, 12, 15})
+"""ReadFile, WriteFile, TruncateFile, BurstReadFile."""
+_FTP_FAIL_OPS = frozenset({6, 9, 11})
+"""CreateFile, CreateDirectory, OpenFileWO."""
+_FTP_HEADER = struct.Struct("<HBBBBBBI")
+
+
+def flight_sw_version() -> int:
+    """AUTOPILOT_VERSION.flight_sw_version: major<<24 | minor<<16 | patch<<8 | 255
+    (FIRMWARE_VERSION_TYPE_OFFICIAL) of the installed mavquad distribution."""
+    try:
+        from importlib.metadata import version
+
+        text = version("mavquad")
+    except Exception:  # noqa: BLE001  (not installed: running from a checkout)
+        text = "0.1.0"
+    nums = []
+    for part in text.split(".")[:3]:
+        digits = "".join(ch for ch in part if ch.isdigit())
+        nums.append(int(digits) if digits else 0)
+    while len(nums) < 3:
+        nums.append(0)
+    major, minor, patch = (min(n, 255) for n in nums)
+    return (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+
+
+@dataclass(slots=True)
+class _PeerState:
+    parser: Any
+    in_garbage: bool = False
+    last_garbage_s: float = -math.inf
+    garbage_bytes: int = 0
+
+
+@dataclass(slots=True)
+class _LinkState:
+    link: Link
+    mav: Any
+    """The link's encoder (its own sequence numbers)."""
+    schedule: StreamSchedule
+    peers: dict[Addr, _PeerState] = field(default_factory=dict)
+    fds: list[int] = field(default_factory=list)
+
+
+class _Poller:
+    """One epoll (or selectors) object watching every link's fds."""
+
+    def __init__(self) -> None:
+        self._ep = select.epoll() if hasattr(select, "epoll") else None
+        self._sel = None if self._ep is not None else selectors.DefaultSelector()
+        self.owner: dict[int, _LinkState] = {}
+
+    def register(self, fd: int, st: _LinkState) -> None:
+        self.owner[fd] = st
+        if self._ep is not None:
+            self._ep.register(fd, select.EPOLLIN)
+        else:
+            self._sel.register(fd, selectors.EVENT_READ)  # type: ignore[union-attr]
+
+    def unregister(self, fd: int) -> None:
+        self.owner.pop(fd, None)
+        try:
+            if self._ep is not None:
+                self._ep.unregister(fd)
+            else:
+                self._sel.unregister(fd)  # type: ignore[union-attr]
+        except (OSError, KeyError, ValueError):
+            pass
+
+    def poll_function(self) -> Callable[[], list]:
+        """A function returning the ready fds (or (fd, events) pairs), non-blocking:
+        with epoll, the bound ``poll`` itself, the cheapest call there is."""
+        if self._ep is not None:
+            return functools.partial(self._ep.poll, 0)
+        sel = self._sel
+
+        def select_ready() -> list:
+            if not self.owner:
+                return []
+            return [key.fd for key, _ in sel.select(0)]  # type: ignore[union-attr]
+        return select_ready
+
+    def close(self) -> None:
+        if self._ep is not None:
+            self._ep.close()
+        elif self._sel is not None:
+            self._sel.close()
+
+
+class Bridge:
+    """MAVLink for one FlightController over any number of links (module docstring)."""
+
+    def __init__(
+        self,
+        fc: Any,
+        clock: Callable[[], float],
+        links: list[str],
+        *,
+        sysid: int = 1,
+        home: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
+        mission_file: Path | None = None,
+        tlog: Path | None = None,
+        log: Callable[[str], None] | None = None,
+        boot_epoch_s: float | None = None,
+    ) -> None:
+        if not 1 <= int(sysid) <= 255:
+            raise ValueError(f"sysid {sysid} outside 1..255")
+        self.fc = fc
+        self.clock = clock
+        self.sysid = int(sysid)
+        self.compid = COMPID
+        self.origin = frames.GeoOrigin(float(home[0]), float(home[1]), float(home[2]))
+        self.log: Callable[[str], None] = log or (lambda _msg: None)
+        epoch = time.time() if boot_epoch_s is None else float(boot_epoch_s)
+        self.boot_epoch_us = int(epoch * 1e6)
+        now = clock()
+        self._poller = _Poller()
+        self._poll_fds = self._poller.poll_function()
+        self._states: list[_LinkState] = []
+        self._by_link: dict[int, _LinkState] = {}
+        self._unwatched: list[_LinkState] = []
+        try:
+            for url in links:
+                self._add_link(open_link(url), now)
+        except BaseException:
+            self.close()
+            raise
+        self.ctx = TelemetryContext(fc, self.origin, self.boot_epoch_us, now)
+        self.tlog = TlogWriter(Path(tlog), self.boot_epoch_us) if tlog is not None else None
+        self.params = ParamService(fc.params, self.send, self.statustext, self.log)
+        self.missions = MissionService(fc, self.origin, self.send, self.statustext, self.log,
+                                       mission_file)
+        self.ctx.mission_count = len(self.missions.items)
+        self.setpoints = Setpoints(fc, self.origin)
+        self.commands = CommandHandler(self)
+        self._reject_last: dict[str, float] = {}
+        self._reject_suppressed: dict[str, int] = {}
+        self._handler_errors: dict[str, int] = {}
+        self._home_sent: tuple[float, float, float] | None = None
+        self._next_events_s = now
+        self._next_due = now
+        self.rx_messages = 0
+        self.unknown_messages = 0
+        self.garbage_bursts = 0
+        self._handlers: dict[int, Callable[[Any, Source], None]] = {
+            M.MAVLINK_MSG_ID_HEARTBEAT: _ignore,
+            M.MAVLINK_MSG_ID_SYSTEM_TIME: _ignore,
+            M.MAVLINK_MSG_ID_MISSION_ACK: _ignore,
+            M.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
+            M.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_int,
+            M.MAVLINK_MSG_ID_SET_MODE: self._on_set_mode,
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_request_list,
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_request_read,
+            M.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            M.MAVLINK_MSG_ID_MISSION_COUNT: self._on_mission_count,
+            M.MAVLINK_MSG_ID_MISSION_ITEM_INT: self._on_mission_item,
+            M.MAVLINK_MSG_ID_MISSION_ITEM: self._on_mission_item,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_request_list,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._on_mission_request,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST: self._on_mission_request,
+            M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._on_mission_clear_all,
+            M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: self._on_mission_set_current,
+            M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM: self._on_request_data_stream,
+            M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._on_setpoint,
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_setpoint,
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._on_setpoint,
+            M.MAVLINK_MSG_ID_MANUAL_CONTROL: self._on_manual_control,
+            M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._on_setpoint,
+            M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+            M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
+        }
+        self._setpoint_calls: dict[int, Callable[[Any], str]] = {
+            M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self.setpoints.set_attitude_target,
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+                self.setpoints.set_position_target_local_ned,
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT:
+                self.setpoints.set_position_target_global_int,
+            M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self.setpoints.rc_channels_override,
+        }
+        for st in self._states:
+            self.log(f"mavlink: {st.link.kind} link {st.link.url}"
+                     + (f" (local port {st.link.local_port})"
+                        if hasattr(st.link, "local_port") else ""))
+        self._first_heartbeat(now)
+
+    def _first_heartbeat(self, now: float) -> None:
+        """Say HEARTBEAT at once, before the first tick (ground stations see the vehicle
+        as early as possible); the 1 Hz stream goes on from there."""
+        hb = M.MAVLINK_MSG_ID_HEARTBEAT
+        tel = self.fc.telemetry()
+        self.ctx.now_s = now
+        msg = STREAM_BY_ID[hb].build(self.ctx, tel)
+        for st in self._states:
+            if hb in st.schedule.next_s:
+                buf = self._pack(st, msg)
+                st.link.broadcast(buf)
+                if self.tlog is not None:
+                    self.tlog.write(now, buf)
+                st.schedule.next_s[hb] = now + st.schedule.interval_s[hb]
+                st.schedule.next_due = min(st.schedule.next_s.values())
+
+    # ================================================================== links
+    def _add_link(self, link: Link, now: float) -> None:
+        mav = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        st = _LinkState(link, mav, StreamSchedule(now))
+        self._states.append(st)
+        self._by_link[id(link)] = st
+        self._watch(st)
+
+    def _watch(self, st: _LinkState) -> None:
+        for fd in st.fds:
+            self._poller.unregister(fd)
+        st.fds = list(st.link.fds())
+        for fd in st.fds:
+            self._poller.register(fd, st)
+        watched = bool(st.fds) or st.link.closed
+        if not watched and st not in self._unwatched:
+            self._unwatched.append(st)
+        elif watched and st in self._unwatched:
+            self._unwatched.remove(st)
+        st.link.changed = False
+
+    @property
+    def links(self) -> list[Link]:
+        return [st.link for st in self._states]
+
+    # ================================================================== input
+    def poll(self) -> int:
+        """Handle all pending input on every link; returns the number of messages
+        handled. Never blocks; costs one epoll call when there is nothing to read."""
+        ready = self._poll_fds()
+        if not ready and not self._unwatched:
+            return 0
+        n = 0
+        seen: set[int] = set()
+        owner = self._poller.owner
+        for ev in ready:
+            fd = ev[0] if isinstance(ev, tuple) else ev
+            st = owner.get(fd)
+            if st is None or id(st) in seen:
+                continue
+            seen.add(id(st))
+            n += self._read(st)
+        for st in self._unwatched:
+            n += self._read(st)
+        if n:
+            self._next_due = -math.inf  # answers may be queued: look at once
+        return n
+
+    def _read(self, st: _LinkState) -> int:
+        link = st.link
+        try:
+            chunks = link.recv()
+        except Exception as exc:  # noqa: BLE001  (a transport bug must not stop the loop)
+            self._note_error(f"recv {link.url}", exc)
+            chunks = []
+        n = 0
+        for data, addr in chunks:
+            n += self._feed(st, data, addr)
+        if link.changed:
+            if link.closed:
+                self.log(f"mavlink: link {link.url} closed: {link.last_error}")
+            self._watch(st)
+        return n
+
+    def _feed(self, st: _LinkState, data: bytes, addr: Addr) -> int:
+        peer = st.peers.get(addr)
+        if peer is None:
+            parser = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+            parser.robust_parsing = True
+            peer = _PeerState(parser)
+            st.peers[addr] = peer
+            if len(st.peers) > 64:  # forget parsers of long-gone peers
+                for old in list(st.peers)[:16]:
+                    if old not in st.link.peers:
+                        del st.peers[old]
+        try:
+            msgs = peer.parser.parse_buffer(data) or ()
+        except Exception as exc:  # noqa: BLE001  (MAVError and friends on bad input)
+            self._garbage(st, peer, addr, len(data), f"parser: {exc}")
+            peer.parser.buf = bytearray()
+            peer.parser.buf_index = 0
+            return 0
+        n = 0
+        for msg in msgs:
+            mid = msg.get_msgId()
+            if mid == M.MAVLINK_MSG_ID_BAD_DATA:
+                reason = str(getattr(msg, "reason", ""))
+                if reason.startswith("unknown MAVLink message ID"):
+                    self.unknown_messages += 1
+                    continue
+                self._garbage(st, peer, addr, len(msg.get_msgbuf()), reason)
+                continue
+            peer.in_garbage = False
+            n += 1
+            self.rx_messages += 1
+            if self.tlog is not None:
+                self.tlog.write(self.clock(), msg.get_msgbuf())
+            self._dispatch(st, addr, msg)
+        return n
+
+    def _garbage(self, st: _LinkState, peer: _PeerState, addr: Addr, nbytes: int,
+                 reason: str) -> None:
+        now = self.clock()
+        peer.garbage_bytes += nbytes
+        if not peer.in_garbage or now - peer.last_garbage_s > GARBAGE_QUIET_S:
+            self.garbage_bursts += 1
+            self.ctx.errors_comm = self.garbage_bursts
+            self.log(f"mavlink: garbage on {st.link.url} from {addr}: {reason} "
+                     f"({peer.garbage_bytes} bad bytes so far)")
+        peer.in_garbage = True
+        peer.last_garbage_s = now
+
+    def _dispatch(self, st: _LinkState, addr: Addr, msg: Any) -> None:
+        handler = self._handlers.get(msg.get_msgId())
+        if handler is None:
+            self.unknown_messages += 1
+            return
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if sysid == self.sysid and compid == self.compid:
+            return  # our own packet looped back
+        src = Source(st.link, addr, sysid, compid)
+        try:
+            handler(msg, src)
+        except Exception as exc:  # noqa: BLE001  (bad input must never stop the vehicle)
+            self._note_error(f"handling {msg.get_type()}", exc)
+
+    def _note_error(self, what: str, exc: BaseException) -> None:
+        n = self._handler_errors.get(what, 0) + 1
+        self._handler_errors[what] = n
+        if n <= 3 or n % 1000 == 0:
+            self.log(f"mavlink: error {what} (#{n}): {exc!r}")
+
+    def _for_us(self, target_system: int, target_component: int | None = None) -> bool:
+        if target_system not in (0, self.sysid):
+            return False
+        return target_component is None or target_component in (0, self.compid)
+
+    # ================================================================== output
+    def _pack(self, st: _LinkState, msg: Any) -> bytes:
+        mav = st.mav
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return buf
+
+    def send(self, dest: Source | None, msg: Any) -> None:
+        """Send ``msg`` to one requester, or to every peer of every link (None)."""
+        tl = self.tlog
+        if dest is not None:
+            st = self._by_link.get(id(dest.link))
+            if st is None:
+                return
+            buf = self._pack(st, msg)
+            dest.link.write(buf, dest.addr)
+            if tl is not None:
+                tl.write(self.clock(), buf)
+            return
+        for st in self._states:
+            buf = self._pack(st, msg)
+            st.link.broadcast(buf)
+            if tl is not None:
+                tl.write(self.clock(), buf)
+
+    def statustext(self, severity: int, text: str, dest: Source | None = None) -> None:
+        """STATUSTEXT (≤ 50 bytes of UTF-8, cut at a character boundary)."""
+        raw = text.encode("utf-8")
+        if len(raw) > 50:
+            raw = raw[:50]
+            while raw and (raw[-1] & 0xC0) == 0x80:
+                raw = raw[:-1]
+            if raw and raw[-1] >= 0xC0:
+                raw = raw[:-1]
+        self.send(dest, M.MAVLink_statustext_message(int(severity), raw, 0, 0))
+
+    def flush_events(self) -> int:
+        """Send the flight core's pending events as STATUSTEXT; returns how many."""
+        events = self.fc.drain_events()
+        for ev in events:
+            self.statustext(ev.severity, ev.text)
+        return len(events)
+
+    def send_due(self) -> None:
+        """Send whatever is due at ``clock()``: streams, queued parameters, events,
+        mission retries. A cheap comparison when nothing is due."""
+        now = self.clock()
+        if now < self._next_due:
+            return
+        self._service(now)
+
+    def _service(self, now: float) -> None:
+        ctx = self.ctx
+        tel = None
+        built: dict[int, Any] = {}
+        eps = 1e-9
+        for st in self._states:
+            if st.schedule.next_due > now + eps:
+                continue
+            for mid in st.schedule.pop_due(now):
+                if mid in built:
+                    msg = built[mid]
+                else:
+                    if tel is None:
+                        tel = self.fc.telemetry()
+                        ctx.now_s = now
+                        ctx.note(tel)
+                    msg = STREAM_BY_ID[mid].build(ctx, tel)
+                    built[mid] = msg
+                if msg is not None:
+                    buf = self._pack(st, msg)
+                    st.link.broadcast(buf)
+                    if self.tlog is not None:
+                        self.tlog.write(now, buf)
+        if now + eps >= self._next_events_s:
+            self._next_events_s += EVENTS_INTERVAL_S
+            if self._next_events_s <= now:
+                self._next_events_s = now + EVENTS_INTERVAL_S
+            self._events(now, tel)
+        if self.params.busy:
+            self.params.pump()
+        if now + eps >= self.missions.next_service_s:
+            self.missions.service(now)
+        nxt = min(self._next_events_s, self.missions.next_service_s,
+                  min((st.schedule.next_due for st in self._states), default=math.inf))
+        if self.params.busy:
+            nxt = now
+        self._next_due = nxt
+
+    def _events(self, now: float, tel: Any) -> None:
+        self.flush_events()
+        reached = self.fc.drain_mission_reached()
+        for seq in reached:
+            self.send(None, self.missions.reached_message(seq))
+        if reached:
+            self.send(None, self.missions.mission_current_message())
+        self.ctx.mission_count = len(self.missions.items)
+        if tel is None:
+            tel = self.fc.telemetry()
+            self.ctx.now_s = now
+            self.ctx.note(tel)
+        home = tuple(tel.home_nwu_m)
+        if home != self._home_sent:
+            self._home_sent = home  # type: ignore[assignment]
+            self.send(None, build_home_position(self.ctx, tel))
+
+    # ================================================================== streams
+    def set_stream_rate(self, link: Link, msg_id: int, hz: float | None) -> None:
+        """Stream ``msg_id`` on ``link`` at ``hz`` (0 off, None default)."""
+        st = self._by_link.get(id(link))
+        if st is None:
+            return
+        st.schedule.set_rate(msg_id, hz, self.clock())
+        self._next_due = -math.inf
+
+    def stream_rate(self, link: Link, msg_id: int) -> float:
+        st = self._by_link.get(id(link))
+        return 0.0 if st is None else st.schedule.rate_hz(msg_id)
+
+    def autopilot_version(self) -> Any:
+        uid = (0x6D61767175 << 16) | (self.sysid << 8) | self.compid
+        zeros8 = (0,) * 8
+        return M.MAVLink_autopilot_version_message(
+            CAPABILITIES, flight_sw_version(), 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, uid,
+            (0,) * 18)
+
+    def can_send_message(self, msg_id: int) -> bool:
+        """REQUEST_MESSAGE can be served for ``msg_id``."""
+        return msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION or msg_id in STREAM_BY_ID
+
+    def send_message_now(self, dest: Source, msg_id: int) -> bool:
+        """REQUEST_MESSAGE: send ``msg_id`` to ``dest`` now; False if not available."""
+        if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.send(dest, self.autopilot_version())
+            return True
+        d = STREAM_BY_ID.get(msg_id)
+        if d is None:
+            return False
+        tel = self.fc.telemetry()
+        now = self.clock()
+        self.ctx.now_s = now
+        self.ctx.note(tel)
+        self.ctx.mission_count = len(self.missions.items)
+        msg = d.build(self.ctx, tel)
+        if msg is None:
+            return False
+        self.send(dest, msg)
+        return True
+
+    # ================================================================== handlers
+    def _on_command_long(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.commands.on_command_long(m, src)
+
+    def _on_command_int(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.commands.on_command_int(m, src)
+
+    def _on_set_mode(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system):
+            self.commands.on_set_mode(m, src)
+
+    def _on_param_request_list(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.params.on_request_list(src)
+
+    def _on_param_request_read(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.params.on_request_read(m, src)
+
+    def _on_param_set(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.params.on_set(m, src)
+
+    def _on_mission_count(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.missions.on_count(m, src, self.clock())
+            self.ctx.mission_count = len(self.missions.items)
+
+    def _on_mission_item(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.missions.on_item(m, src, self.clock())
+            self.ctx.mission_count = len(self.missions.items)
+
+    def _on_mission_request_list(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.missions.on_request_list(m, src)
+
+    def _on_mission_request(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            as_int = m.get_msgId() == M.MAVLINK_MSG_ID_MISSION_REQUEST_INT
+            self.missions.on_request(m, src, as_int)
+
+    def _on_mission_clear_all(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.missions.on_clear_all(m, src)
+            self.ctx.mission_count = len(self.missions.items)
+
+    def _on_mission_set_current(self, m: Any, src: Source) -> None:
+        if self._for_us(m.target_system, m.target_component):
+            self.missions.on_set_current(m, src)
+
+    def _on_request_data_stream(self, m: Any, src: Source) -> None:
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        ids = STREAM_GROUPS.get(int(m.req_stream_id))
+        if ids is None:
+            return
+        if int(m.start_stop) == 0:
+            hz = 0.0
+        else:
+            hz = float(m.req_message_rate)
+            if hz <= 0.0:
+                return
+            hz = min(hz, MAX_REQUEST_DATA_STREAM_HZ)
+        for mid in ids:
+            self.set_stream_rate(src.link, mid, hz)
+
+    def _on_setpoint(self, m: Any, src: Source) -> None:
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        reason = self._setpoint_calls[m.get_msgId()](m)
+        if reason:
+            self._reject_setpoint(m.get_type(), reason)
+
+    def _on_manual_control(self, m: Any, src: Source) -> None:
+        if not self._for_us(m.target):
+            return
+        reason = self.setpoints.manual_control(m)
+        if reason:
+            self._reject_setpoint("MANUAL_CONTROL", reason)
+
+    def _reject_setpoint(self, kind: str, reason: str) -> None:
+        now = self.clock()
+        last = self._reject_last.get(kind, -math.inf)
+        if now - last < SETPOINT_REJECT_INTERVAL_S:
+            self._reject_suppressed[kind] = self._reject_suppressed.get(kind, 0) + 1
+            return
+        self._reject_last[kind] = now
+        more = self._reject_suppressed.pop(kind, 0)
+        self.log(f"mavlink: {kind} refused: {reason}"
+                 + (f" (and {more} more since the last report)" if more else ""))
+        self.statustext(4, reason if reason.startswith(kind) else f"{kind}: {reason}")
+
+    def _on_timesync(self, m: Any, src: Source) -> None:
+        if int(m.tc1) != 0:
+            return  # an answer to somebody's request, not a request
+        now_ns = int(self.clock() * 1e9)
+        self.send(src, M.MAVLink_timesync_message(now_ns, int(m.ts1)))
+
+    def _on_ftp(self, m: Any, src: Source) -> None:
+        """MAVFTP is not implemented: NAK at once so clients fall back."""
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        payload = bytes(bytearray(m.payload))
+        if len(payload) < _FTP_HEADER.size:
+            return
+        seq, session, opcode, _size, _req, _burst, _pad, _offset = \
+            _FTP_HEADER.unpack_from(payload)
+        if opcode in (1, 2):  # TerminateSession, ResetSessions: nothing to end
+            reply_op, data = FTP_OP_ACK, b""
+        elif opcode in _FTP_NOT_FOUND_OPS:
+            reply_op, data = FTP_OP_NAK, bytes((FTP_ERR_FILE_NOT_FOUND,))
+        elif opcode in _FTP_SESSION_OPS:
+            reply_op, data = FTP_OP_NAK, bytes((FTP_ERR_INVALID_SESSION,))
+        elif opcode in _FTP_FAIL_OPS:
+            reply_op, data = FTP_OP_NAK, bytes((FTP_ERR_FAIL,))
+        else:
+            reply_op, data = FTP_OP_NAK, bytes((FTP_ERR_UNKNOWN_COMMAND,))
+        header = _FTP_HEADER.pack((seq + 1) & 0xFFFF, session, reply_op, len(data), opcode,
+                                  0, 0, 0)
+        body = header + data
+        body += bytes(251 - len(body))
+        self.send(src, M.MAVLink_file_transfer_protocol_message(
+            int(m.target_network), src.sysid, src.compid, list(body)))
+
+    # ================================================================== teardown
+    def close(self) -> None:
+        """Close every link and the tlog."""
+        for st in getattr(self, "_states", []):
+            try:
+                st.link.close()
+            except Exception:  # noqa: BLE001
+                pass
+        poller = getattr(self, "_poller", None)
+        if poller is not None:
+            poller.close()
+        tl = getattr(self, "tlog", None)
+        if tl is not None:
+            tl.close()
+
+
+def _ignore(msg: Any, src: Source) -> None:
+    """Messages that need no answer."""

@@ -1,0 +1,457 @@
+"""Transports: one small class per kind of link, like pymavlink's mavudp / mavserial.
+
+Every link is non-blocking and exposes the same four things:
+
+- ``fds()``: file descriptors to watch for input (the bridge polls them all with one
+  ``epoll``/``select`` call per tick, so a tick with nothing to read costs well under a µs
+  per link); ``changed`` is set when that list changes (TCP clients come and go);
+- ``recv()``: everything that has arrived, as ``(data, addr)`` pairs, never blocking;
+- ``write(data, addr)``: send to one peer (the one that asked); ``broadcast(data)``: send
+  to every peer of the link (telemetry);
+- ``close()``.
+
+Link URLs (:func:`open_link`):
+
+``udpout:HOST:PORT``
+    The vehicle sends to a ground station listening there (QGroundControl's 14550,
+    MAVSDK's 14540: clients in ``udpin`` mode cannot speak first). Any address that
+    sends to the link's own (ephemeral) port becomes a peer too and gets answers and
+    telemetry.
+``udpin:IP:PORT`` (alias ``udp:``)
+    Bind and listen; every address that sends to it (e.g. a pymavlink ``udpout:``
+    script) becomes a peer.
+``serial:DEVICE[:BAUD]``
+    A serial port through pyserial (a telemetry radio or a pty); 57600 baud by default.
+``tcpin:HOST:PORT``
+    Listen for TCP clients; each connection is a peer.
+
+Peers are remembered without a time limit (pymavlink scripts send nothing periodically,
+so a script that only listens must keep its telemetry); a link keeps the ``MAX_PEERS``
+most recently heard peers and forgets the oldest beyond that. A failed write is counted
+in ``tx_dropped`` and never raises.
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+from collections.abc import Hashable
+
+Addr = Hashable
+"""A peer's address on its link: (host, port) for UDP, a client number for TCP, None
+for a serial port."""
+
+MAX_PEERS = 8
+"""Peers remembered per link (the most recently heard win)."""
+
+MAX_DATAGRAMS_PER_RECV = 256
+"""Datagrams read from one socket per ``recv()`` (bounds the time of one poll)."""
+
+TCP_BACKLOG_MAX_BYTES = 256 * 1024
+"""Unsent bytes kept per TCP client before its backlog is dropped."""
+
+
+class Link:
+    """Base of the transports (see the module docstring)."""
+
+    kind = "link"
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.changed = False
+        self.closed = False
+        self.peers: dict[Addr, None] = {}
+        """Peers in order of last activity (oldest first)."""
+        self.rx_bytes = 0
+        self.tx_bytes = 0
+        self.tx_dropped = 0
+        self.last_error = ""
+
+    def fds(self) -> list[int]:
+        """File descriptors to watch for input."""
+        return []
+
+    def recv(self) -> list[tuple[bytes, Addr]]:
+        """Everything that has arrived (non-blocking)."""
+        return []
+
+    def write(self, data: bytes, addr: Addr) -> None:
+        """Send ``data`` to one peer."""
+
+    def broadcast(self, data: bytes) -> None:
+        """Send ``data`` to every peer."""
+        for addr in self.peers:
+            self.write(data, addr)
+
+    def close(self) -> None:
+        self.closed = True
+
+    def _seen(self, addr: Addr) -> None:
+        """Note traffic from ``addr`` (most recent last; forget the oldest)."""
+        peers = self.peers
+        if addr in peers:
+            if next(reversed(peers)) != addr:
+                del peers[addr]
+                peers[addr] = None
+            return
+        peers[addr] = None
+        while len(peers) > MAX_PEERS:
+            oldest = next(iter(peers))
+            if not self._forget(oldest):
+                break
+
+    def _forget(self, addr: Addr) -> bool:
+        """Drop a peer; returns False if it must be kept."""
+        del self.peers[addr]
+        return True
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.url}>"
+
+
+# --------------------------------------------------------------------------- UDP
+
+
+class _UdpLink(Link):
+    def __init__(self, url: str, sock: socket.socket) -> None:
+        super().__init__(url)
+        self.sock = sock
+        sock.setblocking(False)
+        self._recvfrom = sock.recvfrom
+        self._sendto = sock.sendto
+
+    def fds(self) -> list[int]:
+        return [] if self.closed else [self.sock.fileno()]
+
+    def recv(self) -> list[tuple[bytes, Addr]]:
+        out: list[tuple[bytes, Addr]] = []
+        rf = self._recvfrom
+        for _ in range(MAX_DATAGRAMS_PER_RECV):
+            try:
+                data, addr = rf(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # ICMP errors reported on the socket, and the like
+                self.last_error = str(exc)
+                break
+            self.rx_bytes += len(data)
+            self._seen(addr)
+            out.append((data, addr))
+        return out
+
+    def write(self, data: bytes, addr: Addr) -> None:
+        try:
+            self._sendto(data, addr)  # type: ignore[arg-type]
+            self.tx_bytes += len(data)
+        except OSError as exc:
+            self.tx_dropped += 1
+            self.last_error = str(exc)
+
+    def close(self) -> None:
+        if not self.closed:
+            self.sock.close()
+        super().close()
+
+
+class UdpOutLink(_UdpLink):
+    """Send to a fixed ground-station address; also serve whoever talks back."""
+
+    kind = "udpout"
+
+    def __init__(self, url: str, host: str, port: int) -> None:
+        family, addr = _resolve_udp(host, port)
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        except OSError:
+            pass
+        sock.bind(("", 0) if family == socket.AF_INET else ("::", 0))
+        super().__init__(url, sock)
+        self.target = addr
+        self.peers[addr] = None
+
+    def _forget(self, addr: Addr) -> bool:
+        if addr == self.target:
+            # keep the configured ground station; move it to the recent end
+            del self.peers[addr]
+            self.peers[addr] = None
+            return len(self.peers) > 1
+        del self.peers[addr]
+        return True
+
+    @property
+    def local_port(self) -> int:
+        return int(self.sock.getsockname()[1])
+
+
+class UdpInLink(_UdpLink):
+    """Bind and listen; every address heard from is a peer."""
+
+    kind = "udpin"
+
+    def __init__(self, url: str, host: str, port: int) -> None:
+        family, addr = _resolve_udp(host or "0.0.0.0", port)
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(addr)
+        super().__init__(url, sock)
+
+    @property
+    def local_port(self) -> int:
+        return int(self.sock.getsockname()[1])
+
+
+def _resolve_udp(host: str, port: int) -> tuple[int, tuple]:
+    infos = socket.getaddrinfo(host, port, 0, socket.SOCK_DGRAM)
+    if not infos:
+        raise ValueError(f"cannot resolve {host}")
+    # prefer IPv4 (ground stations listen on IPv4 almost always)
+    infos.sort(key=lambda i: i[0] != socket.AF_INET)
+    family, _, _, _, sockaddr = infos[0]
+    return family, sockaddr[:2]
+
+
+# --------------------------------------------------------------------------- serial
+
+
+class SerialLink(Link):
+    """A serial port via pyserial (one peer: the other end)."""
+
+    kind = "serial"
+
+    def __init__(self, url: str, device: str, baud: int) -> None:
+        super().__init__(url)
+        import serial  # pyserial; imported here so UDP-only users do not pay for it
+
+        self._serial_mod = serial
+        self.port = serial.Serial(device, baud, timeout=0, write_timeout=0)
+        self.peers[None] = None
+
+    def fds(self) -> list[int]:
+        if self.closed:
+            return []
+        try:
+            return [self.port.fileno()]
+        except (AttributeError, OSError, ValueError):  # no fd on this platform
+            return []
+
+    def recv(self) -> list[tuple[bytes, Addr]]:
+        if self.closed:
+            return []
+        try:
+            n = self.port.in_waiting
+            data = self.port.read(n if n > 0 else 1)
+        except (OSError, self._serial_mod.SerialException) as exc:
+            self.last_error = f"serial read failed: {exc}"
+            self._fail()
+            return []
+        if not data:
+            return []
+        self.rx_bytes += len(data)
+        return [(bytes(data), None)]
+
+    def write(self, data: bytes, addr: Addr = None) -> None:
+        if self.closed:
+            return
+        try:
+            n = self.port.write(data)
+            if n is not None and n < len(data):
+                self.tx_dropped += 1
+            self.tx_bytes += len(data) if n is None else n
+        except self._serial_mod.SerialTimeoutException:
+            self.tx_dropped += 1
+        except (OSError, self._serial_mod.SerialException) as exc:
+            self.last_error = f"serial write failed: {exc}"
+            self.tx_dropped += 1
+            self._fail()
+
+    def broadcast(self, data: bytes) -> None:
+        self.write(data, None)
+
+    def _fail(self) -> None:
+        """The port is gone (unplugged, pty closed): stop watching it."""
+        self.close()
+        self.changed = True
+
+    def close(self) -> None:
+        if not self.closed:
+            try:
+                self.port.close()
+            except (OSError, self._serial_mod.SerialException):
+                pass
+        super().close()
+
+
+# --------------------------------------------------------------------------- TCP
+
+
+class TcpInLink(Link):
+    """Listen for TCP clients; each connection is one peer (numbered)."""
+
+    kind = "tcpin"
+
+    def __init__(self, url: str, host: str, port: int) -> None:
+        super().__init__(url)
+        self.server = socket.create_server((host or "0.0.0.0", port), reuse_port=False)
+        self.server.setblocking(False)
+        self.clients: dict[int, socket.socket] = {}
+        self._by_fd: dict[int, int] = {}
+        self._backlog: dict[int, bytearray] = {}
+        self._next_id = 1
+
+    @property
+    def local_port(self) -> int:
+        return int(self.server.getsockname()[1])
+
+    def fds(self) -> list[int]:
+        if self.closed:
+            return []
+        return [self.server.fileno(), *self._by_fd]
+
+    def recv(self) -> list[tuple[bytes, Addr]]:
+        out: list[tuple[bytes, Addr]] = []
+        while True:
+            try:
+                conn, _ = self.server.accept()
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                self.last_error = str(exc)
+                break
+            conn.setblocking(False)
+            try:
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except OSError:
+                pass
+            cid = self._next_id
+            self._next_id += 1
+            self.clients[cid] = conn
+            self._by_fd[conn.fileno()] = cid
+            self._seen(cid)
+            self.changed = True
+        for cid, conn in list(self.clients.items()):
+            while True:
+                try:
+                    data = conn.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    data = b""
+                if not data:
+                    self._drop(cid)
+                    break
+                self.rx_bytes += len(data)
+                self._seen(cid)
+                out.append((data, cid))
+        return out
+
+    def write(self, data: bytes, addr: Addr) -> None:
+        conn = self.clients.get(addr)  # type: ignore[arg-type]
+        if conn is None:
+            return
+        cid: int = addr  # type: ignore[assignment]
+        backlog = self._backlog.get(cid)
+        if backlog:
+            backlog += data
+            data = bytes(backlog)
+            backlog.clear()
+        try:
+            n = conn.send(data)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError as exc:
+            if exc.errno not in (errno.EAGAIN, errno.EWOULDBLOCK):
+                self._drop(cid)
+                return
+            n = 0
+        self.tx_bytes += n
+        if n < len(data):
+            rest = data[n:]
+            if len(rest) > TCP_BACKLOG_MAX_BYTES:
+                self.tx_dropped += 1
+                rest = b""
+            self._backlog.setdefault(cid, bytearray()).extend(rest)
+
+    def _drop(self, cid: int) -> None:
+        conn = self.clients.pop(cid, None)
+        if conn is not None:
+            self._by_fd = {fd: c for fd, c in self._by_fd.items() if c != cid}
+            try:
+                conn.close()
+            except OSError:
+                pass
+        self._backlog.pop(cid, None)
+        self.peers.pop(cid, None)
+        self.changed = True
+
+    def _forget(self, addr: Addr) -> bool:
+        self._drop(addr)  # type: ignore[arg-type]
+        return True
+
+    def close(self) -> None:
+        if not self.closed:
+            for cid in list(self.clients):
+                self._drop(cid)
+            self.server.close()
+        super().close()
+
+
+# --------------------------------------------------------------------------- URLs
+
+
+def _host_port(rest: str, url: str) -> tuple[str, int]:
+    host, sep, port = rest.rpartition(":")
+    if not sep:
+        raise ValueError(f"link {url!r}: expected HOST:PORT")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"link {url!r}: bad port {port!r}") from None
+    if not 0 <= p <= 65535:
+        raise ValueError(f"link {url!r}: port {p} out of range")
+    return host.strip("[]"), p
+
+
+def open_link(url: str) -> Link:
+    """Open the link a URL names (see the module docstring); ValueError for a bad URL,
+    OSError when the port cannot be opened."""
+    scheme, sep, rest = url.partition(":")
+    if not sep:
+        raise ValueError(f"link {url!r}: expected SCHEME:ADDRESS")
+    scheme = scheme.lower()
+    if scheme == "udpout":
+        host, port = _host_port(rest, url)
+        return UdpOutLink(url, host or "127.0.0.1", port)
+    if scheme in ("udpin", "udp"):
+        host, port = _host_port(rest, url)
+        return UdpInLink(url, host, port)
+    if scheme == "tcpin":
+        host, port = _host_port(rest, url)
+        return TcpInLink(url, host, port)
+    if scheme == "serial":
+        device, sep2, baud_s = rest.rpartition(":")
+        if sep2 and baud_s.isdigit():
+            return SerialLink(url, device, int(baud_s))
+        return SerialLink(url, rest, 57600)
+    raise ValueError(f"link {url!r}: unknown scheme {scheme!r} "
+                     "(udpout, udpin, serial, tcpin)")
+
+
+class Source:
+    """Where a message came from: the link and address to answer on, and the sender's
+    MAVLink system and component ids."""
+
+    __slots__ = ("link", "addr", "sysid", "compid")
+
+    def __init__(self, link: Link, addr: Addr, sysid: int, compid: int) -> None:
+        self.link = link
+        self.addr = addr
+        self.sysid = sysid
+        self.compid = compid
+
+    def key(self) -> tuple:
+        """Identity of the sender (for duplicate detection and sessions)."""
+        return (id(self.link), self.addr, self.sysid, self.compid)
+
+    def __repr__(self) -> str:
+        return f"<Source {self.link.url} {self.addr} {self.sysid}/{self.compid}>"

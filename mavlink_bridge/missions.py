@@ -1,0 +1,515 @@
+"""The mission protocol (upload, download, clear, set current, reached) and the mission file.
+
+ArduPilot's convention, which QGroundControl, MAVProxy and MAVSDK (mission_raw) expect
+of an ArduPilot autopilot: **item 0 is the home position**. An upload of N items carries
+home (ignored, as ArduPilot ignores it) at seq 0 and the N − 1 real items at 1..N − 1;
+a download always reports count = items + 1 with the present home at seq 0 (frame
+GLOBAL, altitude above mean sea level). So flight-core item k is MAVLink item k + 1, in
+MISSION_CURRENT, MISSION_ITEM_REACHED, MISSION_SET_CURRENT, DO_JUMP targets and
+MAV_CMD_MISSION_START. Uploading only the home item (MAVSDK's way of clearing an
+ArduPilot mission), a count of 0 or MISSION_CLEAR_ALL empties the mission.
+
+Items flown (others are refused with MAV_MISSION_UNSUPPORTED): NAV_WAYPOINT (param1 hold
+[s], param2 acceptance radius [m], param4 yaw [deg, clockwise; NaN keeps yaw]),
+NAV_LOITER_TIME (param1 [s]), NAV_TAKEOFF (z = altitude; lat/lon ignored: straight up),
+NAV_LAND (lat/lon 0 or NaN: where it is), NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED (param1
+speed type 0/1 = horizontal; 2/3 = climb/descent are kept but not flown; param2 [m/s],
+−1 = no change), DO_JUMP (param1 MAVLink seq, param2 repeats, −1 = forever). Frames:
+GLOBAL / GLOBAL_INT (altitude AMSL), GLOBAL_RELATIVE_ALT(_INT) (above home),
+GLOBAL_TERRAIN_ALT(_INT) (no terrain model: treated as above home), LOCAL_NED (metres from
+the local origin), MISSION (for items without a position). NaN in a parameter means its
+default; ±inf, positions outside the globe and the flight core's own objections refuse the
+upload with the matching MAV_MISSION_INVALID_PARAMx / MAV_MISSION_INVALID.
+
+Upload timing (simulated clock, like ArduPilot): the next item is asked for again after
+1 s of silence and the upload is cancelled (MAV_MISSION_OPERATION_CANCELLED) after 8 s.
+
+FENCE and RALLY: no such items exist here (and AUTOPILOT_VERSION claims neither): lists
+are empty, clearing and uploading 0 items succeed, anything else is MAV_MISSION_UNSUPPORTED.
+
+The mission file (JSON) keeps the items as uploaded, written atomically
+(:func:`flightcore.params.write_atomic`) after every change and loaded at start.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from flightcore.mission import MissionCmd, MissionItem
+from flightcore.params import write_atomic
+from mavlink_bridge import frames
+from mavlink_bridge.links import Source
+
+M = mavlink
+
+MAX_ITEMS = 1000
+"""Largest mission accepted (MAVLink items including home)."""
+REQUEST_RETRY_S = 1.0
+UPLOAD_TIMEOUT_S = 8.0
+FILE_VERSION = 1
+
+GLOBAL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT,
+                           M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                           M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT})
+AMSL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT})
+LOCAL_FRAMES = frozenset({M.MAV_FRAME_LOCAL_NED})
+POSITION_FRAMES = GLOBAL_FRAMES | LOCAL_FRAMES
+SUPPORTED = frozenset(int(c) for c in MissionCmd)
+
+Send = Callable[[Source | None, Any], None]
+"""send(dest, message): to one requester, or to every link when dest is None."""
+
+
+@dataclass(frozen=True, slots=True)
+class RawItem:
+    """A mission item as a client uploaded it (x, y in degrees for global frames, metres
+    for local ones, as given for MISSION frame items; z in the frame's unit)."""
+
+    frame: int
+    command: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: float
+    y: float
+    z: float
+    autocontinue: int = 1
+
+    @classmethod
+    def from_message(cls, m: Any) -> RawItem:
+        """From MISSION_ITEM_INT or MISSION_ITEM."""
+        frame = int(m.frame)
+        x, y = m.x, m.y
+        if m.get_type() == "MISSION_ITEM_INT":
+            if frame in GLOBAL_FRAMES:
+                x, y = int(x) * 1e-7, int(y) * 1e-7
+            elif frame in LOCAL_FRAMES:
+                x, y = int(x) * 1e-4, int(y) * 1e-4
+        return cls(frame, int(m.command), float(m.param1), float(m.param2), float(m.param3),
+                   float(m.param4), float(x), float(y), float(m.z), int(m.autocontinue))
+
+    def int_xy(self) -> tuple[int, int]:
+        """x, y as MISSION_ITEM_INT carries them."""
+        def conv(v: float, scale: float) -> int:
+            if not math.isfinite(v):
+                return 0
+            return max(-2**31, min(2**31 - 1, int(round(v * scale))))
+        if self.frame in GLOBAL_FRAMES:
+            return conv(self.x, 1e7), conv(self.y, 1e7)
+        if self.frame in LOCAL_FRAMES:
+            return conv(self.x, 1e4), conv(self.y, 1e4)
+        return conv(self.x, 1.0), conv(self.y, 1.0)
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> RawItem:
+        def f(k: str) -> float:
+            v = d.get(k)
+            return math.nan if v is None else float(v)
+        return cls(int(d["frame"]), int(d["command"]), f("param1"), f("param2"), f("param3"),
+                   f("param4"), f("x"), f("y"), f("z"), int(d.get("autocontinue", 1)))
+
+
+class ItemError(ValueError):
+    """An item the vehicle cannot take; ``result`` is the MAV_MISSION_RESULT."""
+
+    def __init__(self, result: int, reason: str) -> None:
+        super().__init__(reason)
+        self.result = result
+        self.reason = reason
+
+
+_INVALID_PARAM = (M.MAV_MISSION_INVALID_PARAM1, M.MAV_MISSION_INVALID_PARAM2,
+                  M.MAV_MISSION_INVALID_PARAM3, M.MAV_MISSION_INVALID_PARAM4)
+
+
+def _param(raw: RawItem, i: int, default: float, mav_seq: int,
+           lo: float = -math.inf, hi: float = math.inf) -> float:
+    """Parameter i (1..4): NaN → default; ±inf or outside [lo, hi] → ItemError."""
+    v = (raw.param1, raw.param2, raw.param3, raw.param4)[i - 1]
+    if math.isnan(v):
+        return default
+    if not math.isfinite(v) or not lo <= v <= hi:
+        raise ItemError(_INVALID_PARAM[i - 1], f"item {mav_seq}: bad param{i} {v:g}")
+    return v
+
+
+def _position(raw: RawItem, origin: frames.GeoOrigin, mav_seq: int, need_xy: bool,
+              need_z: bool) -> tuple[float, float, float]:
+    """The item's position in local NWU [m]; NaN where not given and not needed."""
+    f = raw.frame
+    if f not in POSITION_FRAMES:
+        if need_xy or need_z:
+            raise ItemError(M.MAV_MISSION_UNSUPPORTED_FRAME,
+                            f"item {mav_seq}: frame {f} unsupported")
+        return (math.nan, math.nan, math.nan)
+    x = y = z = math.nan
+    if f in LOCAL_FRAMES:
+        if math.isfinite(raw.x) and math.isfinite(raw.y):
+            x, y = raw.x, -raw.y
+        elif need_xy:
+            raise ItemError(M.MAV_MISSION_INVALID_PARAM5_X, f"item {mav_seq}: bad x/y")
+        if math.isfinite(raw.z):
+            z = -raw.z
+    else:
+        lat, lon = raw.x, raw.y
+        given = math.isfinite(lat) and math.isfinite(lon) and not (lat == 0.0 and lon == 0.0)
+        if given:
+            if not -90.0 <= lat <= 90.0:
+                raise ItemError(M.MAV_MISSION_INVALID_PARAM5_X,
+                                f"item {mav_seq}: latitude {lat:g}")
+            if not -180.0 <= lon <= 180.0:
+                raise ItemError(M.MAV_MISSION_INVALID_PARAM6_Y,
+                                f"item {mav_seq}: longitude {lon:g}")
+            x, y = origin.nwu_xy_from_global(lat, lon)
+        elif need_xy:
+            raise ItemError(M.MAV_MISSION_INVALID_PARAM5_X,
+                            f"item {mav_seq}: needs latitude/longitude")
+        if math.isfinite(raw.z):
+            z = raw.z - origin.alt_m if f in AMSL_FRAMES else raw.z
+    if need_z and not (math.isfinite(z) and abs(z) < 1e5):
+        raise ItemError(M.MAV_MISSION_INVALID_PARAM7, f"item {mav_seq}: bad altitude")
+    if math.isfinite(x) and max(abs(x), abs(y)) > 1e6:
+        raise ItemError(M.MAV_MISSION_INVALID_PARAM5_X, f"item {mav_seq}: too far away")
+    return (x, y, z)
+
+
+def flight_item(fc_seq: int, raw: RawItem, origin: frames.GeoOrigin) -> MissionItem:
+    """Convert MAVLink item ``fc_seq + 1`` to the flight core's item (ItemError if not)."""
+    s = fc_seq + 1
+    cmd = raw.command
+    if cmd not in SUPPORTED:
+        raise ItemError(M.MAV_MISSION_UNSUPPORTED, f"item {s}: command {cmd} unsupported")
+    c = MissionCmd(cmd)
+    nan = math.nan
+    if c == MissionCmd.NAV_WAYPOINT:
+        hold = _param(raw, 1, 0.0, s, 0.0, 86400.0)
+        radius = _param(raw, 2, 0.0, s, 0.0, 1e4)
+        yaw_deg = _param(raw, 4, nan, s, -3600.0, 3600.0)
+        psi = nan if math.isnan(yaw_deg) else frames.thesis_yaw_from_mav(math.radians(yaw_deg))
+        pos = _position(raw, origin, s, True, True)
+        return MissionItem(fc_seq, c, pos, hold, radius, 0.0, psi)
+    if c == MissionCmd.NAV_LOITER_TIME:
+        t = _param(raw, 1, 0.0, s, 0.0, 86400.0)
+        pos = _position(raw, origin, s, True, True)
+        return MissionItem(fc_seq, c, pos, t)
+    if c == MissionCmd.NAV_TAKEOFF:
+        pos = _position(raw, origin, s, False, True)
+        if not pos[2] > 0.0:
+            raise ItemError(M.MAV_MISSION_INVALID_PARAM7,
+                            f"item {s}: take-off altitude must be > 0")
+        return MissionItem(fc_seq, c, (nan, nan, pos[2]))
+    if c == MissionCmd.NAV_LAND:
+        pos = _position(raw, origin, s, False, False)
+        return MissionItem(fc_seq, c, (pos[0], pos[1], nan))
+    if c == MissionCmd.NAV_RETURN_TO_LAUNCH:
+        return MissionItem(fc_seq, c)
+    if c == MissionCmd.DO_CHANGE_SPEED:
+        kind = _param(raw, 1, 1.0, s, 0.0, 3.0)
+        speed = _param(raw, 2, -1.0, s, -1.0, 100.0)
+        if kind >= 2.0:  # climb / descent speed: not flown
+            speed = -1.0
+        return MissionItem(fc_seq, c, param1=kind, param2=speed, param3=0.0)
+    # DO_JUMP
+    target = raw.param1
+    if not math.isfinite(target) or target != round(target) or target < 1:
+        raise ItemError(M.MAV_MISSION_INVALID_PARAM1, f"item {s}: bad jump target {target:g}")
+    repeat = _param(raw, 2, 0.0, s, -1.0, 1e6)
+    return MissionItem(fc_seq, c, param1=float(target - 1), param2=float(round(repeat)))
+
+
+def _result_for_reason(reason: str) -> int:
+    """A MAV_MISSION_RESULT for one of validate_mission's reasons."""
+    r = reason.lower()
+    if "jump" in r:
+        return M.MAV_MISSION_INVALID_PARAM1
+    if "take-off" in r or "altitude" in r:
+        return M.MAV_MISSION_INVALID_PARAM7
+    if "position" in r:
+        return M.MAV_MISSION_INVALID_PARAM5_X
+    if "sequence" in r:
+        return M.MAV_MISSION_INVALID_SEQUENCE
+    return M.MAV_MISSION_INVALID
+
+
+def flight_items(raws: list[RawItem], origin: frames.GeoOrigin) -> list[MissionItem]:
+    """Convert a whole mission (without home); ItemError at the first bad item."""
+    return [flight_item(i, r, origin) for i, r in enumerate(raws)]
+
+
+@dataclass(slots=True)
+class _Upload:
+    source: Source
+    count: int
+    items: list[RawItem | None]
+    expected: int = 0
+    last_rx_s: float = 0.0
+    last_request_s: float = 0.0
+
+
+class MissionService:
+    """The mission protocol for one vehicle (see the module docstring)."""
+
+    def __init__(
+        self,
+        fc: Any,
+        origin: frames.GeoOrigin,
+        send: Send,
+        statustext: Callable[[int, str], None],
+        log: Callable[[str], None],
+        mission_file: Path | None = None,
+    ) -> None:
+        self.fc = fc
+        self.origin = origin
+        self._send = send
+        self._statustext = statustext
+        self._log = log
+        self.mission_file = Path(mission_file) if mission_file is not None else None
+        self.items: list[RawItem] = []
+        self.upload: _Upload | None = None
+        self._last_done: tuple[tuple, int, int] | None = None
+        """(source key, count, result) of the last finished upload (to re-ACK)."""
+        self.next_service_s = math.inf
+        if self.mission_file is not None:
+            self.load()
+
+    # ------------------------------------------------------------------ persistence
+    def load(self) -> None:
+        """Load the mission file (a missing file is an empty mission)."""
+        path = self.mission_file
+        if path is None or not path.exists():
+            return
+        try:
+            data = json.loads(path.read_text())
+            raws = [RawItem.from_json(d) for d in data["items"]]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            self._log(f"mission file {path}: unreadable ({exc}); starting without a mission")
+            return
+        try:
+            fitems = flight_items(raws, self.origin)
+        except ItemError as exc:
+            self._log(f"mission file {path}: {exc.reason}; starting without a mission")
+            return
+        r = self.fc.set_mission(fitems)
+        if not r.ok:
+            self._log(f"mission file {path}: refused ({r.reason}); starting without a mission")
+            return
+        self.items = raws
+        self._log(f"mission: {len(raws)} items loaded from {path}")
+
+    def save(self) -> None:
+        if self.mission_file is None:
+            return
+        text = json.dumps({"version": FILE_VERSION, "home_item": "not stored (item 0 is home)",
+                           "items": [r.to_json() for r in self.items]}, indent=1) + "\n"
+        try:
+            write_atomic(self.mission_file, text)
+        except OSError as exc:
+            self._log(f"mission file {self.mission_file}: cannot write ({exc})")
+
+    # ------------------------------------------------------------------ helpers
+    def _ack(self, src: Source, result: int, mission_type: int = M.MAV_MISSION_TYPE_MISSION
+             ) -> None:
+        self._send(src, M.MAVLink_mission_ack_message(src.sysid, src.compid, result,
+                                                      mission_type))
+
+    def _request(self, up: _Upload, now_s: float) -> None:
+        src = up.source
+        self._send(src, M.MAVLink_mission_request_int_message(
+            src.sysid, src.compid, up.expected, M.MAV_MISSION_TYPE_MISSION))
+        up.last_request_s = now_s
+        self.next_service_s = now_s + REQUEST_RETRY_S
+
+    def _finish(self, up: _Upload, result: int, reason: str = "") -> None:
+        self.upload = None
+        self.next_service_s = math.inf
+        self._last_done = (up.source.key(), up.count, result)
+        self._ack(up.source, result)
+        if reason:
+            self._statustext(4, f"Mission upload: {reason}")
+            self._log(f"mission upload refused: {reason}")
+
+    def _install(self, raws: list[RawItem]) -> tuple[int, str]:
+        """Give a mission to the flight core; (MAV_MISSION_RESULT, reason)."""
+        try:
+            fitems = flight_items(raws, self.origin)
+        except ItemError as exc:
+            return exc.result, exc.reason
+        r = self.fc.set_mission(fitems)
+        if not r.ok:
+            return _result_for_reason(r.reason), r.reason
+        self.items = list(raws)
+        self.save()
+        return M.MAV_MISSION_ACCEPTED, ""
+
+    def home_item(self) -> RawItem:
+        lat, lon, alt = self.origin.global_from_nwu(self.fc.telemetry().home_nwu_m)
+        return RawItem(M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0, 0.0,
+                       lat, lon, alt)
+
+    # ------------------------------------------------------------------ upload
+    def on_count(self, m: Any, src: Source, now_s: float) -> None:
+        """MISSION_COUNT: start an upload."""
+        mtype = int(getattr(m, "mission_type", 0))
+        count = int(m.count)
+        if mtype != M.MAV_MISSION_TYPE_MISSION:
+            self._ack(src, M.MAV_MISSION_ACCEPTED if count == 0 else M.MAV_MISSION_UNSUPPORTED,
+                      mtype)
+            return
+        up = self.upload
+        if up is not None and up.source.key() != src.key():
+            self._ack(src, M.MAV_MISSION_DENIED)
+            self._statustext(4, "Mission upload busy with another client")
+            return
+        if count > MAX_ITEMS:
+            self._ack(src, M.MAV_MISSION_NO_SPACE)
+            return
+        if count <= 1:
+            result, reason = self._install([])
+            self._last_done = (src.key(), count, result)
+            self._ack(src, result)
+            self.upload = None
+            self.next_service_s = math.inf
+            if result == M.MAV_MISSION_ACCEPTED:
+                self._log("mission cleared")
+            return
+        up = _Upload(src, count, [None] * count, 0, now_s, now_s)
+        self.upload = up
+        self._request(up, now_s)
+
+    def on_item(self, m: Any, src: Source, now_s: float) -> None:
+        """MISSION_ITEM_INT or MISSION_ITEM during an upload."""
+        mtype = int(getattr(m, "mission_type", 0))
+        if mtype != M.MAV_MISSION_TYPE_MISSION:
+            self._ack(src, M.MAV_MISSION_UNSUPPORTED, mtype)
+            return
+        seq = int(m.seq)
+        up = self.upload
+        if up is None or up.source.key() != src.key():
+            done = self._last_done
+            if done is not None and done[0] == src.key() and seq == done[1] - 1:
+                self._ack(src, done[2])  # our final ACK was lost: say it again
+            elif up is None:
+                self._ack(src, M.MAV_MISSION_ERROR)
+            return
+        up.last_rx_s = now_s
+        if seq < up.expected:
+            self._request(up, now_s)  # a resent item: ask for the one we need
+            return
+        if seq > up.expected:
+            self._finish(up, M.MAV_MISSION_INVALID_SEQUENCE,
+                         f"item {seq} sent, {up.expected} expected")
+            return
+        raw = RawItem.from_message(m)
+        if seq > 0:
+            try:
+                flight_item(seq - 1, raw, self.origin)
+            except ItemError as exc:
+                self._finish(up, exc.result, exc.reason)
+                return
+        up.items[seq] = raw
+        up.expected += 1
+        if up.expected < up.count:
+            self._request(up, now_s)
+            return
+        raws = [r for r in up.items[1:] if r is not None]
+        result, reason = self._install(raws)
+        self._finish(up, result, reason)
+        if result == M.MAV_MISSION_ACCEPTED:
+            self._log(f"mission: {len(raws)} items uploaded")
+            self._send(None, self.mission_current_message())
+
+    def service(self, now_s: float) -> None:
+        """Re-ask for the next item after REQUEST_RETRY_S; give up after UPLOAD_TIMEOUT_S."""
+        up = self.upload
+        if up is None:
+            self.next_service_s = math.inf
+            return
+        if now_s - up.last_rx_s > UPLOAD_TIMEOUT_S:
+            self._finish(up, M.MAV_MISSION_OPERATION_CANCELLED, "timed out")
+            return
+        if now_s - up.last_request_s >= REQUEST_RETRY_S:
+            self._request(up, now_s)
+
+    # ------------------------------------------------------------------ download
+    def on_request_list(self, m: Any, src: Source) -> None:
+        mtype = int(getattr(m, "mission_type", 0))
+        count = len(self.items) + 1 if mtype == M.MAV_MISSION_TYPE_MISSION else 0
+        self._send(src, M.MAVLink_mission_count_message(src.sysid, src.compid, count, mtype))
+
+    def on_request(self, m: Any, src: Source, as_int: bool) -> None:
+        """MISSION_REQUEST_INT (as_int) or MISSION_REQUEST: send that item."""
+        mtype = int(getattr(m, "mission_type", 0))
+        seq = int(m.seq)
+        if self.upload is not None and self.upload.source.key() == src.key():
+            return  # the client confuses directions; the upload goes on
+        if mtype != M.MAV_MISSION_TYPE_MISSION or not 0 <= seq <= len(self.items):
+            self._ack(src, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
+            return
+        raw = self.home_item() if seq == 0 else self.items[seq - 1]
+        current = 1 if seq == self.current_seq() else 0
+        if as_int:
+            x, y = raw.int_xy()
+            msg = M.MAVLink_mission_item_int_message(
+                src.sysid, src.compid, seq, raw.frame, raw.command, current, raw.autocontinue,
+                raw.param1, raw.param2, raw.param3, raw.param4, x, y, raw.z, mtype)
+        else:
+            msg = M.MAVLink_mission_item_message(
+                src.sysid, src.compid, seq, raw.frame, raw.command, current, raw.autocontinue,
+                raw.param1, raw.param2, raw.param3, raw.param4, raw.x, raw.y, raw.z, mtype)
+        self._send(src, msg)
+
+    # ------------------------------------------------------------------ clear, current
+    def on_clear_all(self, m: Any, src: Source) -> None:
+        mtype = int(getattr(m, "mission_type", 0))
+        if mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
+            result, reason = self._install([])
+            if reason:
+                self._statustext(4, f"Mission clear: {reason}")
+            self._ack(src, result, mtype)
+            self._send(None, self.mission_current_message())
+            return
+        self._ack(src, M.MAV_MISSION_ACCEPTED, mtype)
+
+    def current_seq(self) -> int:
+        """The current item as MAVLink numbers it (0 when there is no mission)."""
+        if not self.items:
+            return 0
+        return min(int(self.fc.telemetry().mission_seq), len(self.items) - 1) + 1
+
+    def set_current(self, mav_seq: int) -> tuple[bool, str]:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: (ok, reason)."""
+        if not self.items:
+            return False, "no mission"
+        if not 0 <= mav_seq <= len(self.items):
+            return False, f"no mission item {mav_seq}"
+        r = self.fc.set_mission_current(max(mav_seq - 1, 0))
+        if not r.ok:
+            return False, r.reason
+        self._send(None, self.mission_current_message())
+        return True, ""
+
+    def on_set_current(self, m: Any, src: Source) -> None:
+        ok, reason = self.set_current(int(m.seq))
+        if not ok:
+            self._statustext(4, f"Set mission current: {reason}")
+
+    def mission_current_message(self) -> Any:
+        from mavlink_bridge.telemetry import TelemetryContext, build_mission_current
+
+        ctx = TelemetryContext(self.fc, self.origin, 0, mission_count=len(self.items))
+        return build_mission_current(ctx, self.fc.telemetry())
+
+    def reached_message(self, fc_seq: int) -> Any:
+        return M.MAVLink_mission_item_reached_message((fc_seq + 1) & 0xFFFF)
