@@ -630,6 +630,14 @@ class FlightController:
                 return r
         return self.set_guided_target(pos_nwu_m=pos_nwu_m)
 
+    def set_home(self, pos_nwu_m: Vec3) -> CommandResult:
+        """MAV_CMD_DO_SET_HOME: move home (RTL's target, the zero of relative altitude)."""
+        if not all(math.isfinite(v) and abs(v) < 1e6 for v in pos_nwu_m):
+            return CommandResult(False, "home position not finite or too far")
+        self.home_nwu_m = (float(pos_nwu_m[0]), float(pos_nwu_m[1]), float(pos_nwu_m[2]))
+        self.event(6, "Home position set")
+        return OK
+
     def set_mission(self, items: list[MissionItem]) -> CommandResult:
         reason = validate_mission(items)
         if reason:
@@ -693,6 +701,8 @@ class FlightController:
             loop_overruns=st.overruns,
             failsafe_reason=self.failsafe_reason,
             mission_seq=self.mission_current,
+            taking_off=self.guided.taking_off and self.mode.name == "GUIDED",
+            prearm_failure="" if self.armed else self.prearm_failure(),
             sensors_healthy={"gyro": e.attitude_ok, "accel": e.attitude_ok,
                              "mag": e.attitude_ok, "baro": e.altitude_ok, "gps": e.position_ok},
         )

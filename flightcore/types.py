@@ -214,4 +214,7 @@ class Telemetry:
     loop_overruns: int
     failsafe_reason: str
     mission_seq: int
+    taking_off: bool = False
+    prearm_failure: str = ""
+    """Why arming would be refused now ("" when it would not, or when armed)."""
     sensors_healthy: dict[str, bool] = field(default_factory=dict)

@@ -40,7 +40,7 @@ PREFLIGHT_CALIBRATION (241)                 gyro / baro: ACCEPTED (simulated sen
                                             none); others UNSUPPORTED
 ==========================================  ==================================================
 
-DO_SET_HOME is UNSUPPORTED: the flight core has no call to move home.
+DO_SET_HOME (179)                           param1 1 = here, else param5/6 lat/lon, param7 alt AMSL
 """
 
 from __future__ import annotations
@@ -120,6 +120,7 @@ class CommandHandler:
             M.MAV_CMD_REQUEST_MESSAGE: self.request_message,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self.request_capabilities,
             M.MAV_CMD_GET_HOME_POSITION: self.get_home,
+            M.MAV_CMD_DO_SET_HOME: self.set_home,
             M.MAV_CMD_PREFLIGHT_CALIBRATION: self.calibration,
         }
 
@@ -293,6 +294,20 @@ class CommandHandler:
             r = self.fc.set_guided_target(pos_nwu_m=(x, y, z),
                                           yaw_rad=frames.thesis_yaw_from_mav(math.radians(p[3])))
         return _fc_result(r)
+
+    def set_home(self, p: tuple[float, ...], frame: int, src: Source, is_int: bool) -> Result:
+        tel = self.fc.telemetry()
+        if p[0] == 1.0:
+            target = tel.estimate.pos_nwu_m
+        else:
+            lat, lon = (p[4] * 1e-7, p[5] * 1e-7) if is_int else (p[4], p[5])
+            if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(p[6])
+                    and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                return _denied("home latitude/longitude/altitude invalid")
+            x, y = self.b.origin.nwu_xy_from_global(lat, lon)
+            target = (x, y, p[6] - self.b.origin.alt_m)
+        # (the bridge sends HOME_POSITION by itself when it sees home move)
+        return _fc_result(self.fc.set_home(target))
 
     # ------------------------------------------------------------------ missions
     def mission_start(self, p: tuple[float, ...], frame: int, src: Source, is_int: bool

@@ -173,20 +173,14 @@ def landed_state(ctx: TelemetryContext, tel: Telemetry) -> int:
         return mavlink.MAV_LANDED_STATE_ON_GROUND
     if tel.mode == "LAND" or (tel.mode == "RTL" and tel.estimate.vel_nwu_ms[2] < -0.2):
         return mavlink.MAV_LANDED_STATE_LANDING
-    guided = getattr(ctx.fc, "guided", None)
-    if getattr(guided, "taking_off", False):
+    if tel.taking_off:
         return mavlink.MAV_LANDED_STATE_TAKEOFF
     return mavlink.MAV_LANDED_STATE_IN_AIR
 
 
 def prearm_ok(ctx: TelemetryContext, tel: Telemetry) -> bool:
     """Pre-arm checks pass (or the vehicle is armed, as ArduPilot reports it)."""
-    if tel.armed:
-        return True
-    try:
-        return ctx.fc.prearm_failure() == ""
-    except Exception:  # noqa: BLE001  (a flight-core bug must not stop telemetry)
-        return False
+    return tel.armed or tel.prearm_failure == ""
 
 
 def max_thrust_n(ctx: TelemetryContext) -> float:

@@ -75,6 +75,24 @@ def test_home_position_on_request(gcs):
     assert ack.result == M.MAV_RESULT_ACCEPTED
 
 
+def test_do_set_home_moves_home_position(gcs):
+    lat, lon = 47.3980, 8.5460
+    ack = command(gcs, M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, 500.0)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    deadline = time.time() + 5.0
+    home = None
+    while time.time() < deadline:
+        home = wait_for(gcs, "HOME_POSITION", 1.0)
+        if home is not None and abs(home.latitude - int(lat * 1e7)) < 20:
+            break
+    assert home is not None and abs(home.latitude - int(lat * 1e7)) < 20
+    assert abs(home.longitude - int(lon * 1e7)) < 20 and abs(home.altitude - 500000) < 50
+    bad = command(gcs, M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, 95.0, lon, 500.0)
+    assert bad.result == M.MAV_RESULT_DENIED
+    ack = command(gcs, M.MAV_CMD_DO_SET_HOME, 1)  # back to here
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+
+
 def test_command_ack_addressed_to_requester_and_unknown_unsupported(gcs):
     ack = command(gcs, 31999)  # no such command
     assert ack is not None
