@@ -75,10 +75,12 @@ class Mixer:
         c_min = lo - min(m1, m2, m3, m4)
         c_max = hi - max(m1, m2, m3, m4)
         limit_upper = limit_lower = False
-        if collective > c_max:
+        # (>=: controllers clamp U1 to the thrust limit themselves, so a demand for more
+        # than full thrust arrives exactly at the limit and must still count as saturated)
+        if collective >= c_max:
             collective = c_max
             limit_upper = True
-        if collective < c_min:
+        if collective <= c_min:
             collective = c_min
             limit_lower = True
         # collective now keeps every square inside [lo, hi] (to rounding: the max() only

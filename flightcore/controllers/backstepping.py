@@ -40,15 +40,23 @@ _THESIS = {
     "BS_Z_K5": 9.025, "BS_Z_K6": 4.0254, "BS_RLL_K7": 3.565, "BS_RLL_K8": 3.582,
     "BS_PIT_K9": 3.258, "BS_PIT_K10": 3.612, "BS_YAW_K11": 4.265, "BS_YAW_K12": 3.254,
 }
-# tuned: error dynamics ε̈ + (κa+κb)ε̇ + (1+κaκb)ε = 0 placed with a time-scale separation
-# of about 4 between the loops: attitude ωn ≈ 9 rad/s (κ = 8, ζ ≈ 0.94), z ωn ≈ 3.2 rad/s,
-# x/y ωn ≈ 1.8 rad/s — under the attitude loop, unlike the thesis's x gains.
+# tuned: the laws make each axis ε̈ + S·ε̇ + P·ε = 0 with S = κa + κb, P = 1 + κa·κb; with
+# the 20 ms rotor lag the loop is τs³ + s² + S·s + P. Real κa, κb need S² ≥ 4(P − 1), so
+# backstepping is at least critically damped; κa = κb = κ is the fastest for a given
+# damping. Roll/pitch κ = 10 (poles −7.4, −21 ± 15j with the lag); yaw κ = 3.5 (the yaw
+# torque limit: (1 + κ²)·1 rad ≈ the 11.7 rad/s² the rotors give); z (κ5, κ6) = (0.35, 2)
+# (ω ≈ 1.3 rad/s, ζ ≈ 0.9: a 10 m step saturates the rotors < 0.35 s); x/y (0.7, 1.7)
+# (ω ≈ 1.5 rad/s, 5× under the attitude loop, unlike the thesis's x gains). λ = 0: no
+# constant disturbance needs it on this plant, and it would wind up in the 10 m steps.
+# Linearised-loop margins (lag and a one-sample delay; tests/test_tuning.py): roll/pitch
+# PM 51°, GM 25 dB, crossover 19 rad/s; yaw PM 66°, GM 34 dB; z PM 70°, GM 44 dB;
+# x/y PM 42°, GM 16 dB.
 _TUNED = {
-    "BS_X_K1": 1.5, "BS_X_K2": 1.5, "BS_Y_K3": 1.5, "BS_Y_K4": 1.5,
-    "BS_Z_K5": 3.0, "BS_Z_K6": 3.0, "BS_RLL_K7": 8.0, "BS_RLL_K8": 8.0,
-    "BS_PIT_K9": 8.0, "BS_PIT_K10": 8.0, "BS_YAW_K11": 4.0, "BS_YAW_K12": 4.0,
+    "BS_X_K1": 0.7, "BS_X_K2": 1.7, "BS_Y_K3": 0.7, "BS_Y_K4": 1.7,
+    "BS_Z_K5": 0.35, "BS_Z_K6": 2.0, "BS_RLL_K7": 10.0, "BS_RLL_K8": 10.0,
+    "BS_PIT_K9": 10.0, "BS_PIT_K10": 10.0, "BS_YAW_K11": 3.5, "BS_YAW_K12": 3.5,
 }
-_LAMBDA_TUNED = {"X": 0.0, "Y": 0.0, "Z": 0.5, "RLL": 0.0, "PIT": 0.0, "YAW": 0.0}
+_LAMBDA_TUNED = {"X": 0.0, "Y": 0.0, "Z": 0.0, "RLL": 0.0, "PIT": 0.0, "YAW": 0.0}
 
 
 def _presets() -> dict[str, dict[str, float]]:
@@ -91,8 +99,8 @@ class BacksteppingController(Controller):
         for axis, ka, kb in _AXES:
             for k, what in ((ka, "first"), (kb, "second")):
                 n = f"BS_{axis}_{k}"
-                defs.append(ParamDef(n, tuned[n], 0.0, 100.0, "1/s",
-                                     f"Backstepping {axis.lower()} {what} gain κ{k[1:]} (Table 4.1)"))
+                text = f"Backstepping {axis.lower()} {what} gain κ{k[1:]} (Table 4.1)"
+                defs.append(ParamDef(n, tuned[n], 0.0, 100.0, "1/s", text))
             n = f"BS_{axis}_LAM"
             defs.append(ParamDef(n, tuned[n], 0.0, 50.0, "1/s^2",
                                  f"Backstepping {axis.lower()} integral gain λ (0 = thesis law)"))

@@ -31,14 +31,22 @@ from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZM
 
 _LOOPS = ("RLL", "PIT", "YAW", "Z", "XY")
 
-# tuned: pole placement on the linearised loops (φ̈ = b1·U2 etc.) with the 20 ms rotor lag,
-# closed loop natural frequency ≈ 10 rad/s, damping ≈ 0.8 for attitude (phase margin
-# ≥ 45° at crossover, checked in tests/test_tuning.py); z at ≈ 3.5 rad/s; x/y at ≈ 1.6 rad/s.
+# tuned: pole placement on each linearised loop with the 20 ms rotor lag: the closed-loop
+# polynomial τs⁴ + s³ + b·κd·s² + b·κp·s + b·κi (b = l/Ixx, 1/Izz or 1/m) set equal to
+# τ(s + r)(s + p)(s² + 2ζωs + ω²), r the lag's pole: roll/pitch ω = 12 rad/s, ζ = 0.9;
+# yaw ω = 4, ζ = 1; z ω = 1.4, ζ = 1 (yaw and z as fast as the rotor limits allow for the
+# 1 rad and 10 m steps: < 0.35 s of saturation). The integrator poles p = 0.05, 0.0125,
+# 0.02 rad/s are slow on purpose: the error zero an integrator brings leaves a tail under
+# the 2 % band, and little windup in the long steps (they are trims). x/y (not in the
+# thesis): PD ω ≈ 1.6 rad/s, ζ ≈ 0.8 over the closed attitude loop, a small trim integrator.
+# Linearised-loop margins (lag and a one-sample delay; tests/test_tuning.py): roll/pitch
+# PM 51°, GM 27 dB up / 48 dB down, crossover 15 rad/s; yaw PM 66°, GM 34 dB; z PM 72°,
+# GM 43 dB; x/y PM 42°, GM 12 dB.
 _TUNED = {
-    "PID_RLL_P": 3.3, "PID_RLL_I": 0.8, "PID_RLL_D": 0.55,
-    "PID_PIT_P": 3.3, "PID_PIT_I": 0.8, "PID_PIT_D": 0.55,
-    "PID_YAW_P": 1.0, "PID_YAW_I": 0.1, "PID_YAW_D": 0.2,
-    "PID_Z_P": 8.0, "PID_Z_I": 2.0, "PID_Z_D": 4.5,
+    "PID_RLL_P": 2.69, "PID_RLL_I": 0.13, "PID_RLL_D": 0.49,
+    "PID_PIT_P": 2.69, "PID_PIT_I": 0.13, "PID_PIT_D": 0.49,
+    "PID_YAW_P": 0.176, "PID_YAW_I": 0.0022, "PID_YAW_D": 0.092,
+    "PID_Z_P": 1.24, "PID_Z_I": 0.024, "PID_Z_D": 1.76,
     "PID_XY_P": 2.5, "PID_XY_I": 0.1, "PID_XY_D": 2.6,
 }
 # thesis: Table 3.2 verbatim; x/y are not in the thesis and keep the tuned values
@@ -66,8 +74,8 @@ class PidController(Controller):
             for term, hi, word in (("P", 1000.0, "proportional"), ("I", 500.0, "integral"),
                                    ("D", 200.0, "derivative")):
                 n = f"PID_{loop}_{term}"
-                defs.append(ParamDef(n, _TUNED[n], 0.0, hi, _UNITS[loop],
-                                     f"PID {_WHAT[loop]} {word} gain κ{term.lower()} (eq. 3.2-3.5)"))
+                text = f"PID {_WHAT[loop]} {word} gain κ{term.lower()} (eq. 3.2-3.5)"
+                defs.append(ParamDef(n, _TUNED[n], 0.0, hi, _UNITS[loop], text))
         defs += [
             ParamDef("PID_ATT_IMAX", 0.3, 0.0, 10.0, "rad s",
                      "PID attitude integrator limit (anti-windup)"),

@@ -45,17 +45,22 @@ _THESIS = {
 # possible (roll 1 s, pitch 0.62 s, yaw 0.82 s), 2 for z and 1 for x/y; Φ = 0 (pure sign).
 _THESIS_ETA = {"X": 1.0, "Y": 1.0, "Z": 2.0, "RLL": 2.2, "PIT": 3.5, "YAW": 2.7}
 _THESIS_PHI = {"X": 0.0, "Y": 0.0, "Z": 0.0, "RLL": 0.0, "PIT": 0.0, "YAW": 0.0}
-# tuned: error poles at −ζ_even and −η (ε̈ + (ζ_even+η)ε̇ + ζ_even·η·ε = 0 inside the
-# boundary layer) separated by about 4 between loops: attitude (10, 6), z (4, 2.5),
-# x/y (2.5, 1.2); small switching gains in a boundary layer wide enough that sensor
-# noise does not chatter the rotors.
+# tuned: inside the boundary layer the law is linear, ε̈ + (K + η)·ε̇ + K·η·ε = 0 with
+# K = ζ_even + ζ_odd/Φ: error poles at −K and −η; with the 20 ms rotor lag the loop is
+# τs³ + s² + (K + η)s + Kη. Roll/pitch η = 8, K = 14 (poles −7.0, −21 ± 18j with the lag);
+# yaw η = 3.5, K = 4 (under the yaw torque limit for a 1 rad step); z η = 1.5, K = 1.7 (a
+# 10 m step saturates the rotors < 0.35 s); x/y η = 1.2, K = 2 (5× under the attitude
+# loop). The switching gains ζ_odd are small beside ζ_even, and Φ = 0.5 is wide enough
+# that sensor noise never flips sign(): no chattering. Linearised-loop margins (lag and a
+# one-sample delay; tests/test_tuning.py): roll/pitch PM 50°, GM 24 dB, crossover
+# 21 rad/s; yaw PM 66°, GM 34 dB; z PM 72°, GM 41 dB; x/y PM 43°, GM 14 dB.
 _TUNED = {
-    "SMC_X_ZETA1": 0.3, "SMC_X_ZETA2": 2.5, "SMC_Y_ZETA3": 0.3, "SMC_Y_ZETA4": 2.5,
-    "SMC_Z_ZETA5": 0.5, "SMC_Z_ZETA6": 4.0, "SMC_RLL_ZETA7": 1.0,
-    "SMC_RLL_ZETA8": 10.0, "SMC_PIT_ZETA9": 1.0, "SMC_PIT_ZETA10": 10.0,
-    "SMC_YAW_ZETA11": 0.5, "SMC_YAW_ZETA12": 6.0,
+    "SMC_X_ZETA1": 0.2, "SMC_X_ZETA2": 1.6, "SMC_Y_ZETA3": 0.2, "SMC_Y_ZETA4": 1.6,
+    "SMC_Z_ZETA5": 0.25, "SMC_Z_ZETA6": 1.2, "SMC_RLL_ZETA7": 1.0,
+    "SMC_RLL_ZETA8": 12.0, "SMC_PIT_ZETA9": 1.0, "SMC_PIT_ZETA10": 12.0,
+    "SMC_YAW_ZETA11": 0.5, "SMC_YAW_ZETA12": 3.0,
 }
-_TUNED_ETA = {"X": 1.2, "Y": 1.2, "Z": 2.5, "RLL": 6.0, "PIT": 6.0, "YAW": 3.0}
+_TUNED_ETA = {"X": 1.2, "Y": 1.2, "Z": 1.5, "RLL": 8.0, "PIT": 8.0, "YAW": 3.5}
 _TUNED_PHI = {"X": 0.5, "Y": 0.5, "Z": 0.5, "RLL": 0.5, "PIT": 0.5, "YAW": 0.5}
 
 
