@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 from flightcore.params import ParamDef, ParamStore
@@ -42,46 +42,33 @@ class PlantModel:
     kpsi: float
     omega_max_rads: float
 
-    # eq. 2.56 coefficients
-    @property
-    def a1(self) -> float:
-        return (self.iyy - self.izz) / self.ixx
+    # eq. 2.56 coefficients and the thrust limits, computed once (read every tick)
+    a1: float = field(init=False)
+    a2: float = field(init=False)
+    a3: float = field(init=False)
+    a4: float = field(init=False)
+    a5: float = field(init=False)
+    b1: float = field(init=False)
+    b2: float = field(init=False)
+    b3: float = field(init=False)
+    hover_thrust_n: float = field(init=False)
+    max_thrust_n: float = field(init=False)
 
-    @property
-    def a2(self) -> float:
-        return self.ir / self.ixx
-
-    @property
-    def a3(self) -> float:
-        return (self.izz - self.ixx) / self.iyy
-
-    @property
-    def a4(self) -> float:
-        return -self.ir / self.iyy
-
-    @property
-    def a5(self) -> float:
-        return (self.ixx - self.iyy) / self.izz
-
-    @property
-    def b1(self) -> float:
-        return self.l / self.ixx
-
-    @property
-    def b2(self) -> float:
-        return self.l / self.iyy
-
-    @property
-    def b3(self) -> float:
-        return 1.0 / self.izz
-
-    @property
-    def hover_thrust_n(self) -> float:
-        return self.m * self.g
-
-    @property
-    def max_thrust_n(self) -> float:
-        return 4.0 * self.b * self.omega_max_rads**2
+    def __post_init__(self) -> None:
+        derived = {
+            "a1": (self.iyy - self.izz) / self.ixx,
+            "a2": self.ir / self.ixx,
+            "a3": (self.izz - self.ixx) / self.iyy,
+            "a4": -self.ir / self.iyy,
+            "a5": (self.ixx - self.iyy) / self.izz,
+            "b1": self.l / self.ixx,
+            "b2": self.l / self.iyy,
+            "b3": 1.0 / self.izz,
+            "hover_thrust_n": self.m * self.g,
+            "max_thrust_n": 4.0 * self.b * self.omega_max_rads**2,
+        }
+        for name, value in derived.items():
+            object.__setattr__(self, name, value)
 
 
 @dataclass(slots=True)
