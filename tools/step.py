@@ -65,8 +65,7 @@ reference (0, or 10 m for z); A is the step (0.5 rad, 1.0 rad or 10 m), e(t) = A
 - **steady-state error**: the mean of e over the last 1 s (rad or m, signed);
 - **RMS error**: √(mean e²) over the 10 s, the initial step error included (rad or m);
 - **saturation** [s]: loop period × the ticks in which the mixer hit a limit
-  (``fc.telemetry().mixer.saturated``) or a rotor command sits at Ω_min or Ω_max (the
-  controllers clamp U1 to the maximum thrust before the mixer, which then reports nothing);
+  (``fc.telemetry().mixer.saturated``) or a rotor command sits at Ω_min or Ω_max;
 - **max tilt** [rad]: the largest acos(cos φ·cos ϑ) over the 10 s;
 - **rotor chatter** [rad/s]: RMS over the 10 s of the tick-to-tick change of the four rotor
   speed commands;
