@@ -126,3 +126,12 @@ def rk4_step_fast(c, s, omega, cmd, tau, h, eff, ext, accel_out):
     accel_out[0] = tmp[1]
     accel_out[1] = tmp[3]
     accel_out[2] = tmp[5]
+
+
+def warm_up() -> None:
+    """Call the kernel once on scratch arrays: loading (or compiling) it takes ~0.3 s, which
+    must happen before a real-time loop starts, not in its first tick."""
+    s = np.zeros(12)
+    s[4] = 1.0
+    rk4_step_fast(np.ones(N_COEFFS), s, np.zeros(4), np.zeros(4), 0.02, 0.0025, np.ones(4),
+                  np.zeros(6), np.zeros(3))

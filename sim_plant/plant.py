@@ -32,7 +32,7 @@ from sim_plant.dynamics import (
     rotor_inputs,
 )
 from sim_plant.environment import NO_DISTURBANCE, Disturbance, Environment
-from sim_plant.fast_dynamics import HAVE_NUMBA, pack_coefficients, rk4_step_fast
+from sim_plant.fast_dynamics import HAVE_NUMBA, pack_coefficients, rk4_step_fast, warm_up
 from sim_plant.vehicle import Vehicle
 
 
@@ -60,6 +60,8 @@ class Plant:
         self._packed = pack_coefficients(self.coeffs)
         self.compiled = compiled and HAVE_NUMBA
         """Use the numba kernel (fast_dynamics) rather than the reference Python RK4."""
+        if self.compiled:
+            warm_up()
         self.environment = environment or Environment()
         self.substeps = int(substeps)
         m = vehicle.motors

@@ -59,10 +59,15 @@ def test_params_file_is_loaded_and_errors_reported(tmp_path) -> None:
 
 
 def test_bench_prints_its_figures() -> None:
-    r = _mavquad("bench", "--lockstep-seconds", "2", "--pacing-seconds", "1", timeout=300)
+    r = _mavquad("bench", "--lockstep-seconds", "2", "--pacing-seconds", "1",
+                 "--flood-seconds", "2", "--flood-rate", "2000", timeout=300)
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
     assert report["lockstep"]["no_mavlink_x"] > 1.0
     for stage in ("plant", "sensors", "estimator", "controller", "mixer"):
         assert report["stages_us"][stage] > 0.0
     assert report["pacing"]["ticks"] == 400
+    mav = report["mavlink"]
+    assert mav["first_heartbeat_s"] is not None and mav["params_received"] == mav["param_count"]
+    assert mav["command_ack_ms"]["samples"] == 300
+    assert mav["flood"]["attitude_per_s_min"] > 0  # telemetry kept flowing

@@ -9,6 +9,8 @@
 - ``pacing``: a real-time run at 400 Hz: lateness of each tick against its absolute
   deadline (p50/p99/max), missed deadlines, and drift between wall and simulated time.
 - ``startup_s``: importing the stack and building a vehicle (numba's cache warm).
+- ``mavlink``: first heartbeat, COMMAND_ACK latency, parameter download and a packet
+  flood against an emulator process (``tools/bench_mavlink.py``).
 - ``memory``: resident memory after the first simulated minute and at the end of a long
   lockstep flight (``--memory-seconds``, e.g. 3600 for the one-hour check).
 """
@@ -227,6 +229,10 @@ def main(args) -> int:
     report["pacing"] = pacing(args.pacing_seconds)
     if args.memory_seconds > 0:
         report["memory"] = memory(args.memory_seconds)
+    if args.flood_seconds > 0:
+        from tools.bench_mavlink import mavlink_figures
+
+        report["mavlink"] = mavlink_figures(args.flood_seconds, args.flood_rate)
     text = json.dumps(report, indent=2)
     print(text)
     if args.out:

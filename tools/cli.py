@@ -122,6 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--pacing-seconds", type=float, default=20.0)
     b.add_argument("--memory-seconds", type=float, default=0.0,
                    help="also fly this long in lockstep and compare memory (e.g. 3600)")
+    b.add_argument("--flood-seconds", type=float, default=30.0,
+                   help="MAVLink figures and a packet flood this long (0 = skip)")
+    b.add_argument("--flood-rate", type=float, default=20000.0, help="flood packets/s")
     b.add_argument("--out", type=Path, help="also write the JSON here")
 
     p = sub.add_parser("plot", help="draw a flight from a tlog")
