@@ -17,20 +17,14 @@ Section 4.1.2's κ1 in eq. 4.37 is read as κ5, eq. 4.81's "U3" as U4 (SPEC §7.
 
 from __future__ import annotations
 
-import math
 from typing import ClassVar
 
 from flightcore.controllers.base import (
-    Controller,
-    ControllerInputs,
+    ModelInversionController,
     clamp,
     register,
-    tilt_from_virtual,
-    virtual_from_accel,
-    wrap_pi,
 )
 from flightcore.params import ParamDef
-from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
 
 _AXES = (("X", "K1", "K2"), ("Y", "K3", "K4"), ("Z", "K5", "K6"),
          ("RLL", "K7", "K8"), ("PIT", "K9", "K10"), ("YAW", "K11", "K12"))
@@ -87,7 +81,7 @@ class _Axis:
 
 
 @register
-class BacksteppingController(Controller):
+class BacksteppingController(ModelInversionController):
     name = "backstepping"
     number = 1
     PRESETS: ClassVar[dict[str, dict[str, float]]] = _presets()
@@ -115,50 +109,9 @@ class BacksteppingController(Controller):
             a.kb = p[f"BS_{axis}_{kb}"]
             a.lam = p[f"BS_{axis}_LAM"]
             self.ax[axis] = a
-        self._x, self._y, self._z = self.ax["X"], self.ax["Y"], self.ax["Z"]
-        self._r, self._p, self._w = self.ax["RLL"], self.ax["PIT"], self.ax["YAW"]
+        self.law_x, self.law_y, self.law_z = self.ax["X"], self.ax["Y"], self.ax["Z"]
+        self.law_roll, self.law_pitch, self.law_yaw = self.ax["RLL"], self.ax["PIT"], self.ax["YAW"]
 
     def reset(self) -> None:
         for a in self.ax.values():
             a.chi = 0.0
-
-    def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
-        m = self.model
-        dt, hold = inp.dt_s, inp.limited
-        phi, theta, psi = est.euler_rad
-        phid, thetad, psid = est.euler_rate_rads
-        vx, vy, vz = est.vel_nwu_ms
-
-        # z (eq. 4.44): U1 = m/(cϑcφ)·(v + g + Kz|ż|ż)
-        if ref.z_mode == ZMode.POSITION:
-            v = self._z.demand(est.pos_nwu_m[2] - ref.pos_nwu_m[2], vz - ref.vel_nwu_ms[2],
-                               ref.acc_nwu_mss[2], dt, hold)
-            c = max(math.cos(phi) * math.cos(theta), 0.5)
-            u1 = m.m / c * (v + m.g + m.kz * abs(vz) * vz)
-        else:
-            u1 = ref.thrust_n
-        u1 = clamp(u1, 0.0, m.max_thrust_n)
-
-        # x, y (eq. 4.19, 4.32): ux = m/U1·(v + Kx|ẋ|ẋ)
-        if ref.xy_mode == XyMode.POSITION:
-            ax_ = self._x.demand(est.pos_nwu_m[0] - ref.pos_nwu_m[0], vx - ref.vel_nwu_ms[0],
-                                 ref.acc_nwu_mss[0], dt, hold) + m.kx * abs(vx) * vx
-            ay_ = self._y.demand(est.pos_nwu_m[1] - ref.pos_nwu_m[1], vy - ref.vel_nwu_ms[1],
-                                 ref.acc_nwu_mss[1], dt, hold) + m.ky * abs(vy) * vy
-            ux, uy = virtual_from_accel(m.m, ax_, ay_, u1)
-            phi_d, theta_d = tilt_from_virtual(ux, uy, psi, inp.max_tilt_rad)
-        else:
-            phi_d = clamp(ref.roll_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
-            theta_d = clamp(ref.pitch_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
-
-        wbar = inp.omega_bar_rads
-        # roll (eq. 4.56)
-        v = self._r.demand(phi - phi_d, phid, 0.0, dt, hold)
-        u2 = (v - m.a1 * psid * thetad - m.a2 * wbar * thetad + m.kphi * abs(phid) * phid) / m.b1
-        # pitch (eq. 4.69)
-        v = self._p.demand(theta - theta_d, thetad, 0.0, dt, hold)
-        u3 = (v - m.a3 * psid * phid - m.a4 * wbar * phid + m.ktheta * abs(thetad) * thetad) / m.b2
-        # yaw (eq. 4.81, the thesis's "U3" read as U4)
-        v = self._w.demand(wrap_pi(psi - ref.yaw_rad), psid - ref.yaw_rate_rads, 0.0, dt, hold)
-        u4 = (v - m.a5 * thetad * phid + m.kpsi * abs(psid) * psid) / m.b3
-        return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)

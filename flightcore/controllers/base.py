@@ -15,10 +15,10 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Protocol
 
 from flightcore.params import ParamDef, ParamStore
-from flightcore.types import ControlEffort, Reference, StateEstimate
+from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,6 +117,73 @@ class Controller(ABC):
         self, est: StateEstimate, ref: Reference, inp: ControllerInputs
     ) -> ControlEffort:
         """One control step: the thesis's laws for U1..U4."""
+
+
+class AxisLaw(Protocol):
+    """One subsystem's law: the acceleration ``v`` it asks of ẍ1 = f(x) + g·u."""
+
+    def demand(self, e: float, e_dot: float, acc_ref: float, dt: float, hold: bool) -> float:
+        ...
+
+
+class ModelInversionController(Controller):
+    """The shape backstepping and sliding mode share (thesis §4.1, §4.3): each axis's law
+    gives the acceleration ``v`` its error dynamics ask for, and the known plant terms of
+    eq. 2.56 are cancelled to turn it into U::
+
+        U1 = m/(cϑcφ)·(v_z + g + Kz|ż|ż)                       (eq. 4.44 / 4.108)
+        ux = m/U1·(v_x + Kx|ẋ|ẋ),  uy likewise                 (eq. 4.19, 4.32 / 4.97, 4.103)
+        U2 = (v_φ − a1·ψ̇ϑ̇ − a2·Ω̄·ϑ̇ + Kφ|φ̇|φ̇)/b1               (eq. 4.56 / 4.113)
+        U3 = (v_ϑ − a3·ψ̇φ̇ − a4·Ω̄·φ̇ + Kϑ|ϑ̇|ϑ̇)/b2               (eq. 4.69 / 4.118)
+        U4 = (v_ψ − a5·ϑ̇φ̇ + Kψ|ψ̇|ψ̇)/b3                        (eq. 4.81 / 4.123)
+
+    with errors ε = actual − desired. Subclasses set the six laws ``law_x`` … ``law_yaw``
+    in ``configure``.
+    """
+
+    law_x: AxisLaw
+    law_y: AxisLaw
+    law_z: AxisLaw
+    law_roll: AxisLaw
+    law_pitch: AxisLaw
+    law_yaw: AxisLaw
+
+    def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
+        m = self.model
+        dt, hold = inp.dt_s, inp.limited
+        phi, theta, psi = est.euler_rad
+        phid, thetad, psid = est.euler_rate_rads
+        vx, vy, vz = est.vel_nwu_ms
+        pos, pos_d, vel_d, acc_d = est.pos_nwu_m, ref.pos_nwu_m, ref.vel_nwu_ms, ref.acc_nwu_mss
+
+        if ref.z_mode == ZMode.POSITION:
+            v = self.law_z.demand(pos[2] - pos_d[2], vz - vel_d[2], acc_d[2], dt, hold)
+            c = max(math.cos(phi) * math.cos(theta), 0.5)
+            u1 = m.m / c * (v + m.g + m.kz * abs(vz) * vz)
+        else:
+            u1 = ref.thrust_n
+        u1 = clamp(u1, 0.0, m.max_thrust_n)
+
+        if ref.xy_mode == XyMode.POSITION:
+            ax = self.law_x.demand(pos[0] - pos_d[0], vx - vel_d[0], acc_d[0], dt, hold) \
+                + m.kx * abs(vx) * vx
+            ay = self.law_y.demand(pos[1] - pos_d[1], vy - vel_d[1], acc_d[1], dt, hold) \
+                + m.ky * abs(vy) * vy
+            ux, uy = virtual_from_accel(m.m, ax, ay, u1)
+            phi_d, theta_d = tilt_from_virtual(ux, uy, psi, inp.max_tilt_rad)
+        else:
+            phi_d = clamp(ref.roll_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
+            theta_d = clamp(ref.pitch_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
+
+        wbar = inp.omega_bar_rads
+        v = self.law_roll.demand(phi - phi_d, phid, 0.0, dt, hold)
+        u2 = (v - m.a1 * psid * thetad - m.a2 * wbar * thetad + m.kphi * abs(phid) * phid) / m.b1
+        v = self.law_pitch.demand(theta - theta_d, thetad, 0.0, dt, hold)
+        u3 = (v - m.a3 * psid * phid - m.a4 * wbar * phid + m.ktheta * abs(thetad) * thetad) / m.b2
+        v = self.law_yaw.demand(wrap_pi(psi - ref.yaw_rad), psid - ref.yaw_rate_rads, 0.0, dt,
+                                hold)
+        u4 = (v - m.a5 * thetad * phid + m.kpsi * abs(psid) * psid) / m.b3
+        return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)
 
 
 REGISTRY: dict[str, type[Controller]] = {}

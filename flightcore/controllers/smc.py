@@ -15,21 +15,14 @@ discrete loop with sensor noise; sign is replaced by sat(s/Φ) with boundary lay
 
 from __future__ import annotations
 
-import math
 from typing import ClassVar
 
 from flightcore.controllers.base import (
-    Controller,
-    ControllerInputs,
-    clamp,
+    ModelInversionController,
     register,
     sat,
-    tilt_from_virtual,
-    virtual_from_accel,
-    wrap_pi,
 )
 from flightcore.params import ParamDef
-from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
 
 _AXES = (("X", "ZETA1", "ZETA2"), ("Y", "ZETA3", "ZETA4"), ("Z", "ZETA5", "ZETA6"),
          ("RLL", "ZETA7", "ZETA8"), ("PIT", "ZETA9", "ZETA10"), ("YAW", "ZETA11", "ZETA12"))
@@ -80,14 +73,15 @@ class _Surface:
     def __init__(self) -> None:
         self.zsw = self.zlin = self.eta = self.phi = 0.0
 
-    def demand(self, e: float, e_dot: float, acc_ref: float) -> float:
-        """v = −ζsw·sat(s/Φ) − ζlin·s + ẍd − η·ε̇, with s = ε̇ + η·ε (eq. 4.93, 4.95)."""
+    def demand(self, e: float, e_dot: float, acc_ref: float, dt: float, hold: bool) -> float:
+        """v = −ζsw·sat(s/Φ) − ζlin·s + ẍd − η·ε̇, with s = ε̇ + η·ε (eq. 4.93, 4.95); no
+        memory, so ``dt`` and ``hold`` are unused."""
         s = e_dot + self.eta * e
         return -self.zsw * sat(s, self.phi) - self.zlin * s + acc_ref - self.eta * e_dot
 
 
 @register
-class SlidingModeController(Controller):
+class SlidingModeController(ModelInversionController):
     name = "smc"
     number = 2
     PRESETS: ClassVar[dict[str, dict[str, float]]] = _presets()
@@ -118,46 +112,8 @@ class SlidingModeController(Controller):
             s.eta = p[f"SMC_{axis}_ETA"]
             s.phi = p[f"SMC_{axis}_PHI"]
             self.sf[axis] = s
-        self._x, self._y, self._z = self.sf["X"], self.sf["Y"], self.sf["Z"]
-        self._r, self._p, self._w = self.sf["RLL"], self.sf["PIT"], self.sf["YAW"]
+        self.law_x, self.law_y, self.law_z = self.sf["X"], self.sf["Y"], self.sf["Z"]
+        self.law_roll, self.law_pitch, self.law_yaw = self.sf["RLL"], self.sf["PIT"], self.sf["YAW"]
 
     def reset(self) -> None:
         """Sliding mode keeps no memory between ticks."""
-
-    def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
-        m = self.model
-        phi, theta, psi = est.euler_rad
-        phid, thetad, psid = est.euler_rate_rads
-        vx, vy, vz = est.vel_nwu_ms
-
-        # z (eq. 4.108)
-        if ref.z_mode == ZMode.POSITION:
-            v = self._z.demand(est.pos_nwu_m[2] - ref.pos_nwu_m[2], vz - ref.vel_nwu_ms[2],
-                               ref.acc_nwu_mss[2])
-            c = max(math.cos(phi) * math.cos(theta), 0.5)
-            u1 = m.m / c * (v + m.g + m.kz * abs(vz) * vz)
-        else:
-            u1 = ref.thrust_n
-        u1 = clamp(u1, 0.0, m.max_thrust_n)
-
-        # x, y (eq. 4.97, 4.103)
-        if ref.xy_mode == XyMode.POSITION:
-            ax_ = self._x.demand(est.pos_nwu_m[0] - ref.pos_nwu_m[0], vx - ref.vel_nwu_ms[0],
-                                 ref.acc_nwu_mss[0]) + m.kx * abs(vx) * vx
-            ay_ = self._y.demand(est.pos_nwu_m[1] - ref.pos_nwu_m[1], vy - ref.vel_nwu_ms[1],
-                                 ref.acc_nwu_mss[1]) + m.ky * abs(vy) * vy
-            ux, uy = virtual_from_accel(m.m, ax_, ay_, u1)
-            phi_d, theta_d = tilt_from_virtual(ux, uy, psi, inp.max_tilt_rad)
-        else:
-            phi_d = clamp(ref.roll_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
-            theta_d = clamp(ref.pitch_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
-
-        wbar = inp.omega_bar_rads
-        # roll (eq. 4.113), pitch (eq. 4.118), yaw (eq. 4.123)
-        v = self._r.demand(phi - phi_d, phid, 0.0)
-        u2 = (v - m.a1 * psid * thetad - m.a2 * wbar * thetad + m.kphi * abs(phid) * phid) / m.b1
-        v = self._p.demand(theta - theta_d, thetad, 0.0)
-        u3 = (v - m.a3 * psid * phid - m.a4 * wbar * phid + m.ktheta * abs(thetad) * thetad) / m.b2
-        v = self._w.demand(wrap_pi(psi - ref.yaw_rad), psid - ref.yaw_rate_rads, 0.0)
-        u4 = (v - m.a5 * thetad * phid + m.kpsi * abs(psid) * psid) / m.b3
-        return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)
