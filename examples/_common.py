@@ -89,3 +89,14 @@ def wait_altitude(m: mavutil.mavfile, alt_m: float, tol_m: float, timeout: float
 
 def local_position(m: mavutil.mavfile):
     return m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=2.0)
+
+
+def guided_takeoff(url: str, alt_m: float, timeout: float) -> mavutil.mavfile:
+    """Connect, wait until armable, GUIDED, arm, take off to ``alt_m`` and wait there."""
+    m = connect(url)
+    wait_ready(m)
+    set_mode(m, "GUIDED")
+    arm(m)
+    takeoff(m, alt_m)
+    wait_altitude(m, alt_m, 0.3, timeout)
+    return m

@@ -4,24 +4,10 @@
 import math
 import time
 
-from _common import (
-    arm,
-    connect,
-    local_position,
-    parse_args,
-    set_mode,
-    takeoff,
-    wait_altitude,
-    wait_ready,
-)
+from _common import guided_takeoff, local_position, parse_args, set_mode
 
 args = parse_args(__doc__)
-m = connect(args.connect)
-wait_ready(m)
-set_mode(m, "GUIDED")
-arm(m)
-takeoff(m, 8.0)
-wait_altitude(m, 8.0, 0.3, args.timeout)
+m = guided_takeoff(args.connect, 8.0, args.timeout)
 start = local_position(m)
 pitch = -0.2  # FRD pitch: negative is nose down
 q = [math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0]

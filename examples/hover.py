@@ -2,25 +2,10 @@
 
 import time
 
-from _common import (
-    arm,
-    command,
-    connect,
-    mavutil,
-    parse_args,
-    set_mode,
-    takeoff,
-    wait_altitude,
-    wait_ready,
-)
+from _common import command, guided_takeoff, mavutil, parse_args
 
 args = parse_args(__doc__)
-m = connect(args.connect)
-wait_ready(m)
-set_mode(m, "GUIDED")
-arm(m)
-takeoff(m, 5.0)
-wait_altitude(m, 5.0, 0.2, args.timeout)
+m = guided_takeoff(args.connect, 5.0, args.timeout)
 alts, tilts = [], []
 t_start = None
 while True:

@@ -3,25 +3,10 @@
 import math
 import time
 
-from _common import (
-    arm,
-    connect,
-    local_position,
-    mavutil,
-    parse_args,
-    set_mode,
-    takeoff,
-    wait_altitude,
-    wait_ready,
-)
+from _common import guided_takeoff, local_position, mavutil, parse_args, set_mode
 
 args = parse_args(__doc__)
-m = connect(args.connect)
-wait_ready(m)
-set_mode(m, "GUIDED")
-arm(m)
-takeoff(m, 5.0)
-wait_altitude(m, 5.0, 0.3, args.timeout)
+m = guided_takeoff(args.connect, 5.0, args.timeout)
 POSITION_ONLY = 0b110111111000  # ignore velocity, acceleration, yaw, yaw rate
 for north, east in ((10, 0), (10, 10), (0, 10), (0, 0)):
     deadline = time.time() + args.timeout

@@ -492,7 +492,6 @@ class Bridge:
                     if tel is None:
                         tel = self.fc.telemetry()
                         ctx.now_s = now
-                        ctx.note(tel)
                     msg = STREAM_BY_ID[mid].build(ctx, tel)
                     built[mid] = msg
                 if msg is not None:
@@ -526,7 +525,6 @@ class Bridge:
         if tel is None:
             tel = self.fc.telemetry()
             self.ctx.now_s = now
-            self.ctx.note(tel)
         home = tuple(tel.home_nwu_m)
         if home != self._home_sent:
             self._home_sent = home  # type: ignore[assignment]
@@ -567,7 +565,6 @@ class Bridge:
         tel = self.fc.telemetry()
         now = self.clock()
         self.ctx.now_s = now
-        self.ctx.note(tel)
         self.ctx.mission_count = len(self.missions.items)
         msg = d.build(self.ctx, tel)
         if msg is None:

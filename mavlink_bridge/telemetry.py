@@ -61,7 +61,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_bridge import frames
 
 if TYPE_CHECKING:
-    from flightcore.types import BaroSample, GpsSample, ImuSample, MagSample, Telemetry
+    from flightcore.types import Telemetry
 
 Message = Any
 """A pymavlink message object (``mavlink.MAVLink_*_message``)."""
@@ -112,10 +112,6 @@ class TelemetryContext:
     """UNIX time of the emulator's boot [µs]; SYSTEM_TIME = this + clock."""
     now_s: float = 0.0
     """Simulated time of the message being built [s since boot]."""
-    last_imu: ImuSample | None = None
-    last_baro: BaroSample | None = None
-    last_gps: GpsSample | None = None
-    last_mag: MagSample | None = None
     errors_comm: int = 0
     """Garbage bursts seen on all links (SYS_STATUS.errors_comm)."""
     mission_count: int = 0
@@ -129,17 +125,6 @@ class TelemetryContext:
     @property
     def time_usec(self) -> int:
         return int(self.now_s * 1e6)
-
-    def note(self, tel: Telemetry) -> None:
-        """Remember the newest sensor samples (a snapshot holds only this tick's)."""
-        if tel.imu is not None:
-            self.last_imu = tel.imu
-        if tel.baro is not None:
-            self.last_baro = tel.baro
-        if tel.gps is not None:
-            self.last_gps = tel.gps
-        if tel.mag is not None:
-            self.last_mag = tel.mag
 
 
 # --------------------------------------------------------------------------- helpers
@@ -268,28 +253,23 @@ GPS_STALE_S = 1.0
 
 
 def build_gps_raw_int(ctx: TelemetryContext, tel: Telemetry) -> Message:
-    """The newest GPS fix. A snapshot carries a sample only on the tick it arrived, so
-    the bridge keeps the last one it saw; if it has none newer than GPS_STALE_S (streams
-    not aligned with the receiver), the position estimate is reported instead, with
-    unknown accuracy and 3D fix only while the estimate is usable."""
-    g = ctx.last_gps
-    if g is None or ctx.now_s - g.t_s > GPS_STALE_S:
-        est = tel.estimate
-        fix = 3 if est.position_ok else 0
-        lat, lon, alt_mm = ctx.origin.global_int_from_nwu(est.pos_nwu_m)
-        vn, ve, _ = frames.ned_from_nwu(est.vel_nwu_ms)
-        sats = g.num_sats if g is not None else 0
+    """The newest GPS fix as the receiver gave it (stamped with its measurement time).
+    No fix yet: fix type NO_GPS; none for GPS_STALE_S: the last one, marked NO_FIX."""
+    g = tel.gps
+    if g is None:
         return mavlink.MAVLink_gps_raw_int_message(
-            ctx.time_usec, fix, lat, lon, alt_mm, UINT16_MAX, UINT16_MAX,
-            _clamp_int(math.hypot(vn, ve) * 100.0, 0, UINT16_MAX - 1), UINT16_MAX,
-            int(sats) & 0xFF)
+            ctx.time_usec, mavlink.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, UINT16_MAX, UINT16_MAX,
+            UINT16_MAX, UINT16_MAX, 0)
+    fix_type = int(g.fix_type)
+    if ctx.now_s - g.t_s > GPS_STALE_S:
+        fix_type = mavlink.GPS_FIX_TYPE_NO_FIX
     lat, lon, alt_mm = ctx.origin.global_int_from_nwu(g.pos_nwu_m)
     vn, ve, _ = frames.ned_from_nwu(g.vel_nwu_ms)
     speed = math.hypot(vn, ve)
     cog = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000 \
         if speed > 0.2 else UINT16_MAX
     return mavlink.MAVLink_gps_raw_int_message(
-        int(g.t_s * 1e6), int(g.fix_type), lat, lon, alt_mm,
+        int(g.t_s * 1e6), fix_type, lat, lon, alt_mm,
         _clamp_int(g.eph_m * 100.0, 0, UINT16_MAX - 1),
         _clamp_int(g.epv_m * 100.0, 0, UINT16_MAX - 1),
         _clamp_int(speed * 100.0, 0, UINT16_MAX - 1), cog, int(g.num_sats) & 0xFF,
@@ -310,15 +290,15 @@ def build_vfr_hud(ctx: TelemetryContext, tel: Telemetry) -> Message:
 
 
 def build_scaled_imu(ctx: TelemetryContext, tel: Telemetry) -> Message | None:
-    imu = ctx.last_imu
+    imu = tel.imu
     if imu is None:
         return None
     ax, ay, az = frames.frd_from_flu(imu.accel_flu_mss)
     gx, gy, gz = frames.frd_from_flu(imu.gyro_flu_rads)
     k = 1000.0 / GRAVITY_MSS
     mx = my = mz = 0.0
-    if ctx.last_mag is not None:
-        mx, my, mz = frames.frd_from_flu(ctx.last_mag.field_flu_gauss)
+    if tel.mag is not None:
+        mx, my, mz = frames.frd_from_flu(tel.mag.field_flu_gauss)
     return mavlink.MAVLink_scaled_imu_message(
         ctx.time_boot_ms, _i16(ax * k), _i16(ay * k), _i16(az * k),
         _i16(gx * 1000.0), _i16(gy * 1000.0), _i16(gz * 1000.0),
@@ -326,19 +306,19 @@ def build_scaled_imu(ctx: TelemetryContext, tel: Telemetry) -> Message | None:
 
 
 def build_highres_imu(ctx: TelemetryContext, tel: Telemetry) -> Message | None:
-    imu = ctx.last_imu
+    imu = tel.imu
     if imu is None:
         return None
     ax, ay, az = frames.frd_from_flu(imu.accel_flu_mss)
     gx, gy, gz = frames.frd_from_flu(imu.gyro_flu_rads)
     updated = 0x3F
     mx = my = mz = 0.0
-    if ctx.last_mag is not None:
-        mx, my, mz = frames.frd_from_flu(ctx.last_mag.field_flu_gauss)
+    if tel.mag is not None:
+        mx, my, mz = frames.frd_from_flu(tel.mag.field_flu_gauss)
         updated |= 0x1C0
     press = alt = temp = 0.0
-    if ctx.last_baro is not None:
-        b = ctx.last_baro
+    if tel.baro is not None:
+        b = tel.baro
         press, alt, temp = b.pressure_pa / 100.0, ctx.origin.alt_m + b.alt_m, b.temperature_c
         updated |= 0x200 | 0x800 | 0x1000
     return mavlink.MAVLink_highres_imu_message(
@@ -346,7 +326,7 @@ def build_highres_imu(ctx: TelemetryContext, tel: Telemetry) -> Message | None:
 
 
 def build_scaled_pressure(ctx: TelemetryContext, tel: Telemetry) -> Message | None:
-    b = ctx.last_baro
+    b = tel.baro
     if b is None:
         return None
     return mavlink.MAVLink_scaled_pressure_message(
