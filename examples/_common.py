@@ -47,12 +47,13 @@ def command(m: mavutil.mavfile, cmd: int, *params: float, timeout: float = 5.0) 
 
 
 def wait_ready(m: mavutil.mavfile, timeout: float = 60.0) -> None:
-    """Wait until the pre-arm checks pass (SYS_STATUS bit MAV_SYS_STATUS_PREARM_CHECK)."""
-    bit = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    """Wait until the pre-arm checks pass and GPS is healthy (SYS_STATUS bits
+    PREARM_CHECK and GPS): GUIDED, AUTO and LOITER need the position estimate."""
+    bits = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK | mavutil.mavlink.MAV_SYS_STATUS_SENSOR_GPS
     deadline = time.time() + timeout
     while time.time() < deadline:
         s = m.recv_match(type="SYS_STATUS", blocking=True, timeout=1.0)
-        if s is not None and s.onboard_control_sensors_health & bit:
+        if s is not None and s.onboard_control_sensors_health & bits == bits:
             return
     sys.exit("vehicle never became ready to arm")
 

@@ -63,7 +63,8 @@ def flight_param_defs() -> list[ParamDef]:
         ParamDef("LAND_SPEED", 0.5, 0.1, 3.0, "m/s", "Final descent speed when landing"),
         ParamDef("LAND_SPEED_HIGH", 1.5, 0.1, 5.0, "m/s", "Descent speed above LAND_ALT_LOW"),
         ParamDef("LAND_ALT_LOW", 5.0, 0.5, 50.0, "m", "Height below which landing slows"),
-        ParamDef("RTL_ALT", 15.0, 1.0, 300.0, "m", "Return altitude above home"),
+        ParamDef("RTL_ALT_M", 15.0, 1.0, 300.0, "m",
+                 "Return altitude above home (ArduCopter 4.7 name and unit)"),
         ParamDef("PILOT_SPEED_UP", 2.5, 0.1, 10.0, "m/s", "Climb rate at full stick"),
         ParamDef("PILOT_SPEED_DN", 1.5, 0.1, 10.0, "m/s", "Descent rate at zero stick"),
         ParamDef("PILOT_Y_RATE", 1.5, 0.1, 10.0, "rad/s", "Yaw rate at full stick"),
@@ -74,6 +75,8 @@ def flight_param_defs() -> list[ParamDef]:
                  "Disarm after this long landed with throttle low (0 = never)"),
         ParamDef("GUID_TIMEOUT", 3.0, 0.1, 30.0, "s",
                  "Velocity/attitude setpoint stream timeout: then hold position"),
+        ParamDef("ARMING_CHECK", 1, 0, 1048575, "",
+                 "Pre-arm checks: 0 skips them, any other value runs them all", is_int=True),
         ParamDef("SUP_TILT_MAX", 1.4, 0.5, 3.2, "rad",
                  "Supervisor: tilt beyond this in flight stops the motors"),
         ParamDef("SUP_RATE_MAX", 20.0, 1.0, 100.0, "rad/s",
@@ -397,7 +400,9 @@ class FlightController:
         if self.armed:
             return OK
         if not force:
-            reason = self.prearm_failure()
+            # ARMING_CHECK = 0 skips the sensor checks, never the mode's own refusal
+            reason = self.prearm_failure() if self.p("ARMING_CHECK") != 0 else (
+                "" if self.mode.allows_arming else f"Mode {self.mode.name} not armable")
             if reason:
                 self.event(3, f"Arm: {reason}")
                 return CommandResult(False, reason)

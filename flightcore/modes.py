@@ -310,7 +310,7 @@ class LandMode(Mode):
 
 
 class RtlMode(Mode):
-    """Climb to RTL_ALT, fly home, land (RTL)."""
+    """Climb to RTL_ALT_M, fly home, land (RTL)."""
 
     name = "RTL"
     number = 6
@@ -320,7 +320,7 @@ class RtlMode(Mode):
 
     def enter(self, fc: FlightController) -> str:
         fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
-        self.alt = max(fc.p("RTL_ALT"), fc.est.pos_nwu_m[2])
+        self.alt = max(fc.p("RTL_ALT_M"), fc.est.pos_nwu_m[2])
         self.phase = "climb"
         self.yaw = fc.est.euler_rad[2]
         return ""

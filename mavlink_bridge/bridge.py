@@ -280,12 +280,14 @@ class Bridge:
         tel = self.fc.telemetry()
         self.ctx.now_s = now
         msg = STREAM_BY_ID[hb].build(self.ctx, tel)
+        logged = False
         for st in self._states:
             if hb in st.schedule.next_s:
                 buf = self._pack(st, msg)
                 st.link.broadcast(buf)
-                if self.tlog is not None:
+                if self.tlog is not None and not logged:  # once, not once per link
                     self.tlog.write(now, buf)
+                    logged = True
                 st.schedule.next_s[hb] = now + st.schedule.interval_s[hb]
                 st.schedule.next_due = min(st.schedule.next_s.values())
 
@@ -445,10 +447,10 @@ class Bridge:
             if tl is not None:
                 tl.write(self.clock(), buf)
             return
-        for st in self._states:
+        for i, st in enumerate(self._states):
             buf = self._pack(st, msg)
             st.link.broadcast(buf)
-            if tl is not None:
+            if tl is not None and i == 0:  # the tlog records each message once
                 tl.write(self.clock(), buf)
 
     def statustext(self, severity: int, text: str, dest: Source | None = None) -> None:
@@ -481,6 +483,7 @@ class Bridge:
         ctx = self.ctx
         tel = None
         built: dict[int, Any] = {}
+        logged: set[int] = set()
         eps = 1e-9
         for st in self._states:
             if st.schedule.next_due > now + eps:
@@ -497,8 +500,9 @@ class Bridge:
                 if msg is not None:
                     buf = self._pack(st, msg)
                     st.link.broadcast(buf)
-                    if self.tlog is not None:
+                    if self.tlog is not None and mid not in logged:  # once per message
                         self.tlog.write(now, buf)
+                        logged.add(mid)
         if now + eps >= self._next_events_s:
             self._next_events_s += EVENTS_INTERVAL_S
             if self._next_events_s <= now:

@@ -5,10 +5,11 @@
   ``PARAMS_PER_PUMP`` per tick (a list of ~100 goes out within a few ticks, well under
   0.5 s of wall time in real time).
 - PARAM_REQUEST_READ: by index (``param_index`` ≥ 0) or by name (−1); unknown ones are
-  not answered (as ArduPilot), with a STATUSTEXT at debug severity.
+  not answered and not announced (as ArduPilot; clients probe names), only logged.
 - PARAM_SET: validated by ``ParamStore.set`` (range, whole numbers for integer
   parameters, finite) and ALWAYS echoed with PARAM_VALUE to every link: the new value, or
-  the old one when refused, plus a STATUSTEXT with the reason. Changes made any other way
+  the old one when refused, plus a STATUSTEXT with the reason (once for a run of
+  identical retries). Changes made any other way
   (a preset writing all gains) are broadcast too.
 
 Types and encoding: a parameter keeps its declared type whatever type the client sends:
@@ -50,6 +51,7 @@ class ParamService:
         """(destination, index) still to send (None = every link)."""
         self._changed: dict[str, None] = {}
         self._setting = ""
+        self._last_refusal: tuple = ()
         store.subscribe(self._on_change)
 
     @property
@@ -89,7 +91,9 @@ class ParamService:
         else:
             name = _name(m.param_id)
             if name not in st:
-                self._statustext(7, f"Unknown parameter {name}"[:50])
+                # unanswered and unannounced, as ArduPilot: clients probe for names
+                # (MAVSDK tries ArduPilot 4.7's and older names in turn)
+                self._log(f"PARAM_REQUEST_READ of unknown parameter {name!r}")
                 return
         self._send(src, self.value_message(name))
 
@@ -97,7 +101,7 @@ class ParamService:
         st = self.store
         name = _name(m.param_id)
         if name not in st:
-            self._statustext(4, f"Param set: unknown {name}"[:50])
+            self._refused(f"Param set: unknown {name}", (name, None))
             self._log(f"PARAM_SET of unknown parameter {name!r} refused")
             return
         value = float(m.param_value)
@@ -114,8 +118,15 @@ class ParamService:
         self._send(None, self.value_message(name))
         if not r.ok:
             reason = r.reason if math.isfinite(value) else f"{name}: value must be finite"
-            self._statustext(4, reason[:50])
+            self._refused(reason, (name, value))
             self._log(f"PARAM_SET refused: {reason}")
+
+    def _refused(self, text: str, key: tuple) -> None:
+        """Tell the pilot once: clients retry a refused set several times with the same
+        value, and each retry deserves the echo but not another STATUSTEXT."""
+        if key != self._last_refusal:
+            self._last_refusal = key
+            self._statustext(4, text[:50])
 
     def pump(self, n: int = PARAMS_PER_PUMP) -> None:
         """Send up to ``n`` queued PARAM_VALUEs (broadcast changes first)."""

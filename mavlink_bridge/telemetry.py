@@ -210,6 +210,10 @@ def build_sys_status(ctx: TelemetryContext, tel: Telemetry) -> Message:
         health |= mavlink.MAV_SYS_STATUS_AHRS
     if prearm_ok(ctx, tel):
         health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    # no fence exists, so none has failed: ArduPilot reports the geofence bit healthy
+    # whether or not a fence is present (MAVProxy's fence module reads a clear bit as a
+    # breach)
+    health |= mavlink.MAV_SYS_STATUS_GEOFENCE
     return mavlink.MAVLink_sys_status_message(
         SENSORS_PRESENT, SENSORS_PRESENT, health, 0, UINT16_MAX, -1, -1, 0,
         min(ctx.errors_comm, UINT16_MAX), 0, 0, 0, 0)

@@ -6,9 +6,11 @@ from __future__ import annotations
 import os
 import select
 import socket
+import subprocess
+import sys
 import time
 
-from bridge_harness import M, Vehicle, command, wait_for
+from bridge_harness import REPO, M, Vehicle, command, wait_for
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
@@ -79,11 +81,14 @@ def test_serial_tcp_and_tlog(tmp_path):
     log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
     seen: dict[str, int] = {}
     stamps = []
+    vehicle_heartbeats = 0
     while True:
         m = log.recv_match()
         if m is None:
             break
         seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
+        if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+            vehicle_heartbeats += 1
         stamps.append(m._timestamp)
     assert seen.get("HEARTBEAT", 0) >= 3
     assert seen.get("COMMAND_LONG", 0) >= 2  # received ones are recorded too
@@ -91,3 +96,13 @@ def test_serial_tcp_and_tlog(tmp_path):
     assert stamps == sorted(stamps)
     assert stamps[0] > 1.6e9  # UNIX seconds
     assert 2.0 < stamps[-1] - stamps[0] < 60.0
+    # each message once, whatever the number of links (here four: udp in/out, serial, tcp)
+    span = stamps[-1] - stamps[0]
+    assert 2 <= vehicle_heartbeats <= span + 2  # 1 Hz, not 1 Hz per link
+
+    # and `mavquad plot` draws it
+    png = tmp_path / "flight.png"
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "plot", str(tlog), "--out", str(png)],
+                       capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -73,8 +73,8 @@ def test_rtl_returns_home_and_lands() -> None:
     assert sim.run_until(lambda s: not s.fc.armed, 60.0)
     x, y, z = sim.plant.truth().pos_nwu_m
     assert math.hypot(x, y) < 0.5 and z == 0.0
-    # RTL climbs to RTL_ALT first
-    assert sim.fc.p("RTL_ALT") == 15.0
+    # RTL climbs to RTL_ALT_M first
+    assert sim.fc.p("RTL_ALT_M") == 15.0
 
 
 def test_auto_flies_a_mission() -> None:
@@ -190,3 +190,15 @@ def test_real_time_runner_keeps_absolute_deadlines() -> None:
     assert sim.t_s == pytest.approx(1.0)
     assert p["wall_s"] == pytest.approx(1.0, abs=0.05)
     assert p["resyncs"] == 0
+
+
+def test_arming_check_zero_skips_the_sensor_checks_but_not_the_mode() -> None:
+    sim = Simulation(SimConfig(sensors="noisy"))
+    sim.run_for(0.01)
+    assert not sim.fc.arm().ok  # estimator not ready yet
+    assert sim.params.set("ARMING_CHECK", 0).ok
+    assert sim.fc.set_mode("LAND").ok
+    r = sim.fc.arm()
+    assert not r.ok and "not armable" in r.reason
+    assert sim.fc.set_mode("STABILIZE").ok
+    assert sim.fc.arm().ok
