@@ -91,7 +91,8 @@ def _deriv(c, s, w1, w2, w3, w4, eff, ext, out):
 @njit(cache=True, fastmath=False)
 def rk4_step_fast(c, s, omega, cmd, tau, h, eff, ext, accel_out):
     """In place: advance state ``s`` (12) and rotor speeds ``omega`` (4) by ``h``; ``ext``
-    is (Fx, Fy, Fz, τx, τy, τz); writes the end-of-step kinematic acceleration (NWU)."""
+    is (Fx, Fy, Fz, τx, τy, τz). Writes into ``accel_out`` (9): the end-of-step kinematic
+    acceleration NWU [m/s²], body rates FLU [rad/s] and specific force FLU [m/s²]."""
     if tau > 0.0:
         kh = math.exp(-0.5 * h / tau)
     else:
@@ -126,6 +127,29 @@ def rk4_step_fast(c, s, omega, cmd, tau, h, eff, ext, accel_out):
     accel_out[0] = tmp[1]
     accel_out[1] = tmp[3]
     accel_out[2] = tmp[5]
+    # what the IMU model reads, at the end of the step: body rates from the Euler rates
+    # (ZYX kinematics) and the specific force Cᵀ·(a − g_vec) in FLU (plant.py has the same
+    # in Python, for reference and for the ground cases)
+    phi = s[6]
+    th = s[8]
+    psi = s[10]
+    cph = math.cos(phi)
+    sph = math.sin(phi)
+    cth = math.cos(th)
+    sth = math.sin(th)
+    cps = math.cos(psi)
+    sps = math.sin(psi)
+    accel_out[3] = s[7] - sth * s[11]
+    accel_out[4] = cph * s[9] + sph * cth * s[11]
+    accel_out[5] = -sph * s[9] + cph * cth * s[11]
+    ax = tmp[1]
+    ay = tmp[3]
+    az = tmp[5] + c[_G]
+    accel_out[6] = cth * cps * ax + cth * sps * ay - sth * az
+    accel_out[7] = ((sph * sth * cps - cph * sps) * ax + (sph * sth * sps + cph * cps) * ay
+                    + sph * cth * az)
+    accel_out[8] = ((cph * sth * cps + sph * sps) * ax + (cph * sth * sps - sph * cps) * ay
+                    + cph * cth * az)
 
 
 def warm_up() -> None:
@@ -134,4 +158,4 @@ def warm_up() -> None:
     s = np.zeros(12)
     s[4] = 1.0
     rk4_step_fast(np.ones(N_COEFFS), s, np.zeros(4), np.zeros(4), 0.02, 0.0025, np.ones(4),
-                  np.zeros(6), np.zeros(3))
+                  np.zeros(6), np.zeros(9))

@@ -75,7 +75,11 @@ class Plant:
         self._cmd = np.zeros(4)
         self._eff = np.ones(4)
         self._ext = np.zeros(6)
-        self._acc = np.zeros(3)
+        self._acc = np.zeros(9)
+        """Kernel output: accel NWU, body rates FLU, specific force FLU (see fast_dynamics)."""
+        self._rates: Vec3 = (0.0, 0.0, 0.0)
+        self._sf: Vec3 = (0.0, 0.0, 0.0)
+        self._truth: TruthSample | None = None
         self._impact: Vec3 = (0.0, 0.0, 0.0)
         self.omega_cmd_rads: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self.on_ground = True
@@ -109,6 +113,10 @@ class Plant:
         self.set_motor_commands(omega_rads)
         self.crashed = False
         self.events.clear()
+        self._truth = None
+        self._accel_nwu = (0.0, 0.0, 0.0)
+        self._rates = self._python_body_rates()
+        self._sf = self._python_specific_force()
 
     # ------------------------------------------------------------------ stepping
     def set_motor_commands(self, omega_cmd_rads: Vec4) -> None:
@@ -151,7 +159,7 @@ class Plant:
                 )
                 s[:] = new_s
                 self.omega_rads[:] = new_w
-                self._acc[:] = self._python_accel()
+                self._acc[:3] = self._python_accel()
             if self.on_ground:
                 self._ground_step()
             elif s[IZ] < 0.0:
@@ -159,11 +167,20 @@ class Plant:
             self._n_steps += 1
             # time from a step count, not a running sum: no drift over long flights
             self.t_s = self._n_steps * h
-        if self.on_ground:
-            self._acc[:] = self._impact
-            self._impact = (0.0, 0.0, 0.0)
-        ax, ay, az = self._acc.tolist()
-        self._accel_nwu = (ax, ay, az)
+        self._truth = None
+        if self.on_ground or not self.compiled:
+            if self.on_ground:
+                self._acc[:3] = self._impact
+                self._impact = (0.0, 0.0, 0.0)
+            ax, ay, az = self._acc[:3].tolist()
+            self._accel_nwu = (ax, ay, az)
+            self._rates = self._python_body_rates()
+            self._sf = self._python_specific_force()
+        else:
+            ax, ay, az, p, q, r, fx, fy, fz = self._acc.tolist()
+            self._accel_nwu = (ax, ay, az)
+            self._rates = (p, q, r)
+            self._sf = (fx, fy, fz)
 
     def _ground_step(self) -> None:
         """Resting on the ground: the ground holds the vehicle up (no sinking, no
@@ -210,6 +227,12 @@ class Plant:
         return self._accel_nwu
 
     def truth(self) -> TruthSample:
+        """The true state at the end of the last step (built once per step)."""
+        if self._truth is None:
+            self._truth = self._build_truth()
+        return self._truth
+
+    def _build_truth(self) -> TruthSample:
         s = self.state.tolist()
         return TruthSample(
             t_s=self.t_s,
@@ -220,6 +243,14 @@ class Plant:
         )
 
     def body_rate_flu_rads(self) -> Vec3:
+        """Body angular rate (p, q, r) at the end of the last step [rad/s]."""
+        return self._rates
+
+    def specific_force_flu_mss(self) -> Vec3:
+        """What an ideal accelerometer reads: Cᵀ·(a − g_vec), body FLU [m/s²]."""
+        return self._sf
+
+    def _python_body_rates(self) -> Vec3:
         """Body angular rate (p, q, r) from the Euler rates (ZYX kinematics)."""
         s = self.state.tolist()
         phi, th = s[IPHI], s[ITH]
@@ -232,8 +263,7 @@ class Plant:
             -sph * thd + cph * cth * psid,
         )
 
-    def specific_force_flu_mss(self) -> Vec3:
-        """What an ideal accelerometer reads: Cᵀ·(a − g_vec), body FLU [m/s²]."""
+    def _python_specific_force(self) -> Vec3:
         ax, ay, az = self._accel_nwu
         az += self.coeffs.g
         s = self.state

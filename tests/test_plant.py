@@ -54,6 +54,10 @@ def test_compiled_kernel_equals_reference_python() -> None:
             p.step(DT)
     assert np.max(np.abs(a.state - b.state)) < 1e-12
     assert np.max(np.abs(a.omega_rads - b.omega_rads)) < 1e-12
+    # what the IMU model reads: computed in the kernel, and in Python on the other path
+    assert a.body_rate_flu_rads() == pytest.approx(b.body_rate_flu_rads(), abs=1e-12)
+    assert a.specific_force_flu_mss() == pytest.approx(b.specific_force_flu_mss(), abs=1e-9)
+    assert abs(a.body_rate_flu_rads()[0]) > 0.01  # a non-trivial flight
 
 
 def test_hover_equilibrium() -> None:

@@ -63,9 +63,11 @@ def _drain(sink: socket.socket) -> int:
 
 def lockstep_speed(seconds: float) -> dict[str, Any]:
     out: dict[str, Any] = {}
+    from tools.simulation import Runner
+
     sim = _hovering_sim()
     t0 = time.perf_counter()
-    sim.run_for(seconds)
+    Runner(sim, None).run(seconds)  # lockstep, as `mavquad run --speedup max`
     wall = time.perf_counter() - t0
     out["no_mavlink_x"] = round(seconds / wall, 1)
     out["hover_alt_m"] = round(sim.plant.truth().pos_nwu_m[2], 3)
@@ -79,8 +81,9 @@ def lockstep_speed(seconds: float) -> dict[str, Any]:
         t0 = time.perf_counter()
         chunk = max(1.0, seconds / 20)
         done = 0.0
+        runner = Runner(sim, None)
         while done < seconds:
-            sim.run_for(chunk)
+            runner.run(chunk)
             done += chunk
             msgs += _drain(sink)
         wall = time.perf_counter() - t0

@@ -15,7 +15,9 @@ controller get it through the frames and the injected clock, never from the wall
 
 from __future__ import annotations
 
+import gc
 import math
+import sys
 import time
 from array import array
 from collections.abc import Callable
@@ -205,9 +207,13 @@ class Runner:
     does not drift; a late tick runs at once and the next keeps its own deadline; more than
     0.5 s behind, the schedule restarts and the resync is counted (and reported)."""
 
-    SPIN_S = 0.0002
-    """Sleep until this long before a deadline, then spin: p99 lateness ≤ 250 µs at 400 Hz
-    needs better than the ~60-100 µs overshoot of a plain sleep under load."""
+    SPIN_MIN_S = 0.0001
+    SPIN_MAX_S = 0.0015
+    """The runner sleeps until a margin before each deadline, then spins: a plain sleep
+    overshoots by ~100 µs typically and 300-400 µs at its 99th percentile on a virtual
+    machine (measured), more than the 250 µs p99 lateness target. The margin adapts to the
+    sleep overshoot measured over the last 256 ticks (its 99th percentile + 50 µs), within
+    these bounds, so the spinning costs only what this machine's timers make necessary."""
 
     def __init__(
         self,
@@ -222,10 +228,21 @@ class Runner:
         self.sleep = sleep
         self.stats = PacingStats()
         self.stop_requested = False
+        self.spin_s = 0.0003
+        self._frozen = False
+        self._overshoot = array("d", [0.0] * 256)
+        _reduce_timer_slack()
 
     def run(self, duration_s: float | None = None) -> None:
         sim = self.sim
         end = math.inf if duration_s is None else sim.t_s + duration_s - 1e-9
+        # everything built so far lives for the whole run: move it out of the cyclic
+        # collector's reach, or a full collection over numpy/scipy/pymavlink's objects
+        # stalls a tick by milliseconds (measured: max lateness 5-6 ms without this)
+        if not self._frozen:
+            gc.collect()
+            gc.freeze()
+            self._frozen = True
         if self.speedup is None:
             tick = sim.tick
             while sim.t_s < end and not self.stop_requested:
@@ -240,8 +257,12 @@ class Runner:
         while sim.t_s < end and not self.stop_requested:
             deadline = t0 + k * period
             now = wall()
-            if deadline - now > self.SPIN_S:
-                sleep(deadline - now - self.SPIN_S)
+            wake = deadline - self.spin_s
+            if wake > now:
+                sleep(wake - now)
+                self._overshoot[k & 255] = wall() - wake
+                if k & 255 == 255:
+                    self._adapt_spin()
             while wall() < deadline:
                 pass
             late = wall() - deadline
@@ -258,5 +279,22 @@ class Runner:
             sim.tick()
             k += 1
 
+    def _adapt_spin(self) -> None:
+        worst = sorted(self._overshoot)[-3]  # ≈ the 99th percentile of 256
+        self.spin_s = min(self.SPIN_MAX_S, max(self.SPIN_MIN_S, worst + 5e-5))
+
     def pacing(self) -> dict[str, float]:
         return self.stats.summary(self.wall(), self.sim.t_s, self.speedup or 1.0)
+
+
+def _reduce_timer_slack() -> None:
+    """Ask Linux for 1 ns timer slack (default 50 µs) so sleeps end closer to their
+    deadline; elsewhere, or if refused, nothing changes."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(29, 1, 0, 0, 0)  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        pass
