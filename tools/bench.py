@@ -187,7 +187,29 @@ def stage_costs(seconds: float = 10.0) -> dict[str, float]:
             for k in totals if counts[k]}
 
 
+class _NoWork:
+    """A stand-in simulation whose tick does nothing: pacing it measures what the machine's
+    timers and scheduler allow, the floor under the emulator's own figures."""
+
+    class fc:  # noqa: N801  (the runner only calls fc.note_overrun)
+        @staticmethod
+        def note_overrun() -> None:
+            pass
+
+    def __init__(self, dt_s: float) -> None:
+        self.dt_s = dt_s
+        self.t_s = 0.0
+        self._n = 0
+
+    def tick(self) -> None:
+        self._n += 1
+        self.t_s = self._n * self.dt_s
+
+
 def pacing(seconds: float) -> dict[str, Any]:
+    """The emulator paced in real time, then the same pacing of a tick that does nothing,
+    side by side: on a virtual machine the second shows how much lateness the host's
+    scheduling alone causes."""
     from tools.simulation import Runner
 
     sim = _hovering_sim()
@@ -196,6 +218,11 @@ def pacing(seconds: float) -> dict[str, Any]:
     out = runner.pacing()
     out["seconds"] = seconds
     out["rate_hz"] = 1.0 / sim.dt_s
+    floor = Runner(_NoWork(sim.dt_s), 1.0)  # type: ignore[arg-type]
+    floor.run(seconds)
+    f = floor.pacing()
+    out["machine_floor_no_work"] = {k: f[k] for k in (
+        "lateness_p50_us", "lateness_p99_us", "lateness_max_us", "missed_deadlines")}
     return out
 
 
