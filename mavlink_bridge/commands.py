@@ -38,9 +38,9 @@ REQUEST_AUTOPILOT_CAPABILITIES (520)        → AUTOPILOT_VERSION
 GET_HOME_POSITION (410)                     → HOME_POSITION
 PREFLIGHT_CALIBRATION (241)                 gyro / baro: ACCEPTED (simulated sensors need
                                             none); others UNSUPPORTED
+DO_SET_HOME (179)                           param1 1 = here, else param5/6 lat/lon,
+                                            param7 altitude AMSL
 ==========================================  ==================================================
-
-DO_SET_HOME (179)                           param1 1 = here, else param5/6 lat/lon, param7 alt AMSL
 """
 
 from __future__ import annotations
