@@ -46,9 +46,10 @@ def _rss_kib(pid: int) -> int:
     return -1
 
 
-def _flood(port: int, rate_hz: float, seconds: float) -> None:
-    """Send ``rate_hz`` packets per second to 127.0.0.1:port for ``seconds`` (a process of
-    its own, so the sender does not share the measuring process's interpreter)."""
+def _flood(port: int, rate_hz: float, seconds: float, go: Any) -> None:
+    """Send ``rate_hz`` packets per second to 127.0.0.1:port for ``seconds`` once ``go`` is
+    set (a process of its own, started before the emulator so that its own start-up
+    does not land in the emulator's pacing figures)."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
@@ -64,6 +65,7 @@ def _flood(port: int, rate_hz: float, seconds: float) -> None:
         seq += [packets[0], packets[1], packets[2 + i % 16]]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     dest = ("127.0.0.1", port)
+    go.wait()
     batch = max(1, int(rate_hz / 1000))  # one batch per millisecond
     t0 = time.perf_counter()
     k = n = 0
@@ -94,6 +96,11 @@ def mavlink_figures(flood_seconds: float = 30.0, flood_rate_hz: float = 20000.0,
                                      source_component=190)
     duration = flood_seconds + 8.0  # the flood is most of the run the pacing covers
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    ctx = mp.get_context("spawn")
+    go = ctx.Event()
+    sender = ctx.Process(target=_flood, args=(listen, flood_rate_hz, flood_seconds, go))
+    sender.start()
+    time.sleep(1.5)  # let it import pymavlink before the emulator starts
     t_start = time.perf_counter()
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "run", "--speedup", "1", "--duration", str(duration),
@@ -143,9 +150,7 @@ def mavlink_figures(flood_seconds: float = 30.0, flood_rate_hz: float = 20000.0,
 
         # flood
         rss0 = _rss_kib(proc.pid)
-        ctx = mp.get_context("spawn")
-        sender = ctx.Process(target=_flood, args=(listen, flood_rate_hz, flood_seconds))
-        sender.start()
+        go.set()
         per_second: list[int] = []
         t0 = time.perf_counter()
         n = 0
@@ -169,6 +174,9 @@ def mavlink_figures(flood_seconds: float = 30.0, flood_rate_hz: float = 20000.0,
         summary = json.loads(stdout.strip().splitlines()[-1])
         out_figures["emulator_pacing_whole_run"] = summary.get("pacing")
     finally:
+        go.set()
+        if sender.is_alive():
+            sender.join(timeout=flood_seconds + 10)
         if proc.poll() is None:
             proc.kill()
             proc.wait()
