@@ -658,7 +658,7 @@ class FlightController:
             return CommandResult(False, f"no mission item {seq}")
         self.mission_current = seq
         if self.mode.name == "AUTO":
-            self.mode._start(self, seq)  # type: ignore[attr-defined]
+            self.mode.start_item(self, seq)  # type: ignore[attr-defined]
         return OK
 
     def fly_reference(self, reference) -> CommandResult:

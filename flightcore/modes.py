@@ -358,10 +358,10 @@ class AutoMode(Mode):
         fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
         self.yaw = fc.est.euler_rad[2]
         self.jumps_done: dict[int, int] = {}
-        self._start(fc, fc.mission_current)
+        self.start_item(fc, fc.mission_current)
         return ""
 
-    def _start(self, fc: FlightController, seq: int) -> None:
+    def start_item(self, fc: FlightController, seq: int) -> None:
         """Begin item ``seq``, running DO_ items at once until a NAV item."""
         items = fc.mission_items
         guard = 0
@@ -413,7 +413,7 @@ class AutoMode(Mode):
 
     def _next(self, fc: FlightController) -> None:
         fc.mission_reached(fc.mission_current)
-        self._start(fc, fc.mission_current + 1)
+        self.start_item(fc, fc.mission_current + 1)
 
     def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
         it = self.item

@@ -193,7 +193,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
-    log(f"controller {sim.fc.controller.name} ({args.gains or 'stored'} gains), "
+    gains = args.gains or ('stored' if args.params else 'tuned')
+    log(f"controller {sim.fc.controller.name} ({gains} gains), "
         f"{args.sensors} sensors, "
         f"{args.rate:g} Hz, speed-up {args.speedup or 'max'}")
     wall0 = time.perf_counter()
