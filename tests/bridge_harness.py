@@ -165,10 +165,11 @@ def set_mode(c: Any, name: str, timeout: float = 3.0) -> Any:
 
 
 def wait_armable(c: Any, timeout: float = 20.0) -> bool:
-    """Wait until SYS_STATUS says pre-arm checks pass."""
-    bit = M.MAV_SYS_STATUS_PREARM_CHECK
-    m = wait_for(c, "SYS_STATUS", timeout, lambda m: bool(m.onboard_control_sensors_health
-                                                           & bit))
+    """Wait until SYS_STATUS says pre-arm checks pass and GPS is healthy (GUIDED needs the
+    position estimate, which comes ~0.5 s after the pre-arm checks pass)."""
+    bits = M.MAV_SYS_STATUS_PREARM_CHECK | M.MAV_SYS_STATUS_SENSOR_GPS
+    m = wait_for(c, "SYS_STATUS", timeout,
+                 lambda m: m.onboard_control_sensors_health & bits == bits)
     return m is not None
 
 
