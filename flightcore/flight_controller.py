@@ -672,6 +672,9 @@ class FlightController:
         self.stats.events.clear()
         return out
 
+    def mission_reached_pending(self) -> bool:
+        return bool(self.stats.reached)
+
     def drain_mission_reached(self) -> list[int]:
         out = list(self.stats.reached)
         self.stats.reached.clear()

@@ -485,6 +485,12 @@ class Bridge:
         built: dict[int, Any] = {}
         logged: set[int] = set()
         eps = 1e-9
+        if self.fc.mission_reached_pending():
+            # an item reached goes out before any MISSION_CURRENT of this tick: clients
+            # (MAVSDK) read "finished" from the last MISSION_ITEM_REACHED
+            for seq in self.fc.drain_mission_reached():
+                self.send(None, self.missions.reached_message(seq))
+            self.send(None, self.missions.mission_current_message())
         for st in self._states:
             if st.schedule.next_due > now + eps:
                 continue

@@ -490,7 +490,15 @@ def test_mission_raw_flown_in_flight(flight: Flight) -> None:
 
         await first(mission.subscribe_mission_progress(), done, 90.0)
         FIGURES["mission_start_to_finished_s"] = time.monotonic() - t0
-        assert await mission.is_mission_finished()
+        # progress (from MISSION_CURRENT) and "finished" (from the last
+        # MISSION_ITEM_REACHED) arrive in separate messages: give the second its moment
+        finished = False
+        for _ in range(30):
+            finished = await mission.is_mission_finished()
+            if finished:
+                break
+            await asyncio.sleep(0.1)
+        assert finished, seen[-5:]
         assert flight.monitor.wait("MISSION_ITEM_REACHED", lambda m: m.seq == 2, 5.0), \
             flight.explain()
         lp = flight.monitor.wait("LOCAL_POSITION_NED",
