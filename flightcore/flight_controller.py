@@ -20,12 +20,11 @@ from flightcore.controllers.base import (
     Controller,
     ControllerInputs,
     PlantModel,
-    controller_by_number,
 )
 from flightcore.estimator import Estimator
 from flightcore.mission import MissionItem, validate_mission
 from flightcore.mixer import Mixer
-from flightcore.modes import MODE_BY_NUMBER, MODES, LandMode, Mode, ScriptMode, Shaper
+from flightcore.modes import MODE_BY_NUMBER, MODES, Mode, ScriptMode, Shaper
 from flightcore.params import ParamDef, ParamStore
 from flightcore.types import (
     BaroSample,
@@ -715,9 +714,3 @@ class FlightController:
                              "mag": e.attitude_ok, "baro": e.altitude_ok, "gps": e.position_ok},
         )
 
-
-# keep the names a caller needs at hand
-__all__ = [
-    "CommandResult", "FlightController", "LandMode", "PRESETS", "all_param_defs",
-    "controller_by_number", "ZMode",
-]

@@ -29,7 +29,7 @@ class MissionItem:
     """One mission item. Meaning of ``param1..4`` follows MAV_CMD:
 
     - NAV_WAYPOINT: param1 hold time [s], param2 acceptance radius [m] (0 = default),
-      param4 yaw [rad] (NaN = face the direction of travel is not done; NaN keeps yaw)
+      param4 yaw [rad] (NaN keeps the present yaw)
     - NAV_LOITER_TIME: param1 time [s]
     - NAV_TAKEOFF: pos z = altitude [m] (x, y NaN = take off where it stands)
     - NAV_LAND: land at pos (x, y NaN = where it is)

@@ -3,7 +3,8 @@
 A mode turns pilot/ground-station intent into this tick's :class:`Reference` for the
 controller. Each says what it allows: arming in it, whether it needs a position
 estimate, which setpoints it accepts. Modes read the flight controller's command state
-through :class:`ModeContext` and never touch controllers, the mixer or the bridge.
+through the :class:`FlightController` they are run by (as ArduCopter's modes read
+``copter``) and never touch controllers, the mixer or the bridge.
 """
 
 from __future__ import annotations
@@ -18,8 +19,6 @@ from flightcore.types import Reference, StateEstimate, Vec3, XyMode, ZMode
 
 if TYPE_CHECKING:
     from flightcore.flight_controller import FlightController
-
-ModeContext = "FlightController"
 
 
 # --------------------------------------------------------------------------- shaping
@@ -138,7 +137,7 @@ class Mode:
         """Roll/pitch setpoints from the sticks; advances the pilot's yaw target."""
         s = fc.sticks
         amax = fc.p("ANGLE_MAX")
-        fc.pilot_yaw_rad = _wrap(fc.pilot_yaw_rad + s.yaw * fc.p("PILOT_Y_RATE") * dt)
+        fc.pilot_yaw_rad = pilot_yaw(fc, dt)
         # stick forward (pitch > 0) means nose down = positive thesis ϑ; roll right = +φ
         return s.roll * amax, s.pitch * amax
 
@@ -252,7 +251,7 @@ class LoiterMode(Mode):
             fc.guided.pos_nwu_m = tuple(est.pos_nwu_m)  # type: ignore[assignment]
             return self.idle(fc, est)
         fc.mark_flying()
-        fc.pilot_yaw_rad = _wrap(fc.pilot_yaw_rad + s.yaw * fc.p("PILOT_Y_RATE") * dt)
+        fc.pilot_yaw_rad = pilot_yaw(fc, dt)
         speed = fc.p("LOIT_SPEED")
         psi = est.euler_rad[2]
         # stick forward → along the heading; stick right → to the right (−y in FLU)
@@ -479,6 +478,12 @@ MODES: dict[str, type[Mode]] = {
               LandMode, BrakeMode)
 }
 MODE_BY_NUMBER: dict[int, type[Mode]] = {m.number: m for m in MODES.values()}
+
+
+def pilot_yaw(fc: FlightController, dt: float) -> float:
+    """The pilot's yaw target advanced by the yaw stick. The stick is pilot convention
+    (right = clockwise, as MANUAL_CONTROL.r and RC yaw), ψ is counter-clockwise: hence −."""
+    return _wrap(fc.pilot_yaw_rad - fc.sticks.yaw * fc.p("PILOT_Y_RATE") * dt)
 
 
 def _wrap(a: float) -> float:

@@ -202,3 +202,15 @@ def test_arming_check_zero_skips_the_sensor_checks_but_not_the_mode() -> None:
     assert not r.ok and "not armable" in r.reason
     assert sim.fc.set_mode("STABILIZE").ok
     assert sim.fc.arm().ok
+
+
+def test_yaw_stick_right_turns_clockwise() -> None:
+    """Sticks are pilot-convention (yaw right = clockwise); ψ is counter-clockwise."""
+    sim = _airborne(5.0, sensors="perfect")
+    assert sim.fc.set_mode("ALT_HOLD").ok
+    psi0 = sim.plant.truth().euler_rad[2]
+    for _ in range(int(1.0 / sim.dt_s)):
+        sim.fc.set_manual(0.0, 0.0, 1.0, 0.5)
+        sim.tick()
+    assert sim.plant.truth().euler_rad[2] < psi0 - 0.5
+    assert sim.plant.truth().pos_nwu_m[2] == pytest.approx(5.0, abs=0.2)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import ClassVar, Protocol
 
@@ -248,5 +247,3 @@ def hover_thrust(model: PlantModel, phi: float, theta: float) -> float:
     c = max(math.cos(phi) * math.cos(theta), 0.5)
     return model.m * model.g / c
 
-
-ParamsFor = Callable[[str], float]
