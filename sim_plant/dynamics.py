@@ -16,6 +16,15 @@ Rotational (eq. 2.56)::
     ϑ̈ = a3·φ̇ψ̇ + a4·Ω̄·φ̇ − Kϑ·|ϑ̇|·ϑ̇ + b2·U3 + τy/Iyy
     ψ̈ = a5·φ̇ϑ̇ − Kψ·|ψ̇|·ψ̇ + b3·U4 + τz/Izz
 
+    a1 = (Iyy − Izz)/Ixx, a2 = −Ir/Ixx, a3 = (Izz − Ixx)/Iyy, a4 = +Ir/Iyy,
+    a5 = (Ixx − Iyy)/Izz
+
+The gyroscopic signs are not the thesis's (SPEC §3): the rotors' angular momentum is
+h = Ir·Ω̄ along body z (M1/M3 spin counter-clockwise seen from above, which eq. 2.52d's
+yaw sign implies), and the body feels the torque −ω×h, so φ̈ gets −(Ir/Ixx)·ϑ̇·Ω̄ and
+ϑ̈ gets +(Ir/Iyy)·φ̇·Ω̄. The thesis's a2 = +Ir/Ixx, a4 = −Ir/Iyy belong to §2.2.5's
+opposite spin directions. ``tests/test_plant.py`` pins the sign with a precession.
+
 Inputs from rotor speeds (eq. 2.52 with U3's sign fixed, SPEC §7.1)::
 
     U1 = b(Ω1² + Ω2² + Ω3² + Ω4²), U2 = b(Ω4² − Ω2²), U3 = b(Ω3² − Ω1²),
@@ -81,9 +90,9 @@ class ModelCoefficients:
             ktheta=a.ktheta,
             kpsi=a.kpsi,
             a1=(a.iyy_kgm2 - a.izz_kgm2) / a.ixx_kgm2,
-            a2=a.rotor_inertia_kgm2 / a.ixx_kgm2,
+            a2=-a.rotor_inertia_kgm2 / a.ixx_kgm2,
             a3=(a.izz_kgm2 - a.ixx_kgm2) / a.iyy_kgm2,
-            a4=-a.rotor_inertia_kgm2 / a.iyy_kgm2,
+            a4=a.rotor_inertia_kgm2 / a.iyy_kgm2,
             a5=(a.ixx_kgm2 - a.iyy_kgm2) / a.izz_kgm2,
             b1=a.arm_length_m / a.ixx_kgm2,
             b2=a.arm_length_m / a.iyy_kgm2,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -103,6 +104,75 @@ def test_faster_right_left_pair_yaws_counter_clockwise() -> None:
     assert abs(t.euler_rad[0]) < 1e-6 and abs(t.euler_rad[1]) < 1e-6
 
 
+def _body_rates(phi: float, th: float, phid: float, thd: float, psid: float) -> np.ndarray:
+    """Body rates (p, q, r) FLU from Euler rates, ZYX kinematics (independent of the plant)."""
+    return np.array([phid - math.sin(th) * psid,
+                     math.cos(phi) * thd + math.sin(phi) * math.cos(th) * psid,
+                     -math.sin(phi) * thd + math.cos(phi) * math.cos(th) * psid])
+
+
+def _c_body_to_earth(phi: float, th: float, psi: float) -> np.ndarray:
+    """C = Rz(ψ)·Ry(ϑ)·Rx(φ) (eq. 2.4), built from elementary rotations."""
+    cx, sx, cy, sy, cz, sz = (math.cos(phi), math.sin(phi), math.cos(th), math.sin(th),
+                              math.cos(psi), math.sin(psi))
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_spinning_rotors_precess_the_body_as_minus_omega_cross_h(compiled: bool) -> None:
+    """The gyroscopic sign from first principles, not from the code's constants.
+
+    1. Which way M1/M3 spin is read off the plant itself: their reaction torque turns the
+       body the other way, so the body's yaw acceleration with M1/M3 faster gives the
+       direction of their angular momentum h = Ir·Ω̄·ẑ (Ω̄ = Ω1 + Ω3 − Ω2 − Ω4).
+    2. With that h, a body pitching at q feels the torque −ω×h: its roll accelerates as
+       −q·|h|/Ixx (for h up), and with no external torque (no rotor drag torque, no air
+       drag) the angular momentum of body + rotors, L = C·(I·ω + h), stays constant in the
+       earth frame. The thesis's own a2/a4 signs would make L change by 2·(ω×h)·t.
+    """
+    # 1. spin direction from the reaction torque
+    react = _fly_open_loop((40.0, -40.0, 40.0, -40.0))  # M1/M3 faster than M2/M4
+    body_yaw_acc_sign = math.copysign(1.0, react.euler_rate_rads[2])
+    h_dir = np.array([0.0, 0.0, -body_yaw_acc_sign])  # h of M1/M3 opposes the reaction
+    assert h_dir[2] == 1.0, "eq. 2.52d's yaw sign: M1/M3 counter-clockwise seen from above"
+
+    # 2. precession, with every external torque removed
+    a = replace(VEHICLE.airframe, drag_coeff_d=0.0, kx=0.0, ky=0.0, kz=0.0, kphi=0.0,
+                ktheta=0.0, kpsi=0.0)
+    v = replace(VEHICLE, airframe=a)
+    p = Plant(v, compiled=compiled)
+    w_fast, w_slow = 300.0, 100.0  # Ω̄ = 400 rad/s; U2 = U3 = 0
+    p.reset(pos_nwu_m=(0.0, 0.0, 1000.0), euler_rate_rads=(0.0, 1.0, 0.0),
+            omega_rads=(w_fast, w_slow, w_fast, w_slow))
+    ir, inertia = a.rotor_inertia_kgm2, np.diag([a.ixx_kgm2, a.iyy_kgm2, a.izz_kgm2])
+    h = ir * (2 * w_fast - 2 * w_slow) * h_dir
+
+    def momentum() -> np.ndarray:
+        s = p.state
+        w = _body_rates(s[6], s[8], s[7], s[9], s[11])
+        return _c_body_to_earth(s[6], s[8], s[10]) @ (inertia @ w + h)
+
+    w0 = _body_rates(0.0, 0.0, 0.0, 1.0, 0.0)
+    expected_roll_acc = float((-np.cross(w0, h))[0] / a.ixx_kgm2)  # −q·|h|/Ixx < 0
+    l0 = momentum()
+    p.step(DT)
+    roll_acc = p.state[7] / DT
+    assert expected_roll_acc < 0.0
+    assert roll_acc == pytest.approx(expected_roll_acc, rel=0.02)
+    for _ in range(int(0.1 / DT) - 1):
+        p.step(DT)
+    assert p.state[7] < -0.3  # the precession is large over 0.1 s...
+    drift = momentum() - l0
+    wrong_sign_drift = float(np.linalg.norm(2.0 * np.cross(w0, h))) * 0.1
+    # ...and the horizontal momentum, which the precession exchanges, is conserved (the
+    # vertical part drifts slightly because eq. 2.56 keeps no gyroscopic term in ψ̈)
+    assert float(np.linalg.norm(drift[:2])) < 0.01 * wrong_sign_drift
+    assert float(np.linalg.norm(drift)) < 0.1 * wrong_sign_drift
+
+
 def test_rests_on_ground_and_takes_off_when_thrust_exceeds_weight() -> None:
     p = Plant(VEHICLE)
     p.reset()
@@ -193,3 +263,12 @@ def test_earth_to_body_rotation_convention() -> None:
     # yaw 90° counter-clockwise: north seen from the body is to the right (−y in FLU)
     north = earth_to_body(0.0, 0.0, math.pi / 2, (1.0, 0.0, 0.0))
     assert north == pytest.approx((0.0, -1.0, 0.0), abs=1e-12)
+
+
+def test_controllers_cancel_the_plants_own_gyroscopic_and_coupling_terms() -> None:
+    """The model inversion (flightcore) uses the coefficients the plant integrates."""
+    from tools.simulation import plant_model_of
+
+    model, c = plant_model_of(VEHICLE), Plant(VEHICLE).coeffs
+    for name in ("a1", "a2", "a3", "a4", "a5", "b1", "b2", "b3"):
+        assert getattr(model, name) == pytest.approx(getattr(c, name), rel=1e-15), name

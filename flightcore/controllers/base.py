@@ -41,7 +41,9 @@ class PlantModel:
     kpsi: float
     omega_max_rads: float
 
-    # eq. 2.56 coefficients and the thrust limits, computed once (read every tick)
+    # eq. 2.56 coefficients and the thrust limits, computed once (read every tick); the
+    # gyroscopic a2 = −Ir/Ixx, a4 = +Ir/Iyy are the physical −ω×h signs, not the thesis's
+    # (see sim_plant/dynamics.py and SPEC §3)
     a1: float = field(init=False)
     a2: float = field(init=False)
     a3: float = field(init=False)
@@ -56,9 +58,9 @@ class PlantModel:
     def __post_init__(self) -> None:
         derived = {
             "a1": (self.iyy - self.izz) / self.ixx,
-            "a2": self.ir / self.ixx,
+            "a2": -self.ir / self.ixx,
             "a3": (self.izz - self.ixx) / self.iyy,
-            "a4": -self.ir / self.iyy,
+            "a4": self.ir / self.iyy,
             "a5": (self.ixx - self.iyy) / self.izz,
             "b1": self.l / self.ixx,
             "b2": self.l / self.iyy,
