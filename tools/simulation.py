@@ -15,6 +15,7 @@ controller get it through the frames and the injected clock, never from the wall
 
 from __future__ import annotations
 
+import copy
 import gc
 import math
 import sys
@@ -29,7 +30,7 @@ from flightcore.controllers.base import REGISTRY, PlantModel
 from flightcore.estimator import ComplementaryEstimator, EstimatorGains, TruthEstimator
 from flightcore.flight_controller import PRESETS, FlightController, all_param_defs
 from flightcore.params import ParamStore
-from flightcore.types import SensorFrame
+from flightcore.types import SensorFrame, StateEstimate, Telemetry, TruthSample
 from sim_plant.environment import Environment
 from sim_plant.plant import Plant
 from sim_plant.sensors import PerfectSensing, SensorSuite
@@ -140,12 +141,30 @@ class Simulation:
             tick()
 
     def run_until(self, predicate: Callable[[Simulation], bool], timeout_s: float) -> bool:
+        """Lockstep until ``predicate(sim)`` holds (checked after every tick) or
+        ``timeout_s`` simulated seconds pass; True if it held."""
         end = self.t_s + timeout_s
         while self.t_s < end:
             self.tick()
             if predicate(self):
                 return True
         return False
+
+    # ---------------------------------------------------------------- reading the state
+    def truth(self) -> TruthSample:
+        """The plant's true state now (NWU position [m], velocity [m/s], Euler angles
+        (φ, ϑ, ψ) [rad], their rates [rad/s])."""
+        return self.plant.truth()
+
+    def estimate(self) -> StateEstimate:
+        """What the flight controller believes (from the sensors through the estimator;
+        the truth itself with ``sensors="perfect"``); a copy, kept as it is."""
+        return copy.copy(self.fc.est)
+
+    def telemetry(self) -> Telemetry:
+        """The flight controller's snapshot: mode, armed, estimate, reference, effort,
+        mixer output, sensor samples, failsafe reason (what the MAVLink streams send)."""
+        return self.fc.telemetry()
 
 
 # --------------------------------------------------------------------------- pacing
