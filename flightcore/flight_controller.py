@@ -666,6 +666,13 @@ class FlightController:
         return self.set_mode(ScriptMode(reference))
 
     # ================================================================== outputs
+    @property
+    def event_queue(self) -> deque[StatusEvent]:
+        """The pending events themselves, oldest first (the same object for the
+        controller's life, truthy while any is pending): an owner keeps it and checks it
+        once per tick for the price of one truth test, then drains it."""
+        return self.stats.events
+
     def drain_events(self) -> list[StatusEvent]:
         out = list(self.stats.events)
         self.stats.events.clear()

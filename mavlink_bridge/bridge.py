@@ -63,7 +63,9 @@ COMPID = 1
 """The autopilot's component id (QGC and MAVSDK look for 1)."""
 
 EVENTS_INTERVAL_S = 0.1
-"""How often flight-core events, reached items and home changes are looked at [s]."""
+"""How often reached items, home changes and flight-core events are looked at [s]
+(events come at once through the owner's fan-out, see :meth:`Bridge.take_events_from`;
+this poll only serves a bridge that drains the flight core itself)."""
 SETPOINT_REJECT_INTERVAL_S = 1.0
 """At most one STATUSTEXT per kind of refused setpoint per this time [s]."""
 MAX_REQUEST_DATA_STREAM_HZ = 50.0
@@ -229,6 +231,7 @@ class Bridge:
         self._home_sent: tuple[float, float, float] | None = None
         self._next_events_s = now
         self._next_due = now
+        self._publish_events: Callable[[], int] = self._drain_own_events
         self.rx_messages = 0
         self.unknown_messages = 0
         self.garbage_bursts = 0
@@ -464,11 +467,27 @@ class Bridge:
                 raw = raw[:-1]
         self.send(dest, M.MAVLink_statustext_message(int(severity), raw, 0, 0))
 
+    def on_event(self, t_s: float, ev: Any) -> None:
+        """One flight event (a :class:`~flightcore.types.StatusEvent`) to every peer as
+        STATUSTEXT: the bridge's subscription to its owner's event fan-out."""
+        self.statustext(ev.severity, ev.text)
+
+    def take_events_from(self, publish: Callable[[], int]) -> None:
+        """Let the owner drain the flight core: ``publish()`` delivers the pending
+        events to all its subscribers (this bridge's :meth:`on_event` among them) and
+        returns how many. Without an owner the bridge drains the flight core itself."""
+        self._publish_events = publish
+
     def flush_events(self) -> int:
-        """Send the flight core's pending events as STATUSTEXT; returns how many."""
+        """Get the flight core's pending events out now (as STATUSTEXT, and to the
+        owner's other subscribers); returns how many."""
+        return self._publish_events()
+
+    def _drain_own_events(self) -> int:
         events = self.fc.drain_events()
+        now = self.clock()
         for ev in events:
-            self.statustext(ev.severity, ev.text)
+            self.on_event(now, ev)
         return len(events)
 
     def send_due(self) -> None:

@@ -24,7 +24,8 @@ def test_run_takeoff_in_lockstep_and_exit_cleanly() -> None:
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert summary["sim_s"] == 25.0
     assert summary["armed"] and summary["mode"] == "GUIDED"
-    assert abs(summary["pos_nwu_m"][2] - 6.0) < 0.3
+    assert abs(summary["true"]["pos_nwu_m"][2] - 6.0) < 0.3
+    assert abs(summary["estimate"]["pos_nwu_m"][2] - 6.0) < 0.3
     assert "taking off to 6 m" in r.stderr
 
 

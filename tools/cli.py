@@ -186,6 +186,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         log("links: " + ", ".join(links))
     if args.takeoff is not None:
         sim.hooks.append(AutoTakeoff(args.takeoff, log))
+    from tools.report import RunReport
+
+    report = RunReport(sim, None if args.quiet else log)
     runner = Runner(sim, args.speedup)
 
     def stop(_sig, _frm) -> None:
@@ -204,13 +207,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         if sim.bridge is not None:
             sim.bridge.close()
     wall = time.perf_counter() - wall0
-    tel = sim.fc.telemetry()
-    e = tel.estimate
+    report.finish()
+    fc = sim.fc
     summary = {
         "sim_s": round(sim.t_s, 3), "wall_s": round(wall, 3),
-        "mode": tel.mode, "armed": tel.armed,
-        "pos_nwu_m": [round(v, 3) for v in e.pos_nwu_m],
-        "euler_rad": [round(v, 4) for v in e.euler_rad],
+        "mode": fc.mode.name, "armed": fc.armed,
+        **report.summary(),
     }
     if args.speedup is not None:
         summary["pacing"] = runner.pacing()

@@ -6,8 +6,17 @@ One tick, in order::
     bridge.poll()                  commands, setpoints, parameter changes (top of tick)
     frame = sensors.sample(plant)  what the hardware would measure now
     omega = fc.tick(frame)         estimator → mode → controller → mixer → supervisor
+    publish_events()               only if the flight core said something this tick
     plant.set_motor_commands(omega); plant.step(dt)
+    monitors                       every MONITOR_RATE_HZ-th of a second only
     bridge.send_due()              telemetry due at the new simulated time
+
+Flight events (``FlightController.event``: arming, modes, take-off, landing, supervisor
+stops, …) leave the flight core at one point only, :meth:`Simulation.publish_events`:
+drained once, stamped with simulated time and handed to every subscriber in
+``event_sinks`` (the bridge's STATUSTEXT sender, the terminal, the run's summary). A
+quiet tick pays one truth test on the event queue for this. With no subscriber the events
+stay in the flight core's (bounded) queue, for ``fc.drain_events()``.
 
 Simulated time is the plant's (a step count times dt); the bridge and the flight
 controller get it through the frames and the injected clock, never from the wall.
@@ -29,7 +38,7 @@ from flightcore.controllers.base import REGISTRY, PlantModel
 from flightcore.estimator import ComplementaryEstimator, EstimatorGains, TruthEstimator
 from flightcore.flight_controller import PRESETS, FlightController, all_param_defs
 from flightcore.params import ParamStore
-from flightcore.types import SensorFrame
+from flightcore.types import SensorFrame, StatusEvent
 from sim_plant.environment import Environment
 from sim_plant.plant import Plant
 from sim_plant.sensors import PerfectSensing, SensorSuite
@@ -38,6 +47,13 @@ from sim_plant.vehicle import Vehicle, load_vehicle
 
 class SensorModel(Protocol):
     def sample(self, plant: Plant) -> SensorFrame: ...
+
+
+EventSink = Callable[[float, StatusEvent], None]
+"""A subscriber to flight events: called with (simulated time [s], event)."""
+
+MONITOR_RATE_HZ = 20.0
+"""How often :meth:`Simulation.add_monitor` functions run [Hz of simulated time]."""
 
 
 @dataclass(slots=True)
@@ -105,6 +121,11 @@ class Simulation:
         self.bridge: Any = None
         self.ticks = 0
         self.hooks: list[Callable[[Simulation], None]] = []
+        self.event_sinks: list[EventSink] = []
+        self._fc_events = self.fc.event_queue
+        self.monitors: list[Callable[[Simulation], None]] = []
+        self._monitor_every = max(1, round(cfg.loop_rate_hz / MONITOR_RATE_HZ))
+        self._next_monitor_tick = sys.maxsize
 
     @property
     def t_s(self) -> float:
@@ -115,7 +136,54 @@ class Simulation:
         return self.plant.t_s
 
     def attach_bridge(self, bridge: Any) -> None:
+        """Wire ``bridge`` in: it is polled and served every tick, sends every flight
+        event as STATUSTEXT (first among the subscribers), and its own requests for
+        pending events (after a COMMAND_ACK) come here, so every subscriber sees them."""
         self.bridge = bridge
+        self.event_sinks.insert(0, bridge.on_event)
+        bridge.take_events_from(self.publish_events)
+
+    def publish_events(self) -> int:
+        """Drain the flight core's pending events, stamp them with the simulated time
+        and hand each to every subscriber, in order; returns how many. With no
+        subscriber they stay queued in the flight core (``fc.drain_events()``)."""
+        queue = self._fc_events
+        if not queue or not self.event_sinks:
+            return 0
+        t = self.plant.t_s
+        sinks = self.event_sinks
+        n = 0
+        while queue:
+            ev = queue.popleft()
+            n += 1
+            for sink in sinks:
+                sink(t, ev)
+        return n
+
+    def announce(self, severity: int, text: str) -> None:
+        """An event from outside the flight core (a monitor's warning): to every
+        subscriber at once, as the flight core's own (STATUSTEXT: ≤ 50 characters)."""
+        self.publish_events()  # keep the order in which things were said
+        ev = StatusEvent(int(severity), text[:50])
+        t = self.plant.t_s
+        for sink in self.event_sinks:
+            sink(t, ev)
+
+    def add_monitor(self, monitor: Callable[[Simulation], None]) -> None:
+        """Call ``monitor(sim)`` at :data:`MONITOR_RATE_HZ` (after the plant step), so
+        a per-tick cost stays one integer comparison."""
+        self.monitors.append(monitor)
+        self._next_monitor_tick = min(self._next_monitor_tick, self.ticks + 1)
+
+    @property
+    def monitor_period_s(self) -> float:
+        """Simulated time between two monitor calls [s]."""
+        return self._monitor_every * self.dt_s
+
+    def _run_monitors(self) -> None:
+        self._next_monitor_tick = self.ticks + self._monitor_every
+        for monitor in self.monitors:
+            monitor(self)
 
     def tick(self) -> None:
         """One flight-loop iteration (see the module docstring)."""
@@ -126,9 +194,13 @@ class Simulation:
             hook(self)
         frame = self.sensors.sample(self.plant)
         omega = self.fc.tick(frame)
+        if self._fc_events and self.event_sinks:  # said this tick, and someone listens
+            self.publish_events()
         self.plant.set_motor_commands(omega)
         self.plant.step(self.dt_s)
         self.ticks += 1
+        if self.ticks >= self._next_monitor_tick:
+            self._run_monitors()
         if bridge is not None:
             bridge.send_due()
 
