@@ -296,9 +296,9 @@ class FlightHealth:
 
 
 def _round(v: float, digits: int) -> float | None:
-    """``v`` rounded, None if not finite (JSON has no NaN)."""
+    """``v`` rounded (no "-0.0"), None if not finite (JSON has no NaN)."""
     v = float(v)
-    return round(v, digits) if math.isfinite(v) else None
+    return round(v, digits) + 0.0 if math.isfinite(v) else None
 
 
 def _vec(values: Iterable[float], digits: int) -> list[float | None]:
