@@ -175,3 +175,22 @@ def test_event_log_keeps_the_first_and_last_and_counts_all() -> None:
 def test_health_verdict_with_nothing_armed() -> None:
     h = FlightHealth(0.05)
     assert h.verdict() == "never armed" and h.summary()["ok"]
+
+
+def test_the_same_events_reach_a_ground_station_as_statustext() -> None:
+    from bridge_harness import Vehicle, wait_for
+
+    with Vehicle("--gains", "thesis", "--controller", "pid", "--takeoff", "5",
+                 speedup="4") as vehicle:
+        gcs = vehicle.listen()
+        seen: list[str] = []
+
+        def note(m) -> bool:
+            seen.append(m.text)
+            return m.text.startswith("Not holding")
+
+        warning = wait_for(gcs, "STATUSTEXT", 20.0, note)
+        assert warning is not None, (seen, vehicle.log_text())
+        assert warning.severity == 4  # MAV_SEVERITY_WARNING
+        assert "Takeoff to 5.0 m" in seen
+        assert "WARNING: Not holding" in vehicle.log_text()
