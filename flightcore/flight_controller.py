@@ -20,6 +20,8 @@ from flightcore.controllers.base import (
     Controller,
     ControllerInputs,
     PlantModel,
+    PluginError,
+    reserve_param_names,
 )
 from flightcore.estimator import Estimator
 from flightcore.mission import MissionItem, validate_mission
@@ -46,11 +48,20 @@ from flightcore.types import (
 PRESETS = ("tuned", "thesis")
 
 
+def ctrl_type_def() -> ParamDef:
+    """CTRL_TYPE from the registry: its range spans the registered numbers (a number in
+    between with no controller is refused when set), its description lists them."""
+    classes = sorted(REGISTRY.values(), key=lambda c: c.number)
+    numbers = [c.number for c in classes]
+    listing = ", ".join(f"{c.number} {c.title or c.name}" for c in classes)
+    return ParamDef("CTRL_TYPE", 0 if 0 in numbers else numbers[0], numbers[0], numbers[-1],
+                    "", f"Active controller: {listing}", is_int=True)
+
+
 def flight_param_defs() -> list[ParamDef]:
     """The flight core's own parameters (ArduCopter names where one exists, SI units)."""
     return [
-        ParamDef("CTRL_TYPE", 0, 0, len(REGISTRY) - 1, "",
-                 "Active controller: 0 PID, 1 backstepping, 2 sliding mode", is_int=True),
+        ctrl_type_def(),
         ParamDef("CTRL_PRESET", 0, 0, 1, "",
                  "Gain preset written to all gains when set: 0 tuned, 1 thesis", is_int=True),
         ParamDef("ANGLE_MAX", 0.6, 0.1, 1.2, "rad", "Maximum tilt commanded by any mode"),
@@ -83,10 +94,20 @@ def flight_param_defs() -> list[ParamDef]:
     ]
 
 
+reserve_param_names(d.name for d in flight_param_defs())
+
+
 def all_param_defs() -> list[ParamDef]:
+    """The flight core's parameters, then every registered controller's."""
     defs = flight_param_defs()
+    seen = {d.name: "the flight core" for d in defs}
     for cls in REGISTRY.values():
-        defs += cls.param_defs()
+        for d in cls.param_defs():
+            if d.name in seen:  # (a controller registered before this module loaded)
+                raise PluginError(f"controller {cls.name!r}: parameter {d.name} is already "
+                                  f"declared by {seen[d.name]}")
+            seen[d.name] = repr(cls.name)
+            defs.append(d)
     return defs
 
 
@@ -165,11 +186,17 @@ class FlightController:
         self.estimator = estimator
         self.dt_s = 1.0 / loop_rate_hz
         self.mixer = Mixer(model.b, model.d, omega_min_rads, model.omega_max_rads)
-        self._param_cache: dict[str, float] = params.values()
         self.controllers: dict[int, Controller] = {
             cls.number: cls(model, params) for cls in REGISTRY.values()
         }
-        self.controller = self.controllers[int(params["CTRL_TYPE"])]
+        # which controllers read each gain (configured again when it changes)
+        self._gain_owners: dict[str, list[Controller]] = {}
+        for c in self.controllers.values():
+            for d in c.param_defs():
+                self._gain_owners.setdefault(d.name, []).append(c)
+        self.stats = _Stats()
+        self.controller = self._controller_of(params["CTRL_TYPE"])
+        self._param_cache: dict[str, float] = params.values()
         params.subscribe(self._on_param)
 
         self.t_s = 0.0
@@ -189,7 +216,6 @@ class FlightController:
         self.speed_xy = params["WPNAV_SPEED"]
         self.mission_items: list[MissionItem] = []
         self.mission_current = 0
-        self.stats = _Stats()
         self.reference = Reference()
         self.effort = ControlEffort(0.0, 0.0, 0.0, 0.0)
         self.mix = MixerOutput((0.0, 0.0, 0.0, 0.0))
@@ -364,7 +390,7 @@ class FlightController:
             self.apply_preset(PRESETS[int(value)])
             return
         if name == "CTRL_TYPE":
-            new = self.controllers[int(value)]
+            new = self._controller_of(value)
             if new is not self.controller:
                 new.reset()
                 self.controller = new
@@ -372,14 +398,26 @@ class FlightController:
             return
         if name == "WPNAV_SPEED":
             self.speed_xy = value
-        for c in self.controllers.values():
-            if name in c.PRESETS["tuned"]:
-                c.configure()
+        for c in self._gain_owners.get(name, ()):
+            c.configure()
+
+    def _controller_of(self, number: float) -> Controller:
+        """The controller of CTRL_TYPE ``number``; a number in the range that none has
+        (the range spans plug-ins' numbers) keeps the present one and sets CTRL_TYPE back."""
+        c = self.controllers.get(int(number))
+        if c is not None:
+            return c
+        keep = getattr(self, "controller", None) or self.controllers.get(0) \
+            or next(iter(self.controllers.values()))
+        self.event(4, f"CTRL_TYPE {int(number)}: no such controller")
+        self.params.set("CTRL_TYPE", keep.number, save=False)
+        return keep
 
     def apply_preset(self, preset: str) -> None:
-        """Write a gain preset ("tuned" or "thesis") into every controller's gains."""
+        """Write a gain preset ("tuned" or "thesis") into every controller's gains; a
+        controller without that preset (a plug-in may have no "thesis") keeps its gains."""
         for c in self.controllers.values():
-            for n, v in c.PRESETS[preset].items():
+            for n, v in (c.preset(preset) or {}).items():
                 self.params.set(n, v, save=False)
         if self.params.path is not None:
             self.params.save(self.params.path)
@@ -390,7 +428,7 @@ class FlightController:
         self._param_cache = self.params.values()
         for c in self.controllers.values():
             c.configure()
-        self.controller = self.controllers[int(self.p("CTRL_TYPE"))]
+        self.controller = self._controller_of(self.p("CTRL_TYPE"))
         self.speed_xy = self.p("WPNAV_SPEED")
 
     # ================================================================== commands

@@ -1,5 +1,12 @@
 """The one interface every controller implements, the registry, and shared helpers.
 
+Writing your own controller (a plug-in, see ``flightcore.controllers.plugins``): subclass
+:class:`Controller` (or :class:`ModelInversionController` with one :class:`AxisLaw` per
+axis, e.g. :class:`PDLaw`), give it a ``name`` and a CTRL_TYPE ``number``, declare its
+gains in ``param_defs`` (:func:`pd_param_defs` does it for PD gains), read them in
+``configure`` and decorate the class with :func:`register`. ``examples/pd_controller.py``
+is a complete one.
+
 A controller maps (state estimate, reference and its derivatives) → (U1, U2, U3, U4)
 (SPEC §4). It is pure: it imports nothing from ``sim_plant`` or ``mavlink_bridge``, keeps
 only its own integrator state, and reads its gains from the parameter store when told
@@ -13,6 +20,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import ClassVar, Protocol
 
@@ -83,14 +91,18 @@ class ControllerInputs:
 
 
 class Controller(ABC):
-    """Base of the PID, backstepping and sliding-mode controllers."""
+    """Base of the PID, backstepping and sliding-mode controllers (and of plug-ins)."""
 
     name: ClassVar[str]
-    """Registry key, e.g. "pid"."""
+    """Registry key, e.g. "pid": what ``--controller`` takes."""
     number: ClassVar[int]
-    """Value of the CTRL_TYPE parameter that selects it."""
-    PRESETS: ClassVar[dict[str, dict[str, float]]]
-    """Gain presets: "thesis" (the thesis tables verbatim) and "tuned" (ours)."""
+    """Value of the CTRL_TYPE parameter that selects it (0 … MAX_CTRL_TYPE)."""
+    title: ClassVar[str] = ""
+    """Words for CTRL_TYPE's description (default: ``name``)."""
+    PRESETS: ClassVar[dict[str, dict[str, float]]] = {}
+    """Gain presets by name: "tuned" (ours; default: the ``param_defs`` defaults) and
+    "thesis" (the thesis tables verbatim; a plug-in may leave it out: CTRL_PRESET=thesis
+    then leaves its gains alone)."""
 
     def __init__(self, model: PlantModel, params: ParamStore) -> None:
         self.model = model
@@ -102,6 +114,16 @@ class Controller(ABC):
     @abstractmethod
     def param_defs(cls) -> list[ParamDef]:
         """This controller's gains and tunables (defaults: the "tuned" preset)."""
+
+    @classmethod
+    def preset(cls, preset: str) -> dict[str, float] | None:
+        """The gains of ``preset`` ("tuned" or "thesis"), or None if it has none:
+        ``PRESETS[preset]``, and for "tuned" without one the declared defaults."""
+        if preset in cls.PRESETS:
+            return dict(cls.PRESETS[preset])
+        if preset == "tuned":
+            return {d.name: d.default for d in cls.param_defs()}
+        return None
 
     @abstractmethod
     def configure(self) -> None:
@@ -147,6 +169,14 @@ class ModelInversionController(Controller):
     law_pitch: AxisLaw
     law_yaw: AxisLaw
 
+    def reset(self) -> None:
+        """Call ``reset()`` on every law that has one (stateless laws need nothing)."""
+        for law in (self.law_x, self.law_y, self.law_z, self.law_roll, self.law_pitch,
+                    self.law_yaw):
+            clear = getattr(law, "reset", None)
+            if clear is not None:
+                clear()
+
     def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
         m = self.model
         dt, hold = inp.dt_s, inp.limited
@@ -185,12 +215,127 @@ class ModelInversionController(Controller):
         return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)
 
 
+class PDLaw:
+    """The plainest :class:`AxisLaw`: v = ẍd − kp·ε − kd·ε̇, so that (with the plant terms
+    cancelled) the error obeys ε̈ + kd·ε̇ + kp·ε = 0: ω = √kp, ζ = kd/(2√kp). Stateless.
+
+    ``kp`` [1/s²] and ``kd`` [1/s] (rad/s² per rad, m/s² per m: the same numbers)."""
+
+    __slots__ = ("kp", "kd")
+
+    def __init__(self, kp: float, kd: float) -> None:
+        self.kp = kp
+        self.kd = kd
+
+    @classmethod
+    def from_params(cls, params: ParamStore, prefix: str, axis: str) -> PDLaw:
+        """The law of gains ``{prefix}_{axis}_P`` and ``{prefix}_{axis}_D``
+        (as declared by :func:`pd_param_defs`)."""
+        return cls(params[f"{prefix}_{axis}_P"], params[f"{prefix}_{axis}_D"])
+
+    def demand(self, e: float, e_dot: float, acc_ref: float, dt: float, hold: bool) -> float:
+        return acc_ref - self.kp * e - self.kd * e_dot
+
+
+def pd_param_defs(prefix: str, gains: dict[str, tuple[float, float]],
+                  kp_max: float = 1000.0, kd_max: float = 200.0) -> list[ParamDef]:
+    """Parameters ``{prefix}_{axis}_P`` [1/s²] and ``{prefix}_{axis}_D`` [1/s] for each
+    ``axis: (kp, kd)`` of ``gains`` (the defaults), ranges [0, kp_max] and [0, kd_max]."""
+    defs = []
+    for axis, (kp, kd) in gains.items():
+        defs.append(ParamDef(f"{prefix}_{axis}_P", kp, 0.0, kp_max, "1/s^2",
+                             f"{prefix} {axis.lower()} proportional gain kp "
+                             f"(v = -kp e - kd de/dt)"))
+        defs.append(ParamDef(f"{prefix}_{axis}_D", kd, 0.0, kd_max, "1/s",
+                             f"{prefix} {axis.lower()} derivative gain kd"))
+    return defs
+
+
+# --------------------------------------------------------------------------- the registry
+
+
+class PluginError(ValueError):
+    """A controller that cannot be registered or a plug-in that cannot be loaded; the
+    message is one line, meant for the user."""
+
+
 REGISTRY: dict[str, type[Controller]] = {}
+"""Every known controller by name (built-ins first, then plug-ins in loading order)."""
+
+MAX_CTRL_TYPE = 255
+"""Largest CTRL_TYPE number a controller may take."""
+
+_RESERVED_PARAMS: set[str] = set()
+"""Parameter names of the flight core (see :func:`reserve_param_names`)."""
+
+
+def reserve_param_names(names: Iterable[str]) -> None:
+    """Names no controller may declare (the flight core's own parameters)."""
+    _RESERVED_PARAMS.update(names)
 
 
 def register(cls: type[Controller]) -> type[Controller]:
+    """Class decorator: add a controller to :data:`REGISTRY` after checking it (its name
+    and CTRL_TYPE number unused, its parameters well formed and clashing with no other
+    parameter, its presets naming only its parameters); raises :class:`PluginError`."""
+    if REGISTRY.get(getattr(cls, "name", None)) is cls:  # type: ignore[arg-type]
+        return cls  # the same class again (a module imported twice): nothing to do
+    check_controller(cls)
     REGISTRY[cls.name] = cls
     return cls
+
+
+def check_controller(cls: type[Controller]) -> None:
+    """Raise :class:`PluginError` saying why ``cls`` cannot join :data:`REGISTRY`."""
+    if not (isinstance(cls, type) and issubclass(cls, Controller)):
+        raise PluginError(f"{cls!r} is not a Controller subclass")
+    name = getattr(cls, "name", None)
+    if not isinstance(name, str) or not name or not name.isprintable() or " " in name:
+        raise PluginError(f"controller class {cls.__name__} needs a name (a word, e.g. "
+                          f"\"pd\"), not {name!r}")
+    what = f"controller {name!r}"
+    number = getattr(cls, "number", None)
+    if isinstance(number, bool) or not isinstance(number, int) \
+            or not 0 <= number <= MAX_CTRL_TYPE:
+        raise PluginError(f"{what}: number (its CTRL_TYPE value) must be a whole number in "
+                          f"0..{MAX_CTRL_TYPE}, not {number!r}")
+    if name in REGISTRY:
+        raise PluginError(f"{what}: the name is already taken by "
+                          f"{REGISTRY[name].__module__}.{REGISTRY[name].__name__}")
+    for other in REGISTRY.values():
+        if other.number == number:
+            raise PluginError(f"{what}: CTRL_TYPE number {number} is already taken by "
+                              f"{other.name!r}")
+    if getattr(cls, "__abstractmethods__", None):
+        missing = ", ".join(sorted(cls.__abstractmethods__))
+        raise PluginError(f"{what}: methods not implemented: {missing}")
+    try:
+        defs = cls.param_defs()
+    except ValueError as exc:  # a ParamDef refused: name too long, default out of range
+        raise PluginError(f"{what}: {exc}") from None
+    if not isinstance(defs, list) or not all(isinstance(d, ParamDef) for d in defs):
+        raise PluginError(f"{what}: param_defs() must return a list of ParamDef")
+    owners = {d.name: o.name for o in REGISTRY.values() for d in o.param_defs()}
+    mine: set[str] = set()
+    for d in defs:
+        if d.name in _RESERVED_PARAMS:
+            raise PluginError(f"{what}: parameter {d.name} is a flight-core parameter")
+        if d.name in owners:
+            raise PluginError(f"{what}: parameter {d.name} is already declared by "
+                              f"{owners[d.name]!r}")
+        if d.name in mine:
+            raise PluginError(f"{what}: parameter {d.name} declared twice")
+        mine.add(d.name)
+    by_name = {d.name: d for d in defs}
+    for preset, values in cls.PRESETS.items():
+        for n, v in values.items():
+            d = by_name.get(n)
+            if d is None:
+                raise PluginError(f"{what}: preset {preset!r} sets {n}, not one of its "
+                                  f"parameters")
+            if not d.min <= v <= d.max:
+                raise PluginError(f"{what}: preset {preset!r} sets {n} = {v:g}, outside "
+                                  f"[{d.min:g}, {d.max:g}]")
 
 
 def controller_by_number(number: int) -> type[Controller]:
