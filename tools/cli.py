@@ -72,8 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--controller", choices=["pid", "backstepping", "smc"],
+        p.add_argument("--controller", choices=controller_choices(),
                        help="default: CTRL_TYPE from --params, else pid")
+        add_plugin_option(p)
         p.add_argument("--gains", choices=["tuned", "thesis"],
                        help="write a gain preset (default: the stored gains, else tuned)")
         p.add_argument("--seed", type=int, default=0)
@@ -108,7 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("step", help="step scenarios and metrics")
     s.add_argument("--controller", action="append",
-                   choices=["pid", "backstepping", "smc"], help="default: all")
+                   choices=controller_choices(), help="default: all")
+    add_plugin_option(s)
     s.add_argument("--gains", action="append", choices=["tuned", "thesis"], help="default: both")
     s.add_argument("--scenario", action="append", help="default: all (see --list)")
     s.add_argument("--sensors", default="perfect", choices=["noisy", "perfect"])
@@ -131,6 +133,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("tlog", type=Path)
     p.add_argument("--out", type=Path, help="PNG path (default: beside the tlog)")
     return ap
+
+
+PLUGIN_COMMANDS = ("run", "step")
+
+
+def add_plugin_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plugin", action="append", metavar="MODULE_OR_FILE",
+                   help="load a controller of your own (a module name or a .py file; "
+                        "repeatable); installed 'mavquad.controllers' entry points load "
+                        "by themselves")
+
+
+def controller_choices() -> list[str]:
+    """The registered controllers (built-ins and loaded plug-ins), in CTRL_TYPE order."""
+    from flightcore.controllers.base import REGISTRY
+
+    return [c.name for c in sorted(REGISTRY.values(), key=lambda c: c.number)]
+
+
+def load_plugins(argv: list[str]) -> None:
+    """Before the real parser is built (its --controller choices come from the registry):
+    installed entry points (a failing one is a warning), then every ``--plugin`` of
+    ``argv`` (a failing one raises PluginError)."""
+    from flightcore.controllers.plugins import load_entry_points, load_plugin
+
+    for problem in load_entry_points():
+        print(f"mavquad: warning: {problem}; skipped", file=sys.stderr)
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    pre.add_argument("--plugin", action="append", default=[])
+    for spec in pre.parse_known_args(argv)[0].plugin:
+        load_plugin(spec)
 
 
 class AutoTakeoff:
@@ -219,6 +252,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in PLUGIN_COMMANDS:
+        from flightcore.controllers.base import PluginError
+
+        try:
+            load_plugins(argv)
+        except PluginError as exc:
+            print(f"mavquad: error: {exc}", file=sys.stderr)
+            return 2
     args = build_parser().parse_args(argv)
     if args.cmd == "run":
         return cmd_run(args)

@@ -129,8 +129,25 @@ THESIS_TABLE_4_3: dict[str, dict[str, tuple[float, float] | None]] = {
 
 
 def controller_names() -> list[str]:
-    """The registered controllers in CTRL_TYPE order (PID, backstepping, sliding mode)."""
+    """The registered controllers in CTRL_TYPE order (PID, backstepping, sliding mode,
+    then any plug-ins)."""
     return [c.name for c in sorted(REGISTRY.values(), key=lambda c: c.number)]
+
+
+def has_thesis_figures(controller: str) -> bool:
+    """The thesis's Table 4.3 has figures for it (the built-ins, not plug-ins)."""
+    return controller in THESIS_TABLE_4_3["roll"]
+
+
+def has_linear_model(controller: str) -> bool:
+    """``open_loops``/``loop_margins`` know its law (the built-ins, not plug-ins)."""
+    return controller in LINEAR_MODELS
+
+
+def presets_of(controller: str) -> list[str]:
+    """The gain presets it has, in PRESETS order ("tuned" always; "thesis" if declared)."""
+    cls = REGISTRY[controller]
+    return [g for g in PRESETS if cls.preset(g) is not None]
 
 
 # --------------------------------------------------------------------------- scenarios
@@ -445,6 +462,8 @@ def run_scenario(
 
 
 AXIS_LOOPS = ("roll", "pitch", "yaw", "z", "x", "y")
+LINEAR_MODELS = ("pid", "backstepping", "smc")
+"""The controllers whose laws ``_laws`` linearises."""
 
 
 def _gains_of(controller: str, gains: str | dict[str, float]) -> dict[str, float]:
@@ -491,7 +510,12 @@ def _laws(controller: str, k: dict[str, float], axis: str,
         eta, phi = k[f"SMC_{name}_ETA"], k[f"SMC_{name}_PHI"]
         kk = zlin + (zsw / phi if phi > 0.0 else 0.0)  # gain on s inside the boundary layer
         return _pi_tf(kk * eta, kk + eta, 0.0)
-    raise KeyError(controller)
+    raise ValueError(_no_linear_model(controller))
+
+
+def _no_linear_model(controller: str) -> str:
+    return (f"no linear model of controller {controller!r}: open loops and margins are "
+            f"available for {', '.join(LINEAR_MODELS)} only")
 
 
 def open_loops(controller: str, gains: str | dict[str, float] = "tuned",
@@ -499,7 +523,10 @@ def open_loops(controller: str, gains: str | dict[str, float] = "tuned",
     """Open loop L(s), broken at the plant input, of every axis, linearised at hover: the
     law (``_laws``) × first-order rotor lag 1/(τs + 1) × a one-sample delay (3rd-order
     Padé) × the double integrator; x and y see the closed pitch and roll loops (ẍ = g·ϑ,
-    ϑd = ẍd/g at hover) in place of the lag and delay."""
+    ϑd = ẍd/g at hover) in place of the lag and delay. Only for the built-in laws
+    (``has_linear_model``): ValueError for others."""
+    if not has_linear_model(controller):
+        raise ValueError(_no_linear_model(controller))
     from sim_plant.vehicle import load_vehicle
 
     v = load_vehicle()
@@ -569,9 +596,11 @@ def format_table(results: list[RunResult]) -> str:
     """A text table of the runs, with the thesis's Table 4.3 settling / rise beside them
     (tilt: max tilt [rad]; chat: rotor chatter [rad/s]; dist pk/rec: largest error after
     the pulse / recovery time [s])."""
+    with_thesis = any(has_thesis_figures(r.controller) for r in results)
     head = (f"{'scenario':<11} {'controller':<12} {'gains':<6} {'rise s':>7} {'settle s':>8} "
             f"{'OS %':>6} {'ss err':>9} {'RMS err':>8} {'unit':>4} {'sat s':>6} "
-            f"{'tilt':>5} {'chat':>5} {'dist pk/rec':>12}  thesis settle/rise")
+            f"{'tilt':>5} {'chat':>5} {'dist pk/rec':>12}"
+            + ("  thesis settle/rise" if with_thesis else ""))
     lines = [head, "-" * len(head)]
     prev = None
     for r in results:
@@ -579,8 +608,11 @@ def format_table(results: list[RunResult]) -> str:
         if prev is not None and prev != r.scenario:
             lines.append("")
         prev = r.scenario
-        th = THESIS_TABLE_4_3[scn.axis][r.controller]
-        thesis = "" if scn.disturbed else ("–" if th is None else f"{th[0]:g} / {th[1]:g}")
+        th = THESIS_TABLE_4_3[scn.axis].get(r.controller)
+        if scn.disturbed or not has_thesis_figures(r.controller):
+            thesis = ""  # (plug-ins: not in the thesis)
+        else:
+            thesis = "–" if th is None else f"{th[0]:g} / {th[1]:g}"
         lead = f"{r.scenario:<11} {r.controller:<12} {r.gains:<6}"
         if r.diverged is not None:
             lines.append(f"{lead} DIVERGED at t = {r.diverged['t_s']:.2f} s: "
@@ -595,7 +627,8 @@ def format_table(results: list[RunResult]) -> str:
             f"{lead} {_f(m['rise_s']):>7} {_f(m['settling_s']):>8} "
             f"{_f(m['overshoot_pct'], '{:.1f}'):>6} {_f(m['ss_error'], '{:+.1e}'):>9} "
             f"{_f(m['rms_error'], '{:.3f}'):>8} {scn.unit:>4} {r.saturation_s:>6.2f} "
-            f"{r.max_tilt_rad:>5.2f} {r.chatter_rads:>5.2f} {dist:>12}  {thesis}")
+            f"{r.max_tilt_rad:>5.2f} {r.chatter_rads:>5.2f} {dist:>12}"
+            + (f"  {thesis}" if thesis else ""))
     return "\n".join(lines)
 
 
@@ -711,19 +744,34 @@ def main(args: argparse.Namespace) -> int:
         print(f"mavquad step: unknown scenario(s) {', '.join(unknown)}; "
               f"known: {', '.join(SCENARIOS)}", file=sys.stderr)
         return 2
+    # a plug-in without a "thesis" preset flies its tuned gains only
+    runs = [(c, g) for g in gains_list for c in controllers if g in presets_of(c)]
+    for c in controllers:
+        missing = [g for g in gains_list if g not in presets_of(c)]
+        if missing:
+            print(f"mavquad step: {c} has no {'/'.join(missing)} preset: not run with it",
+                  file=sys.stderr)
+    if not runs:
+        print("mavquad step: nothing to run", file=sys.stderr)
+        return 2
     wall0 = time.perf_counter()
     results = []
     for name in names:
-        for gains in gains_list:
-            for ctrl in controllers:
-                results.append(run_scenario(ctrl, gains, name, args.sensors, args.seed))
+        for ctrl, gains in runs:
+            results.append(run_scenario(ctrl, gains, name, args.sensors, args.seed))
     wall = time.perf_counter() - wall0
     print(f"step scenarios: {args.sensors} sensing, seed {args.seed}, "
           f"{len(results)} runs in {wall:.1f} s")
     print(format_table(results))
-    margins = {c: {g: loop_margins(c, g) for g in gains_list} for c in controllers}
-    print()
-    print(format_margins(margins))
+    margins = {c: {g: loop_margins(c, g) for g in gains_list if g in presets_of(c)}
+               for c in controllers if has_linear_model(c)}
+    if margins:
+        print()
+        print(format_margins(margins))
+    no_model = [c for c in controllers if not has_linear_model(c)]
+    if no_model:
+        print(f"\nlinearised loops: not available for {', '.join(no_model)} (defined for the "
+              f"built-in laws {', '.join(LINEAR_MODELS)} only)")
     if args.json is not None:
         doc = {
             "sensors": args.sensors,

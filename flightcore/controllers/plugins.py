@@ -31,6 +31,7 @@ import traceback
 from pathlib import Path
 from types import ModuleType
 
+import flightcore.flight_controller  # noqa: F401  (reserves the flight core's parameter names)
 from flightcore.controllers.base import REGISTRY, Controller, PluginError, register
 
 ENTRY_POINT_GROUP = "mavquad.controllers"
@@ -115,8 +116,9 @@ def _import_module(name: str) -> ModuleType:
         raise PluginError(f"plug-in {name}: {exc}") from None
     except ModuleNotFoundError as exc:
         if exc.name is not None and (name == exc.name or name.startswith(exc.name + ".")):
-            raise PluginError(f"plug-in module {name} not found (not on the Python path; "
-                              f"a file needs its path, e.g. ./{name}.py)") from None
+            raise PluginError(f"plug-in module {name} not found on the Python path (give a "
+                              f"file by its path, e.g. ./{name.rpartition('.')[2]}.py)"
+                              ) from None
         raise PluginError(_import_failure(name, exc)) from None
     except Exception as exc:  # noqa: BLE001  (anything the plug-in raises)
         raise PluginError(_import_failure(name, exc)) from None
