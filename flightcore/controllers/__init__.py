@@ -1,7 +1,20 @@
 """The thesis controllers behind one interface (see ``base``); importing this package
-registers PID, integral backstepping and sliding mode in ``REGISTRY``."""
+registers PID, integral backstepping and sliding mode in ``REGISTRY``. Controllers of
+one's own register with ``register`` and load with ``plugins.load_plugin`` (module name or
+file) or as ``mavquad.controllers`` entry points (``plugins.load_entry_points``)."""
 
 from flightcore.controllers import backstepping, pid, smc  # noqa: F401
-from flightcore.controllers.base import REGISTRY, Controller, ControllerInputs, PlantModel
+from flightcore.controllers.base import (
+    REGISTRY,
+    Controller,
+    ControllerInputs,
+    ModelInversionController,
+    PDLaw,
+    PlantModel,
+    PluginError,
+    pd_param_defs,
+    register,
+)
 
-__all__ = ["REGISTRY", "Controller", "ControllerInputs", "PlantModel"]
+__all__ = ["REGISTRY", "Controller", "ControllerInputs", "ModelInversionController", "PDLaw",
+           "PlantModel", "PluginError", "pd_param_defs", "register"]

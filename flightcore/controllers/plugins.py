@@ -155,14 +155,13 @@ def _import_failure(spec: str, exc: BaseException, path: Path | None = None) -> 
     if isinstance(exc, SyntaxError) and exc.lineno is not None:
         where = f" (line {exc.lineno})"
     else:
-        frames = traceback.extract_tb(exc.__traceback__)
-        if path is not None:
-            inside = [f for f in frames if Path(f.filename) == path]
-            if inside:
-                where = f" (line {inside[-1].lineno})"
-        elif frames:
-            last = frames[-1]
-            where = f" ({Path(last.filename).name}:{last.lineno})"
+        frames = [f for f in traceback.extract_tb(exc.__traceback__)
+                  if not f.filename.startswith("<frozen")]
+        inside = [f for f in frames if path is not None and Path(f.filename) == path]
+        if inside:  # a file plug-in: the line in it
+            where = f" (line {inside[-1].lineno})"
+        elif frames and path is None:  # a module: where the error arose
+            where = f" ({Path(frames[-1].filename).name}:{frames[-1].lineno})"
     text = str(exc).splitlines()[0] if str(exc) else ""
     if isinstance(exc, SyntaxError):
         text = exc.msg
