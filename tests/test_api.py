@@ -26,7 +26,7 @@ def _run_example(name: str) -> str:
     return r.stdout
 
 
-@pytest.mark.parametrize("name", EXAMPLES)
+@pytest.mark.parametrize("name", [*EXAMPLES, "pd_controller.py"])
 def test_readme_shows_the_example_as_it_is(name: str) -> None:
     """The README's code is the example file, line for line (so the test runs what the
     README shows)."""
