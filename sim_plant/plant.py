@@ -7,6 +7,7 @@ wiring in ``tools.simulation`` hands the sensors' samples to the flight controll
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,10 @@ class GroundEvent:
     """"takeoff", "touchdown" or "crash"."""
     speed_ms: float
     tilt_rad: float
+
+
+MAX_GROUND_EVENTS = 256
+"""Ground events kept (the oldest go first)."""
 
 
 class Plant:
@@ -84,7 +89,9 @@ class Plant:
         self.omega_cmd_rads: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self.on_ground = True
         self.crashed = False
-        self.events: list[GroundEvent] = []
+        self.events: deque[GroundEvent] = deque(maxlen=MAX_GROUND_EVENTS)
+        """The latest take-offs, touchdowns and crashes (bounded: a hopping vehicle
+        logs one each time)."""
         self._last_disturbance: Disturbance = NO_DISTURBANCE
         self._accel_nwu: Vec3 = (0.0, 0.0, 0.0)
 
