@@ -57,7 +57,16 @@ _THESIS = {
     "PID_Z_P": 102.0, "PID_Z_I": 21.0, "PID_Z_D": 2.0,
     "PID_XY_P": 2.5, "PID_XY_I": 0.1, "PID_XY_D": 2.6,
 }
-_UNITS = {"RLL": "N/rad", "PIT": "N/rad", "YAW": "N m/rad", "Z": "N/m", "XY": "m/s^2/m"}
+# units of (P, I, D): P multiplies the error ξ, I its integral ∫ξ dt, D its rate ξ̇; U1, U2,
+# U3 are forces [N] (U2 = b·(Ω4² − Ω2²), the arm l is in b1 = l/Ixx), U4 a torque [N m],
+# the x/y output an acceleration [m/s^2]
+_UNITS = {
+    "RLL": ("N/rad", "N/(rad s)", "N s/rad"),
+    "PIT": ("N/rad", "N/(rad s)", "N s/rad"),
+    "YAW": ("N m/rad", "N m/(rad s)", "N m s/rad"),
+    "Z": ("N/m", "N/(m s)", "N s/m"),
+    "XY": ("1/s^2", "1/s^3", "1/s"),
+}
 _WHAT = {"RLL": "roll→U2", "PIT": "pitch→U3", "YAW": "yaw→U4", "Z": "z→U1", "XY": "x,y→accel"}
 
 
@@ -71,11 +80,12 @@ class PidController(Controller):
     def param_defs(cls) -> list[ParamDef]:
         defs = []
         for loop in _LOOPS:
-            for term, hi, word in (("P", 1000.0, "proportional"), ("I", 500.0, "integral"),
-                                   ("D", 200.0, "derivative")):
+            for j, (term, hi, word) in enumerate((("P", 1000.0, "proportional"),
+                                                  ("I", 500.0, "integral"),
+                                                  ("D", 200.0, "derivative"))):
                 n = f"PID_{loop}_{term}"
                 text = f"PID {_WHAT[loop]} {word} gain κ{term.lower()} (eq. 3.2-3.5)"
-                defs.append(ParamDef(n, _TUNED[n], 0.0, hi, _UNITS[loop], text))
+                defs.append(ParamDef(n, _TUNED[n], 0.0, hi, _UNITS[loop][j], text))
         defs += [
             ParamDef("PID_ATT_IMAX", 0.3, 0.0, 10.0, "rad s",
                      "PID attitude integrator limit (anti-windup)"),

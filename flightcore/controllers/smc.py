@@ -92,14 +92,16 @@ class SlidingModeController(ModelInversionController):
         defs = []
         for axis, zsw, zlin in _AXES:
             a = axis.lower()
+            # s = ε̇ + η·ε is a rate [m/s or rad/s]; ζ_odd·sat(s/Φ) an acceleration
+            x = "m" if axis in ("X", "Y", "Z") else "rad"
             defs.append(ParamDef(f"SMC_{axis}_{zsw}", tuned[f"SMC_{axis}_{zsw}"], 0.0, 100.0,
-                                 "1/s^2", f"SMC {a} switching gain ζ{zsw[4:]} (Table 4.2)"))
+                                 f"{x}/s^2", f"SMC {a} switching gain ζ{zsw[4:]} (Table 4.2)"))
             defs.append(ParamDef(f"SMC_{axis}_{zlin}", tuned[f"SMC_{axis}_{zlin}"], 0.0, 200.0,
                                  "1/s", f"SMC {a} linear reaching gain ζ{zlin[4:]} (Table 4.2)"))
             defs.append(ParamDef(f"SMC_{axis}_ETA", tuned[f"SMC_{axis}_ETA"], 0.01, 100.0,
                                  "1/s", f"SMC {a} sliding surface slope η (s = ė + η·e)"))
             defs.append(ParamDef(f"SMC_{axis}_PHI", tuned[f"SMC_{axis}_PHI"], 0.0, 100.0,
-                                 "", f"SMC {a} boundary layer Φ (0 = pure sign)"))
+                                 f"{x}/s", f"SMC {a} boundary layer Φ (0 = pure sign)"))
         return defs
 
     def configure(self) -> None:
