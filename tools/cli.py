@@ -197,10 +197,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     log(f"controller {sim.fc.controller.name} ({gains} gains), "
         f"{args.sensors} sensors, "
         f"{args.rate:g} Hz, speed-up {args.speedup or 'max'}")
+    bar = None
+    if args.speedup is None and args.duration is not None:  # a long lockstep run: a bar
+        from tools.progress import progress_bar
+
+        bar = progress_bar(args.duration, "simulated", "s", quiet=args.quiet)
+        if not bar.disable:
+            runner.on_progress = lambda done: bar.update(done - bar.n)
     wall0 = time.perf_counter()
     try:
         runner.run(args.duration)
     finally:
+        if bar is not None:
+            bar.close()
         if sim.bridge is not None:
             sim.bridge.close()
     wall = time.perf_counter() - wall0

@@ -228,6 +228,10 @@ class Runner:
         self.sleep = sleep
         self.stats = PacingStats()
         self.stop_requested = False
+        self.on_progress: Callable[[float], None] | None = None
+        """Lockstep runs with a duration call this with the simulated seconds done so far
+        [s], every ``progress_every_s`` of simulated time (``mavquad run``'s bar)."""
+        self.progress_every_s = 1.0
         self.spin_s = 0.0003
         self._frozen = False
         self._overshoot = array("d", [0.0] * 256)
@@ -245,8 +249,18 @@ class Runner:
             self._frozen = True
         if self.speedup is None:
             tick = sim.tick
+            hook = self.on_progress
+            if hook is None or not math.isfinite(end):
+                while sim.t_s < end and not self.stop_requested:
+                    tick()
+                return
+            # in chunks of progress_every_s simulated seconds: the hook costs nothing per tick
+            t_start = sim.t_s
             while sim.t_s < end and not self.stop_requested:
-                tick()
+                chunk_end = min(end, sim.t_s + self.progress_every_s)
+                while sim.t_s < chunk_end and not self.stop_requested:
+                    tick()
+                hook(sim.t_s - t_start)
             return
         period = sim.dt_s / self.speedup
         wall, sleep, stats = self.wall, self.sleep, self.stats
