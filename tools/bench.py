@@ -252,17 +252,33 @@ def memory(seconds: float) -> dict[str, Any]:
 
 
 def main(args) -> int:
-    report: dict[str, Any] = {"python": sys.version.split()[0]}
-    report["startup_s"] = startup()
-    report["lockstep"] = lockstep_speed(args.lockstep_seconds)
-    report["stages_us"] = stage_costs()
-    report["pacing"] = pacing(args.pacing_seconds)
-    if args.memory_seconds > 0:
-        report["memory"] = memory(args.memory_seconds)
-    if args.flood_seconds > 0:
-        from tools.bench_mavlink import mavlink_figures
+    from tools.progress import progress_bar
 
-        report["mavlink"] = mavlink_figures(args.flood_seconds, args.flood_rate)
+    report: dict[str, Any] = {"python": sys.version.split()[0]}
+    phases: list[tuple[str, str, Any]] = [
+        ("startup_s", "startup", startup),
+        ("lockstep", f"lockstep {args.lockstep_seconds:g} s", lambda: lockstep_speed(
+            args.lockstep_seconds)),
+        ("stages_us", "stage costs", stage_costs),
+        ("pacing", f"pacing {args.pacing_seconds:g} s", lambda: pacing(args.pacing_seconds)),
+    ]
+    if args.memory_seconds > 0:
+        phases.append(("memory", f"memory {args.memory_seconds:g} s",
+                       lambda: memory(args.memory_seconds)))
+    if args.flood_seconds > 0:
+        def flood() -> dict[str, Any]:
+            from tools.bench_mavlink import mavlink_figures
+
+            return mavlink_figures(args.flood_seconds, args.flood_rate)
+
+        phases.append(("mavlink", f"mavlink {args.flood_seconds:g} s", flood))
+    # one tick per phase (stderr, terminals only); the bar is idle while a phase runs, so
+    # it does not disturb the pacing figures
+    with progress_bar(len(phases), "bench", "phase") as bar:
+        for key, desc, fn in phases:
+            bar.set_description(f"bench: {desc}")
+            report[key] = fn()
+            bar.update(1)
     text = json.dumps(report, indent=2)
     print(text)
     if args.out:

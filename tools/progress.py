@@ -9,6 +9,10 @@ from typing import Any
 
 from tqdm import tqdm
 
+# no monitor thread: our bars are updated often enough, and a thread that wakes every 10 s
+# would take the GIL from a real-time run (bench's pacing phase)
+tqdm.monitor_interval = 0
+
 
 def progress_bar(total: float, desc: str = "", unit: str = "it", *, quiet: bool = False,
                  **kw: Any) -> tqdm:
