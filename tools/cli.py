@@ -114,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sensors", default="perfect", choices=["noisy", "perfect"])
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", type=Path, help="write the metrics as JSON")
+    s.add_argument("--series", action="store_true",
+                   help="with --json: add each run's time series (≤ 100 Hz)")
     s.add_argument("--plot", type=Path, metavar="DIR", help="write PNG figures")
     s.add_argument("--list", action="store_true", help="list the scenarios")
 

@@ -77,6 +77,45 @@ during the settle) and why, its metrics left empty — when the state becomes no
 the supervisor stops the motors (``fc.telemetry().failsafe_reason``), the tilt exceeds
 1.2 rad, the vehicle leaves the box |x|, |y| ≤ 1000 m, 1 m ≤ z ≤ 100 m, or the estimator
 never becomes ready in the pre-roll.
+
+Output
+------
+
+``--plot DIR`` writes ``step_<scenario>_<gains>_<sensors>.png`` per scenario, gain preset
+and sensing: the response of every controller against the desired value (each its own
+line style and marker; yaw unwrapped; a response beyond the drawn range marked with an
+arrow and its extreme value), the rise time, settling time and overshoot of each in the
+legend, and the largest rotor command with the Ω_max and hover-speed lines below.
+
+``--json FILE`` writes::
+
+    {"sensors": "perfect" | "noisy", "seed": int, "duration_s": 10.0, "settle_s": 3.0,
+     "loop_rate_hz": 400.0,
+     "scenarios": {name: {"axis", "step", "unit", "xy_mode", "z_mode", "reference": {...},
+                          "disturbance": {...} (``_dist`` only)}},
+     "thesis_table_4_3": {axis: {controller: {"settling_s", "rise_s"} | null}},
+     "runs": [{"controller", "gains", "scenario", "sensors", "seed", "axis", "step", "unit",
+               "metrics": {"rise_s", "settling_s", "overshoot_pct", "ss_error",
+                           "rms_error", ("dist_peak_error", "dist_recovery_s")},
+               "saturation_s", "saturation_kinds_s": {...}, "max_tilt_rad",
+               "chatter_rads", "diverged": null | {"t_s", "reason"}, "overrides": {...},
+               "series": {...} (``--series`` only)}],
+     "loop_margins": {controller: {gains: {axis: {"stable", "phase_margin_deg",
+                      "gain_margin_up_db", "gain_margin_down_db", "crossover_rads"}}}}}
+
+With ``--series`` every run carries its time series, decimated to ≤ 100 Hz (every 4th
+sample of the 400 Hz loop), equal-length lists, up to the divergence for a run that
+diverged (null where a value was not finite)::
+
+    "series": {"rate_hz": 100.0,
+               "t_s": [...],                 time since the step [s]
+               "reference": [...],           desired value of the stepped axis
+               "response": [...],            true value (yaw unwrapped) [rad or m]
+               "omega_max_cmd_rads": [...]}  largest of the four rotor commands over the
+                                             loop ticks since the previous sample [rad/s]
+
+Values are absolute, in the axis's unit (``unit``): z in metres above the ground, so a
+figure can be redrawn from the file alone.
 """
 
 from __future__ import annotations
@@ -84,6 +123,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 import warnings
@@ -98,6 +138,7 @@ from flightcore.controllers.base import REGISTRY
 from flightcore.flight_controller import PRESETS
 from flightcore.types import Reference, XyMode, ZMode
 from sim_plant.environment import Impulse
+from tools.progress import progress_bar
 from tools.simulation import SimConfig, Simulation
 
 DURATION_S = 10.0
@@ -408,6 +449,7 @@ def run_scenario(
             return res
 
     states[0] = plant.state
+    omegas[0] = telemetry().mixer.omega_cmd_rads
     last = n
     for k in range(1, n + 1):
         tick()
@@ -636,67 +678,220 @@ def format_scenarios() -> str:
     return "\n".join(lines)
 
 
-def write_plots(results: list[RunResult], out_dir: Path) -> list[Path]:
-    """One PNG per (scenario, gains): desired vs actual for every controller (upper
-    panel, as the thesis's Fig. 4.11/4.12) and the largest rotor command (lower)."""
+SERIES_MAX_HZ = 100.0
+"""``--series``: the time series are decimated to at most this rate [Hz]."""
+
+
+def response_of(r: RunResult) -> np.ndarray | None:
+    """The stepped axis's response as plotted and exported: y + the pre-step value, in
+    the axis's unit; yaw unwrapped (continuous through ±π, never folded back)."""
+    if r.y is None:
+        return None
+    y = r.y + SCENARIOS[r.scenario].pre_step_value
+    if SCENARIOS[r.scenario].axis == "yaw":
+        finite = np.isfinite(y)
+        y = y.copy()
+        y[finite] = np.unwrap(y[finite])
+    return y
+
+
+def series_of(r: RunResult, max_hz: float = SERIES_MAX_HZ) -> dict[str, Any] | None:
+    """The run's time series for ``--series`` (shape in the module docstring): every
+    q-th sample of the response (q the smallest integer that brings the loop rate to
+    ≤ ``max_hz``), and the largest of the four rotor commands over the q ticks up to each
+    sample (so saturation spikes survive the decimation)."""
+    y = response_of(r)
+    if r.t is None or y is None or not len(r.t):
+        return None
+    dt = float(r.t[1] - r.t[0]) if len(r.t) > 1 else 1.0 / max_hz
+    q = max(1, math.ceil(1.0 / (dt * max_hz) - 1e-9))
+    idx = np.arange(0, len(r.t), q)
+    scn = SCENARIOS[r.scenario]
+    out: dict[str, Any] = {
+        "rate_hz": round(1.0 / (q * dt), 6),
+        "t_s": np.round(r.t[idx], 6).tolist(),
+        "reference": [scn.pre_step_value + scn.step] * len(idx),
+        "response": _sig(y[idx]),
+    }
+    if r.omega_cmd is not None:
+        w = r.omega_cmd.max(axis=1)
+        padded = np.concatenate([np.full(q - 1, w[0]), w])
+        out["omega_max_cmd_rads"] = _sig(
+            np.lib.stride_tricks.sliding_window_view(padded, q).max(axis=1)[idx])
+    return out
+
+
+def _sig(a: np.ndarray) -> list[float | None]:
+    """6 significant digits; NaN and infinities become None (JSON null)."""
+    return [float(f"{v:.6g}") if math.isfinite(v) else None for v in a.tolist()]
+
+
+# line style, marker and width per controller: overlapping curves stay distinguishable
+# without colour (the widest is drawn first, underneath)
+_STYLES = {
+    "pid": {"color": "tab:green", "ls": "-", "marker": "o", "lw": 2.6},
+    "backstepping": {"color": "tab:blue", "ls": "--", "marker": "s", "lw": 1.8},
+    "smc": {"color": "tab:red", "ls": "-.", "marker": "^", "lw": 1.3},
+}
+_OTHER_STYLES = [{"color": c, "ls": ":", "marker": m, "lw": 1.3}
+                 for c, m in (("tab:purple", "D"), ("tab:brown", "v"), ("tab:olive", "P"))]
+
+
+@dataclass(slots=True)
+class StepFigure:
+    """What :func:`write_plots` drew in one figure (for tests and callers)."""
+
+    path: Path
+    labels: list[str]
+    """Legend entries of the response panel, in order (the desired value first)."""
+    rotor_lines: list[str]
+    """Labels of the reference lines on the rotor panel (Ω_max, hover)."""
+    texts: list[str]
+    """The per-controller metrics printed on the figure."""
+    off_scale: list[str] = field(default_factory=list)
+    """Controllers whose response leaves the drawn range (marked with an arrow)."""
+
+
+def _metrics_text(r: RunResult, unit: str) -> str:
+    if r.diverged is not None:
+        return f"diverged at {r.diverged['t_s']:.2f} s: {r.diverged['reason']}"
+    m = r.metrics
+
+    def val(key: str, fmt: str, unit: str, none: str) -> str:
+        v = m.get(key)
+        return none if v is None else fmt.format(v) + unit
+
+    text = (f"rise {val('rise_s', '{:.2f}', ' s', '– (90 % not reached)')}, "
+            f"settle {val('settling_s', '{:.2f}', ' s', '– (not settled)')}, "
+            f"OS {val('overshoot_pct', '{:.1f}', ' %', '–')}")
+    if "dist_peak_error" in m:
+        text += (f"\ndist peak {val('dist_peak_error', '{:.3g}', ' ' + unit, '–')}, "
+                 f"recovery {val('dist_recovery_s', '{:.2f}', ' s', '– (not recovered)')}")
+    return text
+
+
+def write_plots(results: list[RunResult], out_dir: Path) -> list[StepFigure]:
+    """One PNG per (scenario, gains, sensing): desired vs actual for every controller
+    (upper panel, as the thesis's Fig. 4.11/4.12; each controller its own line style and
+    marker, and its rise / settling time / overshoot in the legend) and the largest
+    rotor command with the Ω_max and hover-speed lines (lower). Yaw is drawn unwrapped.
+    The range shows the excursions up to two steps beyond the band of the step (yaw: at
+    least 2π); a response leaving it is marked with an arrow at the edge and its
+    extreme value."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from sim_plant.vehicle import load_vehicle
+
+    v = load_vehicle()
+    w_max, w_hover = v.motors.omega_max_rads, v.airframe.hover_omega_rads
     out_dir.mkdir(parents=True, exist_ok=True)
     groups: dict[tuple[str, str, str], list[RunResult]] = {}
     for r in results:
         groups.setdefault((r.scenario, r.gains, r.sensors), []).append(r)
-    paths = []
-    colours = {"pid": "tab:green", "backstepping": "tab:blue", "smc": "tab:red"}
+    drawn: list[StepFigure] = []
     for (scenario, gains, sensors), runs in groups.items():
         scn = SCENARIOS[scenario]
-        fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True,
-                                      gridspec_kw={"height_ratios": [3, 1]})
+        fig, (ax, ax2) = plt.subplots(2, 1, figsize=(11, 6), sharex=True,
+                                      gridspec_kw={"height_ratios": [3, 1.2]})
         base = scn.pre_step_value
         ax.plot([0.0, 0.0, DURATION_S], [base, base + scn.step, base + scn.step], "k--",
-                label=f"desired {scn.axis}")
-        for r in runs:
-            c = colours.get(r.controller)
-            label = r.controller
-            if r.diverged is not None:
-                label += f" (diverged {r.diverged['t_s']:.2f} s)"
-            if r.t is not None and r.y is not None and len(r.t):
-                ax.plot(r.t, r.y + base, color=c, label=label)
+                lw=1.0, label=f"desired {scn.axis}", zorder=5)
+        responses = {id(r): response_of(r) for r in runs}
+        texts: list[str] = []
+        for i, r in enumerate(sorted(runs, key=lambda r: -_style(r.controller, 0)["lw"])):
+            st = _style(r.controller, i)
+            text = _metrics_text(r, scn.unit)
+            texts.append(f"{r.controller}: {text}")
+            label = f"{r.controller}\n{text}"
+            y = responses[id(r)]
+            line_kw = {"color": st["color"], "ls": st["ls"], "lw": st["lw"]}
+            if r.t is not None and y is not None and len(r.t):
+                n = len(r.t)
+                every = max(1, n // 10)
+                ax.plot(r.t, y, label=label, marker=st["marker"], markersize=6,
+                        markevery=(min(n - 1, (i * every) // 3), every), **line_kw)
                 if r.diverged is not None:
-                    ax.plot(r.t[-1], r.y[-1] + base, "x", color=c, markersize=9)
+                    ax.plot(r.t[-1], y[-1], "x", color=st["color"], markersize=10, mew=2)
                 if r.omega_cmd is not None:
-                    ax2.plot(r.t[1:], r.omega_cmd[1:].max(axis=1), color=c, lw=0.8)
+                    # solid: a chattering command drawn dashed is a blur
+                    ax2.plot(r.t, r.omega_cmd.max(axis=1), color=st["color"],
+                             lw=0.45 * st["lw"], alpha=0.85)
             else:
-                ax.plot([], [], color=c, label=label)
+                ax.plot([], [], label=label, marker=st["marker"], **line_kw)
         if scn.disturbed:
             for a in (ax, ax2):
-                a.axvspan(DIST_T_S, DIST_T_S + scn.pulse_s, color="0.85")
-        ax.set_ylabel(f"{scn.axis} [{scn.unit}]")
+                a.axvspan(DIST_T_S, DIST_T_S + scn.pulse_s, color="0.85", zorder=0)
+        ax.set_ylabel(f"{scn.axis} [{scn.unit}]" + (" (unwrapped)" if scn.axis == "yaw"
+                                                      else ""))
         ax.set_title(f"{scenario}: {gains} gains, {sensors} sensing")
         ax.grid(True, alpha=0.4)
-        ax.legend(loc="best", fontsize=8)
         lo, hi = sorted((base, base + scn.step))
         span = hi - lo
-        ys = [r.y + base for r in runs if r.y is not None and len(r.y)]
-        if ys:  # show the excursions, up to two steps beyond the band of the step
+        reach = max(2.0 * span, 2.0 * math.pi) if scn.axis == "yaw" else 2.0 * span
+        ys = [y for y in responses.values() if y is not None and len(y)]
+        if ys:  # show the excursions, up to ``reach`` beyond the band of the step
             data = np.concatenate(ys)
             data = data[np.isfinite(data)]
             if data.size:
-                lo = max(min(lo, float(data.min())), lo - 2.0 * span)
-                hi = min(max(hi, float(data.max())), hi + 2.0 * span)
-        ax.set_ylim(lo - 0.15 * span, hi + 0.15 * span)
+                lo = max(min(lo, float(data.min())), lo - reach)
+                hi = min(max(hi, float(data.max())), hi + reach)
+        y_lo, y_hi = lo - 0.15 * span, hi + 0.15 * span
+        ax.set_ylim(y_lo, y_hi)
+        off: list[str] = []
+        for r in runs:
+            y = responses[id(r)]
+            if y is None or r.t is None or not len(y):
+                continue
+            with np.errstate(invalid="ignore"):
+                above, below = y > y_hi, y < y_lo
+            for mask, edge, arrow, extreme in ((above, y_hi, "↑", np.nanmax),
+                                               (below, y_lo, "↓", np.nanmin)):
+                if mask.any():
+                    k = int(np.argmax(mask))
+                    off.append(r.controller)
+                    ax.annotate(f"{arrow} {r.controller} off scale "
+                                f"({extreme(y):.3g} {scn.unit})",
+                                (r.t[k], edge), xytext=(4, -12 if arrow == "↑" else 4),
+                                textcoords="offset points", fontsize=8,
+                                color=_style(r.controller, 0)["color"])
+        ax2.axhline(w_max, color="k", lw=0.9, ls=":", label=f"Ω_max {w_max:.0f} rad/s")
+        ax2.axhline(w_hover, color="0.4", lw=0.9, ls="--",
+                    label=f"hover {w_hover:.0f} rad/s")
+        ax2.set_ylim(min(w_hover * 0.8, ax2.get_ylim()[0]), w_max * 1.08)
         ax2.set_ylabel("max Ω cmd\n[rad/s]")
         ax2.set_xlabel("time since the step [s]")
         ax2.grid(True, alpha=0.4)
         ax2.set_xlim(0.0, DURATION_S)
+        leg = ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
+                        handlelength=3.5, labelspacing=1.0, borderaxespad=0.0)
+        ax2.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
+                   borderaxespad=0.0)
         fig.tight_layout()
         p = out_dir / f"step_{scenario}_{gains}_{sensors}.png"
         fig.savefig(p, dpi=110)
+        drawn.append(StepFigure(
+            p, [t.get_text() for t in leg.get_texts()],
+            [ln.get_label() for ln in ax2.get_lines() if ln.get_label().startswith(("Ω", "h"))],
+            texts, off))
         plt.close(fig)
-        paths.append(p)
-    return paths
+    return drawn
+
+
+def _style(controller: str, i: int) -> dict[str, Any]:
+    return _STYLES.get(controller) or _OTHER_STYLES[i % len(_OTHER_STYLES)]
+
+
+_NUMBER_LIST = re.compile(r"\[\n\s*([-+0-9.eE,nul\s]+?)\n\s*\]")
+
+
+def _dumps(doc: dict[str, Any]) -> str:
+    """JSON with one key per line, but lists of numbers on one line each (a --series
+    run is thousands of numbers)."""
+    text = json.dumps(doc, indent=1, allow_nan=False)
+    return _NUMBER_LIST.sub(lambda m: "[" + " ".join(m.group(1).split()) + "]", text)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -711,12 +906,20 @@ def main(args: argparse.Namespace) -> int:
         print(f"mavquad step: unknown scenario(s) {', '.join(unknown)}; "
               f"known: {', '.join(SCENARIOS)}", file=sys.stderr)
         return 2
+    series = getattr(args, "series", False)
+    if series and args.json is None:
+        print("mavquad step: --series goes with --json FILE", file=sys.stderr)
+        return 2
     wall0 = time.perf_counter()
     results = []
+    bar = progress_bar(len(names) * len(gains_list) * len(controllers), "step", "run")
     for name in names:
         for gains in gains_list:
             for ctrl in controllers:
+                bar.set_description(f"step {name} {gains} {ctrl}")
                 results.append(run_scenario(ctrl, gains, name, args.sensors, args.seed))
+                bar.update(1)
+    bar.close()
     wall = time.perf_counter() - wall0
     print(f"step scenarios: {args.sensors} sensing, seed {args.seed}, "
           f"{len(results)} runs in {wall:.1f} s")
@@ -736,12 +939,13 @@ def main(args: argparse.Namespace) -> int:
                                          {"settling_s": v[0], "rise_s": v[1]})
                                      for c, v in row.items()}
                                  for a, row in THESIS_TABLE_4_3.items()},
-            "runs": [r.summary() for r in results],
+            "runs": [r.summary() | ({"series": series_of(r)} if series else {})
+                     for r in results],
             "loop_margins": _finite(margins),
         }
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+        args.json.write_text(_dumps(doc) + "\n")
     if args.plot is not None:
-        paths = write_plots(results, args.plot)
-        print(f"{len(paths)} figures in {args.plot}")
+        figures = write_plots(results, args.plot)
+        print(f"{len(figures)} figures in {args.plot}")
     return 0
