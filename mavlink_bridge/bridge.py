@@ -54,6 +54,7 @@ from mavlink_bridge.telemetry import (
     StreamSchedule,
     TelemetryContext,
     build_home_position,
+    build_servo_output_raw,
 )
 from mavlink_bridge.tlog import TlogWriter
 
@@ -95,15 +96,48 @@ _FTP_FAIL_OPS = frozenset({6, 9, 11})
 _FTP_HEADER = struct.Struct("<HBBBBBBI")
 
 
-def flight_sw_version() -> int:
-    """AUTOPILOT_VERSION.flight_sw_version: major<<24 | minor<<16 | patch<<8 | 255
-    (FIRMWARE_VERSION_TYPE_OFFICIAL) of the installed mavquad distribution."""
+TLOG_MOTORS_HZ = 50.0
+"""With a tlog, the motor outputs (SERVO_OUTPUT_RAW) are recorded into it at this rate of
+simulated time [Hz], whatever the stream rate on the links (2 Hz by default): the tlog is
+the vehicle's own record, and these entries are written to it only, never sent."""
+
+
+def version_text() -> str:
+    """The installed mavquad distribution's version ("0.1.0" from a bare checkout)."""
     try:
         from importlib.metadata import version
 
-        text = version("mavquad")
+        return version("mavquad")
     except Exception:  # noqa: BLE001  (not installed: running from a checkout)
-        text = "0.1.0"
+        return "0.1.0"
+
+
+def gains_name(fc: Any) -> str:
+    """The gain preset the active controller's gains equal ("tuned", "thesis"), or
+    "custom" when any gain differs from every preset."""
+    cls = type(fc.controller)
+    params = fc.params
+    for name, gains in cls.PRESETS.items():
+        if all(math.isclose(params[k], v, rel_tol=1e-6, abs_tol=1e-9)
+               for k, v in gains.items()):
+            return name
+    return "custom"
+
+
+def banner_text(fc: Any, seed: int | None = None) -> str:
+    """The start-up STATUSTEXT, like ArduPilot's version banner ("ArduCopter V4.5.7
+    (…)"): "mavquad 0.1.0 pid tuned seed 0", ≤ 50 characters; the seed only when the
+    caller knows it (the bridge sees no sensor models)."""
+    text = f"mavquad {version_text()} {fc.controller.name} {gains_name(fc)}"
+    if seed is not None:
+        text += f" seed {seed}"
+    return text[:50]
+
+
+def flight_sw_version() -> int:
+    """AUTOPILOT_VERSION.flight_sw_version: major<<24 | minor<<16 | patch<<8 | 255
+    (FIRMWARE_VERSION_TYPE_OFFICIAL) of the installed mavquad distribution."""
+    text = version_text()
     nums = []
     for part in text.split(".")[:3]:
         digits = "".join(ch for ch in part if ch.isdigit())
@@ -192,6 +226,7 @@ class Bridge:
         tlog: Path | None = None,
         log: Callable[[str], None] | None = None,
         boot_epoch_s: float | None = None,
+        seed: int | None = None,
     ) -> None:
         if not 1 <= int(sysid) <= 255:
             raise ValueError(f"sysid {sysid} outside 1..255")
@@ -272,6 +307,11 @@ class Bridge:
                      + (f" (local port {st.link.local_port})"
                         if hasattr(st.link, "local_port") else ""))
         self._first_heartbeat(now)
+        self.seed = seed
+        self.banner = banner_text(fc, seed)
+        self.statustext(M.MAV_SEVERITY_INFO, self.banner)
+        self._tlog_mav = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        self._next_motors_s = now if self.tlog is not None else math.inf
 
     def _first_heartbeat(self, now: float) -> None:
         """Say HEARTBEAT at once, before the first tick (ground stations see the vehicle
@@ -518,11 +558,27 @@ class Bridge:
             self.params.pump()
         if now + eps >= self.missions.next_service_s:
             self.missions.service(now)
-        nxt = min(self._next_events_s, self.missions.next_service_s,
+        if now + eps >= self._next_motors_s:
+            self._record_motors(now, tel)
+        nxt = min(self._next_events_s, self.missions.next_service_s, self._next_motors_s,
                   min((st.schedule.next_due for st in self._states), default=math.inf))
         if self.params.busy:
             nxt = now
         self._next_due = nxt
+
+    def _record_motors(self, now: float, tel: Any) -> None:
+        """SERVO_OUTPUT_RAW into the tlog only, at TLOG_MOTORS_HZ (packed with a packer
+        of its own, so the links' sequence numbers have no gaps)."""
+        self._next_motors_s += 1.0 / TLOG_MOTORS_HZ
+        if self._next_motors_s <= now:
+            self._next_motors_s = now + 1.0 / TLOG_MOTORS_HZ
+        if tel is None:
+            tel = self.fc.telemetry()
+            self.ctx.now_s = now
+        mav = self._tlog_mav
+        buf = build_servo_output_raw(self.ctx, tel).pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.tlog.write(now, buf)
 
     def _events(self, now: float, tel: Any) -> None:
         self.flush_events()
@@ -597,6 +653,9 @@ class Bridge:
 
     def _on_param_request_list(self, m: Any, src: Source) -> None:
         if self._for_us(m.target_system, m.target_component):
+            # ArduPilot sends its banner to whoever downloads the parameters: a client's
+            # log then names the controller and gains (the banner of the moment)
+            self.statustext(M.MAV_SEVERITY_INFO, banner_text(self.fc, self.seed), src)
             self.params.on_request_list(src)
 
     def _on_param_request_read(self, m: Any, src: Source) -> None:

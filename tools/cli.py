@@ -184,7 +184,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         if mission_file is None and args.params is not None:
             mission_file = args.params.with_suffix(".mission.json")
         sim.attach_bridge(Bridge(sim.fc, sim.clock, links, sysid=args.sysid, home=args.home,
-                                 mission_file=mission_file, tlog=args.tlog, log=log))
+                                 mission_file=mission_file, tlog=args.tlog, log=log,
+                                 seed=args.seed))
         log("links: " + ", ".join(links))
     if args.takeoff is not None:
         sim.hooks.append(AutoTakeoff(args.takeoff, log))
