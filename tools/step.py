@@ -750,6 +750,8 @@ class StepFigure:
     """The per-controller metrics printed on the figure."""
     off_scale: list[str] = field(default_factory=list)
     """Controllers whose response leaves the drawn range (marked with an arrow)."""
+    styles: dict[str, tuple[str, str]] = field(default_factory=dict)
+    """(line style, marker) each controller's response was drawn with."""
 
 
 def _metrics_text(r: RunResult, unit: str) -> str:
@@ -801,8 +803,10 @@ def write_plots(results: list[RunResult], out_dir: Path) -> list[StepFigure]:
                 lw=1.0, label=f"desired {scn.axis}", zorder=5)
         responses = {id(r): response_of(r) for r in runs}
         texts: list[str] = []
+        styles: dict[str, tuple[str, str]] = {}
         for i, r in enumerate(sorted(runs, key=lambda r: -_style(r.controller, 0)["lw"])):
             st = _style(r.controller, i)
+            styles[r.controller] = (st["ls"], st["marker"])
             text = _metrics_text(r, scn.unit)
             texts.append(f"{r.controller}: {text}")
             label = f"{r.controller}\n{text}"
@@ -875,7 +879,7 @@ def write_plots(results: list[RunResult], out_dir: Path) -> list[StepFigure]:
         drawn.append(StepFigure(
             p, [t.get_text() for t in leg.get_texts()],
             [ln.get_label() for ln in ax2.get_lines() if ln.get_label().startswith(("Ω", "h"))],
-            texts, off))
+            texts, off, styles))
         plt.close(fig)
     return drawn
 
