@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sensors", default="perfect", choices=["noisy", "perfect"])
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", type=Path, help="write the metrics as JSON")
+    s.add_argument("--series", action="store_true",
+                   help="with --json: add each run's time series (≤ 100 Hz)")
     s.add_argument("--plot", type=Path, metavar="DIR", help="write PNG figures")
     s.add_argument("--list", action="store_true", help="list the scenarios")
 
@@ -215,7 +217,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         if mission_file is None and args.params is not None:
             mission_file = args.params.with_suffix(".mission.json")
         sim.attach_bridge(Bridge(sim.fc, sim.clock, links, sysid=args.sysid, home=args.home,
-                                 mission_file=mission_file, tlog=args.tlog, log=log))
+                                 mission_file=mission_file, tlog=args.tlog, log=log,
+                                 seed=args.seed))
         log("links: " + ", ".join(links))
     if args.takeoff is not None:
         sim.hooks.append(AutoTakeoff(args.takeoff, log))
@@ -233,10 +236,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     log(f"controller {sim.fc.controller.name} ({gains} gains), "
         f"{args.sensors} sensors, "
         f"{args.rate:g} Hz, speed-up {args.speedup or 'max'}")
+    bar = None
+    if args.speedup is None and args.duration is not None:  # a long lockstep run: a bar
+        from tools.progress import progress_bar
+
+        bar = progress_bar(args.duration, "simulated", "s", quiet=args.quiet)
+        if not bar.disable:
+            runner.on_progress = lambda done: bar.update(done - bar.n)
     wall0 = time.perf_counter()
     try:
         runner.run(args.duration)
     finally:
+        if bar is not None:
+            bar.close()
         if sim.bridge is not None:
             sim.bridge.close()
     wall = time.perf_counter() - wall0
