@@ -146,7 +146,7 @@ def test_cli_run_with_the_plugin_lands_at_the_takeoff_altitude() -> None:
                  "--takeoff", "5", "--duration", "20", "--speedup", "max", "--no-mavlink")
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout.strip().splitlines()[-1])
-    assert summary["armed"] and abs(summary["pos_nwu_m"][2] - 5.0) < 0.2
+    assert summary["armed"] and abs(summary["true"]["pos_nwu_m"][2] - 5.0) < 0.2
     assert "controller pd" in r.stderr
 
 
