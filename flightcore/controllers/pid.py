@@ -74,6 +74,7 @@ _WHAT = {"RLL": "roll→U2", "PIT": "pitch→U3", "YAW": "yaw→U4", "Z": "z→U
 class PidController(Controller):
     name = "pid"
     number = 0
+    title = "PID"
     PRESETS: ClassVar[dict[str, dict[str, float]]] = {"tuned": _TUNED, "thesis": _THESIS}
 
     @classmethod

@@ -84,6 +84,7 @@ class _Surface:
 class SlidingModeController(ModelInversionController):
     name = "smc"
     number = 2
+    title = "sliding mode"
     PRESETS: ClassVar[dict[str, dict[str, float]]] = _presets()
 
     @classmethod
