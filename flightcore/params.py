@@ -8,6 +8,12 @@ levels (``PID_RLL_P``, ``SMC_Z_ZETA1``), as ArduPilot names them.
 Saving writes a temporary file beside the target, flushes and fsyncs it, then renames it
 over the target (``os.replace`` is atomic on POSIX and Windows), so a crash at any moment
 leaves either the old file or the new one, never a torn one.
+
+Per-run overrides (``mavquad run --controller/--gains/--param``) are set inside
+:meth:`ParamStore.overriding`: they are in force for this run, but the file keeps what a
+ground station stored (:meth:`ParamStore.save` writes the stored value of an overridden
+parameter). A later ordinary :meth:`ParamStore.set` (a ground station's PARAM_SET) makes
+that parameter's value stored again, and it is saved.
 """
 
 from __future__ import annotations
@@ -16,7 +22,8 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,6 +47,14 @@ class ParamDef:
             raise ValueError(f"default of {self.name} outside its range")
 
 
+class ParamFileError(ValueError):
+    """A parameter file that cannot be used (unreadable, not JSON, not a table)."""
+
+
+class ParamValueError(ValueError):
+    """A parameter value refused (unknown name, not a number, out of range)."""
+
+
 @dataclass(frozen=True, slots=True)
 class SetResult:
     ok: bool
@@ -61,6 +76,9 @@ class ParamStore:
         self._index = {n: i for i, n in enumerate(self._names)}
         self._values: dict[str, float] = {n: d.default for n, d in self._defs.items()}
         self._listeners: list[Callable[[str, float], None]] = []
+        self._stored: dict[str, float] = {}
+        """Overridden parameters and the value the file keeps for them."""
+        self._overriding = 0
         self.path = path
         self.load_errors: list[str] = []
         if path is not None and path.exists():
@@ -93,6 +111,14 @@ class ParamStore:
 
     def values(self) -> dict[str, float]:
         return dict(self._values)
+
+    def stored_values(self) -> dict[str, float]:
+        """What :meth:`save` writes: the values in force, less the per-run overrides."""
+        return {**self._values, **self._stored}
+
+    def overridden(self) -> list[str]:
+        """Names whose value in force is a per-run override."""
+        return list(self._stored)
 
     # -- writing
     def subscribe(self, listener: Callable[[str, float], None]) -> None:
@@ -127,6 +153,11 @@ class ParamStore:
             return SetResult(False, old, reason)
         d = self._defs[name]
         v = float(round(float(value))) if d.is_int else float(value)
+        if self._overriding:
+            self._stored.setdefault(name, self._values[name])
+            save = False  # nothing stored changes while overriding
+        else:
+            self._stored.pop(name, None)
         self._values[name] = v
         if notify:
             for listener in self._listeners:
@@ -135,25 +166,55 @@ class ParamStore:
             self.save(self.path)
         return SetResult(True, v)
 
+    @contextmanager
+    def overriding(self) -> Iterator[ParamStore]:
+        """Within this block every accepted :meth:`set` (and every set a listener makes
+        in turn, e.g. a gain preset) is a per-run override: in force now, not saved, and
+        :meth:`save` is a no-op (nothing stored has changed)."""
+        self._overriding += 1
+        try:
+            yield self
+        finally:
+            self._overriding -= 1
+
+    def override(self, name: str, value: float) -> SetResult:
+        """Set ``name`` for this run only (see :meth:`overriding`)."""
+        with self.overriding():
+            return self.set(name, value)
+
     def reset_defaults(self) -> None:
         for n, d in self._defs.items():
             self.set(n, d.default, save=False, notify=False)
 
     # -- persistence
     def save(self, path: Path) -> None:
-        """Write all values atomically (temp file + fsync + rename)."""
-        write_atomic(path, json.dumps(self._values, indent=1, sort_keys=True) + "\n")
+        """Write the stored values atomically (temp file + fsync + rename); overridden
+        parameters are written with their stored value. Nothing is written while
+        overriding."""
+        if self._overriding:
+            return
+        write_atomic(path, json.dumps(self.stored_values(), indent=1, sort_keys=True) + "\n")
 
     def load(self, path: Path) -> None:
-        """Load values from ``path``; bad entries are skipped and listed in load_errors."""
+        """Load values from ``path``; bad entries are skipped and listed in load_errors.
+
+        Raises :class:`ParamFileError` if the file cannot be read, is not JSON or is not a
+        table of parameters (running on with the defaults would then overwrite it)."""
+        path = Path(path)
         try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, ValueError) as exc:
-            self.load_errors.append(f"{path}: unreadable ({exc}); defaults kept")
-            return
+            text = path.read_text()
+        except IsADirectoryError:
+            raise ParamFileError(f"{path}: is a directory, not a parameter file") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            why = getattr(exc, "strerror", None) or exc
+            raise ParamFileError(f"{path}: cannot read ({why})") from None
+        try:
+            data = json.loads(text)
+        except ValueError as exc:
+            raise ParamFileError(f"{path}: not valid JSON: {exc}") from None
         if not isinstance(data, dict):
-            self.load_errors.append(f"{path}: not a table of parameters; defaults kept")
-            return
+            raise ParamFileError(f"{path}: must be a JSON object of NAME: value, "
+                                 f"got {type(data).__name__}")
         for name, value in data.items():
             if name not in self._defs:
                 self.load_errors.append(f"{name}: unknown, ignored")

@@ -29,6 +29,11 @@ Peers are remembered without a time limit (pymavlink scripts send nothing period
 so a script that only listens must keep its telemetry); a link keeps the ``MAX_PEERS``
 most recently heard peers and forgets the oldest beyond that. A failed write is counted
 in ``tx_dropped`` and never raises.
+
+A link that cannot be opened (unknown host, port in use, no such serial device) raises
+:class:`LinkError` naming the URL and the reason. ``udpin`` sockets are bound without
+``SO_REUSEADDR``, so a port another emulator already listens on is refused rather than
+shared (which of the two a script would reach is undefined).
 """
 
 from __future__ import annotations
@@ -49,6 +54,18 @@ MAX_DATAGRAMS_PER_RECV = 256
 
 TCP_BACKLOG_MAX_BYTES = 256 * 1024
 """Unsent bytes kept per TCP client before its backlog is dropped."""
+
+
+class LinkError(OSError):
+    """A link that cannot be opened; ``url`` is the link, the message says why."""
+
+    def __init__(self, url: str, reason: str) -> None:
+        super().__init__(f"{url}: {reason}")
+        self.url = url
+        self.reason = reason
+
+    def __str__(self) -> str:
+        return f"{self.url}: {self.reason}"
 
 
 class Link:
@@ -192,8 +209,13 @@ class UdpInLink(_UdpLink):
     def __init__(self, url: str, host: str, port: int) -> None:
         family, addr = _resolve_udp(host or "0.0.0.0", port)
         sock = socket.socket(family, socket.SOCK_DGRAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.bind(addr)
+        # no SO_REUSEADDR: two emulators on one port would split the scripts' packets
+        # between them; UDP has no TIME_WAIT, so a restarted emulator binds at once anyway
+        try:
+            sock.bind(addr)
+        except OSError:
+            sock.close()
+            raise
         super().__init__(url, sock)
 
     @property
@@ -202,9 +224,12 @@ class UdpInLink(_UdpLink):
 
 
 def _resolve_udp(host: str, port: int) -> tuple[int, tuple]:
-    infos = socket.getaddrinfo(host, port, 0, socket.SOCK_DGRAM)
+    try:
+        infos = socket.getaddrinfo(host, port, 0, socket.SOCK_DGRAM)
+    except socket.gaierror:
+        infos = []
     if not infos:
-        raise ValueError(f"cannot resolve {host}")
+        raise _Unresolved(host)
     # prefer IPv4 (ground stations listen on IPv4 almost always)
     infos.sort(key=lambda i: i[0] != socket.AF_INET)
     family, _, _, _, sockaddr = infos[0]
@@ -399,6 +424,10 @@ class TcpInLink(Link):
 # --------------------------------------------------------------------------- URLs
 
 
+class _Unresolved(OSError):
+    """A host name or address that does not resolve."""
+
+
 def _host_port(rest: str, url: str) -> tuple[str, int]:
     host, sep, port = rest.rpartition(":")
     if not sep:
@@ -412,29 +441,80 @@ def _host_port(rest: str, url: str) -> tuple[str, int]:
     return host.strip("[]"), p
 
 
+SCHEMES = ("udpout", "udpin", "udp", "tcpin", "serial")
+
+
+def check_link_url(url: str) -> str:
+    """"" if ``url`` is a well-formed link URL, else what is wrong with it (without the
+    URL). Only the form is checked: whether a host resolves or a port is free is known
+    when the link is opened."""
+    scheme, sep, rest = url.partition(":")
+    scheme = scheme.lower()
+    if not sep or scheme not in SCHEMES:
+        return f"unknown link type {scheme!r} (udpout:, udpin:, tcpin:, serial:)"
+    if scheme == "serial":
+        return "" if rest.strip() else "expected DEVICE[:BAUD]"
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port:
+        return "expected HOST:PORT (no port given)"
+    lowest = 1 if scheme == "udpout" else 0  # 0 = any free port, for a listening link
+    if not port.isdigit() or not lowest <= int(port) <= 65535:
+        return f"port must be a number {lowest}..65535, got {port!r}"
+    return ""
+
+
 def open_link(url: str) -> Link:
     """Open the link a URL names (see the module docstring); ValueError for a bad URL,
-    OSError when the port cannot be opened."""
+    :class:`LinkError` (an OSError) when it cannot be opened."""
     scheme, sep, rest = url.partition(":")
     if not sep:
         raise ValueError(f"link {url!r}: expected SCHEME:ADDRESS")
     scheme = scheme.lower()
-    if scheme == "udpout":
-        host, port = _host_port(rest, url)
-        return UdpOutLink(url, host or "127.0.0.1", port)
-    if scheme in ("udpin", "udp"):
-        host, port = _host_port(rest, url)
-        return UdpInLink(url, host, port)
-    if scheme == "tcpin":
-        host, port = _host_port(rest, url)
-        return TcpInLink(url, host, port)
+    if scheme not in SCHEMES:
+        raise ValueError(f"link {url!r}: unknown scheme {scheme!r} "
+                         "(udpout, udpin, serial, tcpin)")
     if scheme == "serial":
         device, sep2, baud_s = rest.rpartition(":")
-        if sep2 and baud_s.isdigit():
+        if not (sep2 and baud_s.isdigit()):
+            device, baud_s = rest, "57600"
+        try:
             return SerialLink(url, device, int(baud_s))
-        return SerialLink(url, rest, 57600)
-    raise ValueError(f"link {url!r}: unknown scheme {scheme!r} "
-                     "(udpout, udpin, serial, tcpin)")
+        except OSError as exc:  # serial.SerialException is an OSError
+            raise LinkError(url, f"cannot open serial device {device}: "
+                            f"{_serial_reason(exc)}") from None
+        except ValueError as exc:  # pyserial: a baud rate it does not take
+            raise LinkError(url, f"cannot open serial device {device}: {exc}") from None
+    host, port = _host_port(rest, url)
+    try:
+        if scheme == "udpout":
+            return UdpOutLink(url, host or "127.0.0.1", port)
+        if scheme in ("udpin", "udp"):
+            return UdpInLink(url, host, port)
+        return TcpInLink(url, host, port)
+    except _Unresolved as exc:
+        raise LinkError(url, f"cannot resolve host {exc.args[0]!r}") from None
+    except OSError as exc:
+        raise LinkError(url, _bind_reason(exc, host, port)) from None
+
+
+def _bind_reason(exc: OSError, host: str, port: int) -> str:
+    """Why a socket could not be bound or opened, for a user."""
+    if exc.errno == errno.EADDRINUSE:
+        return (f"port {port} is already in use (another emulator or program listens "
+                "there); choose another port")
+    if exc.errno == errno.EADDRNOTAVAIL:
+        return f"address {host} is not an address of this machine"
+    if exc.errno in (errno.EACCES, errno.EPERM):
+        return f"not allowed to use port {port} (ports below 1024 need privileges)"
+    return exc.strerror or str(exc)
+
+
+def _serial_reason(exc: OSError) -> str:
+    text = exc.strerror or str(exc)
+    # pyserial: "[Errno 2] could not open port X: [Errno 2] No such file or directory: 'X'"
+    if "] " in text:
+        text = text.rsplit("] ", 1)[1]
+    return text.split(": '", 1)[0]
 
 
 class Source:

@@ -9,8 +9,10 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from flightcore.flight_controller import all_param_defs
-from flightcore.params import ParamDef, ParamStore, write_atomic
+from flightcore.params import ParamDef, ParamFileError, ParamStore, write_atomic
 
 
 def test_every_parameter_is_declared_well() -> None:
@@ -45,11 +47,16 @@ def test_saved_file_round_trips(tmp_path) -> None:
     assert not list(tmp_path.glob(".*tmp"))
 
 
-def test_corrupt_file_keeps_defaults_and_says_so(tmp_path) -> None:
+def test_corrupt_file_is_refused_and_bad_entries_are_skipped(tmp_path) -> None:
     path = tmp_path / "p.json"
     path.write_text('{"PID_RLL_P": 4.5, "PID_RLL_I": ')
-    s = ParamStore(all_param_defs(), path=path)
-    assert s.load_errors and s["PID_RLL_P"] == s.definition("PID_RLL_P").default
+    with pytest.raises(ParamFileError, match="not valid JSON"):
+        ParamStore(all_param_defs(), path=path)
+    path.write_text("[1, 2]")
+    with pytest.raises(ParamFileError, match="JSON object"):
+        ParamStore(all_param_defs(), path=path)
+    with pytest.raises(ParamFileError, match="directory"):
+        ParamStore(all_param_defs(), path=tmp_path)
     path.write_text(json.dumps({"PID_RLL_P": 1e9, "BOGUS": 1}))
     s = ParamStore(all_param_defs(), path=path)
     assert len(s.load_errors) == 2
@@ -99,3 +106,24 @@ def test_parameter_doc_is_generated_from_the_declarations() -> None:
     from tools import paramdoc
 
     assert paramdoc.DOC.read_text() == paramdoc.render(), "run python -m tools.paramdoc"
+
+
+def test_overrides_are_in_force_but_not_saved_until_a_real_set(tmp_path) -> None:
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"WPNAV_SPEED": 4.0}))
+    s = ParamStore(all_param_defs(), path=path)
+    before = path.read_text()
+    assert s.override("WPNAV_SPEED", 3.0).ok and s["WPNAV_SPEED"] == 3.0
+    with s.overriding():
+        assert s.set("PID_RLL_P", 2.0).ok
+        s.save(path)  # a no-op while overriding
+    assert not s.override("WPNAV_SPEED", 99.0).ok and s["WPNAV_SPEED"] == 3.0
+    assert path.read_text() == before
+    assert sorted(s.overridden()) == ["PID_RLL_P", "WPNAV_SPEED"]
+    assert s.set("LAND_SPEED", 0.7).ok  # an ordinary set saves stored values only
+    saved = json.loads(path.read_text())
+    assert saved["WPNAV_SPEED"] == 4.0 and saved["LAND_SPEED"] == 0.7
+    assert saved["PID_RLL_P"] == s.definition("PID_RLL_P").default
+    assert s.set("WPNAV_SPEED", 6.0).ok  # a ground station's set: stored from now on
+    assert json.loads(path.read_text())["WPNAV_SPEED"] == 6.0
+    assert s.overridden() == ["PID_RLL_P"]

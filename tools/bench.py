@@ -266,5 +266,7 @@ def main(args) -> int:
     text = json.dumps(report, indent=2)
     print(text)
     if args.out:
-        Path(args.out).write_text(text + "\n")
+        from flightcore.params import write_atomic
+
+        write_atomic(Path(args.out), text + "\n")  # whole or not at all (Ctrl-C, a crash)
     return 0

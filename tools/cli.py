@@ -4,38 +4,258 @@
     mavquad step   the step scenarios and their metrics, beside the thesis's Table 4.3
     mavquad bench  speed, per-stage cost and real-time pacing, as JSON
     mavquad plot   draw a flight from a tlog
+
+A mistake in an option or an input file is answered with one line on stderr,
+``mavquad: error: WHAT: what is wrong``, and exit status 2 (as argparse's own errors);
+a file that cannot be written gives exit status 1; Ctrl-C stops any command cleanly.
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
+import math
+import re
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, NoReturn
+
+from flightcore.params import ParamFileError, ParamValueError
+from mavlink_bridge.links import LinkError, check_link_url
+from sim_plant.vehicle import VehicleFileError
 
 DEFAULT_OUT = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]
 DEFAULT_LISTEN = ["udpin:127.0.0.1:14560"]
 
 
+RATE_RANGE_HZ = (10.0, 10000.0)
+"""Flight-loop rates accepted by ``--rate``: the controllers and the estimator are tuned
+at 400 Hz and stay stable across this range (checked down to 10 Hz)."""
+
+TAKEOFF_MAX_M = 1000.0
+"""``--takeoff`` ceiling: the same range NAV_TAKEOFF accepts over MAVLink."""
+
+
+class UsageError(Exception):
+    """A bad option value found after parsing; :func:`main` prints it and exits 2."""
+
+
+class OutputError(Exception):
+    """An output file that could not be written; :func:`main` prints it and exits 1."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``mavquad: error: --rate: ...`` (no usage dump)."""
+
+    def error(self, message: str) -> NoReturn:
+        message = re.sub(r"^argument ([^:]+): ", r"\1: ", message)
+        if "arguments are required: {run" in message:
+            message = "a command is required: run, step, bench or plot (see mavquad --help)"
+        self.exit(2, f"mavquad: error: {message}\n")
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
+                     argparse.ArgumentDefaultsHelpFormatter):
+    """Keeps the description's layout and appends "(default: X)" to every option that
+    has a default worth showing (not None, not a flag's False, not one the help states)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if default is None or default is False or default == argparse.SUPPRESS \
+                or "default" in text:
+            return text
+        return super()._get_help_string(action) or ""
+
+
+def _number(text: str, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+    return v
+
+
+def _positive(unit: str) -> Callable[[str], float]:
+    """An argparse type: a finite number > 0 of ``unit``."""
+    def parse(text: str) -> float:
+        v = _number(text, f"a positive number of {unit}")
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"must be a positive number of {unit}, got {text}")
+        return v
+    return parse
+
+
+def _non_negative(unit: str) -> Callable[[str], float]:
+    """An argparse type: a finite number >= 0 of ``unit``."""
+    def parse(text: str) -> float:
+        v = _number(text, f"a number of {unit}, 0 or more")
+        if v < 0:
+            raise argparse.ArgumentTypeError(f"must be a number of {unit}, 0 or more, "
+                                             f"got {text}")
+        return v
+    return parse
+
+
+def _rate(text: str) -> float:
+    v = _positive("Hz")(text)
+    lo, hi = RATE_RANGE_HZ
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(f"must be between {lo:g} and {hi:g} Hz, got {text}")
+    return v
+
+
+def _duration(text: str) -> float:
+    what = "a positive number of seconds (leave --duration out to run until Ctrl-C)"
+    v = _number(text, what)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text}")
+    return v
+
+
+def _takeoff(text: str) -> float:
+    what = f"a height above home in metres, above 0 and at most {TAKEOFF_MAX_M:g}"
+    v = _number(text, what)
+    if not 0.0 < v <= TAKEOFF_MAX_M:
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text}")
+    return v
+
+
+def _int_in(lo: int, hi: int | None, what: str) -> Callable[[str], int]:
+    """An argparse type: a whole number in [lo, hi] (hi None: no upper bound)."""
+    span = f"{lo}..{hi}" if hi is not None else f"{lo} or more"
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, a whole number {span}, "
+                                             f"got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"must be {what}, a whole number {span}, "
+                                             f"got {text}")
+        return v
+    return parse
+
+
 def _speedup(text: str) -> float | None:
     if text in ("max", "lockstep"):
         return None
-    v = float(text)
+    what = "a positive factor (1 = real time) or 'max'"
+    v = _number(text, what)
     if not v > 0:
-        raise argparse.ArgumentTypeError("speed-up must be positive or 'max'")
+        raise argparse.ArgumentTypeError(f"speed-up must be {what}, got {text}")
     return v
 
 
 def _home(text: str) -> tuple[float, float, float]:
     try:
         lat, lon, alt = (float(v) for v in text.split(","))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError("--home takes LAT,LON,ALT") from exc
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be LAT,LON,ALT (degrees, degrees, metres "
+                                         f"above mean sea level), got {text!r}") from None
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise argparse.ArgumentTypeError("--home latitude/longitude out of range")
+        raise argparse.ArgumentTypeError(f"latitude/longitude out of range (-90..90, "
+                                         f"-180..180), got {text!r}")
+    if not -1000.0 <= alt <= 10000.0:
+        raise argparse.ArgumentTypeError(f"altitude must be -1000..10000 m, got {text!r}")
     return lat, lon, alt
+
+
+def _param_assignment(text: str) -> tuple[str, float]:
+    """``--param NAME=VALUE``, checked against the parameter declarations."""
+    from flightcore.flight_controller import all_param_defs
+    from flightcore.params import ParamStore
+
+    name, sep, value_s = text.partition("=")
+    name = name.strip().upper()
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"must be NAME=VALUE, got {text!r}")
+    store = ParamStore(all_param_defs())
+    if name not in store:
+        close = difflib.get_close_matches(name, store.names(), n=1)
+        hint = f" (did you mean {close[0]}?)" if close else " (see docs for the list)"
+        raise argparse.ArgumentTypeError(f"{text}: unknown parameter {name}{hint}")
+    try:
+        value = float(value_s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text}: value must be a number") from None
+    reason = store.validate(name, value)
+    if reason:
+        raise argparse.ArgumentTypeError(f"{text}: {reason.removeprefix(name + ': ')}")
+    return name, value
+
+
+def _link(kind: str) -> Callable[[str], str]:
+    """An argparse type: a link option, normalised to the bridge's URL and its form
+    checked (:func:`mavlink_bridge.links.check_link_url`)."""
+    def parse(text: str) -> str:
+        url = link_url(kind, text)
+        why = check_link_url(url)
+        if why:
+            raise argparse.ArgumentTypeError(f"{text}: {why}")
+        return url
+    return parse
+
+
+def _check_parent(p: Path) -> None:
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise argparse.ArgumentTypeError(f"{p}: {parent} is not a directory")
+            return
+
+
+def _out_file(text: str) -> Path:
+    """An argparse type: a file to write (not a directory; missing folders are made)."""
+    p = Path(text)
+    if p.is_dir():
+        raise argparse.ArgumentTypeError(f"{p}: is a directory, expected a file name")
+    _check_parent(p)
+    return p
+
+
+def _out_dir(text: str) -> Path:
+    """An argparse type: a directory to write into (made if missing)."""
+    p = Path(text)
+    if p.exists() and not p.is_dir():
+        raise argparse.ArgumentTypeError(f"{p}: is a file, expected a directory")
+    _check_parent(p)
+    return p
+
+
+def _in_file(text: str) -> Path:
+    """An argparse type: a file that must exist."""
+    p = Path(text)
+    if not p.exists():
+        raise argparse.ArgumentTypeError(f"{p}: no such file")
+    if p.is_dir():
+        raise argparse.ArgumentTypeError(f"{p}: is a directory, expected a file")
+    return p
+
+
+def version() -> str:
+    """The installed package's version, else the one in pyproject.toml beside the code."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("mavquad")
+    except metadata.PackageNotFoundError:
+        pass
+    import tomllib
+
+    try:
+        data = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml")
+                            .read_text())
+        return str(data["project"]["version"])
+    except (OSError, ValueError, KeyError):
+        return "unknown"
 
 
 def link_url(kind: str, text: str) -> str:
@@ -66,70 +286,125 @@ def _split_serial(text: str) -> tuple[str, str, str]:
     return text, "", ""
 
 
+RUN_DESCRIPTION = """\
+Fly the emulator: a MAVLink vehicle for ground stations and scripts.
+
+Without --duration it runs until Ctrl-C (or SIGTERM), then prints a JSON summary.
+
+--controller, --gains and --param are per-run overrides: they set parameters for this run
+only and are not written to the --params file, which keeps what a ground station stored
+(a parameter a ground station sets during the run is stored and saved as usual).
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mavquad", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    ap = _Parser(prog="mavquad", description=__doc__, formatter_class=_HelpFormatter)
+    ap.add_argument("--version", action="version", version=f"mavquad {version()}")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{run,step,bench,plot}")
 
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--controller", choices=["pid", "backstepping", "smc"],
-                       help="default: CTRL_TYPE from --params, else pid")
+                       help="controller for this run, a per-run override (default: "
+                            "CTRL_TYPE from --params, else pid)")
         p.add_argument("--gains", choices=["tuned", "thesis"],
-                       help="write a gain preset (default: the stored gains, else tuned)")
-        p.add_argument("--seed", type=int, default=0)
+                       help="gain preset for this run, a per-run override (default: the "
+                            "gains in --params, else tuned)")
+        p.add_argument("--param", action="append", type=_param_assignment, default=[],
+                       metavar="NAME=VALUE",
+                       help="set a parameter for this run, a per-run override; repeatable; "
+                            "applied after --gains (default: none)")
+        p.add_argument("--seed", type=_int_in(0, None, "a seed"), default=0,
+                       help="seed of the sensor noise and disturbances")
         p.add_argument("--sensors", default="noisy", choices=["noisy", "perfect"],
                        help="noisy: IMU/baro/mag/GPS models + estimator; perfect: true state")
-        p.add_argument("--rate", type=float, default=400.0, help="flight-loop rate [Hz]")
-        p.add_argument("--vehicle", type=Path, help="vehicle TOML overriding the defaults")
+        p.add_argument("--rate", type=_rate, default=400.0,
+                       help=f"flight-loop rate [Hz], {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g}")
+        p.add_argument("--vehicle", type=Path, metavar="FILE",
+                       help="vehicle TOML overriding any of the default vehicle's keys "
+                            "(default: the thesis quadcopter)")
 
-    r = sub.add_parser("run", help="run the emulator")
+    r = sub.add_parser("run", help="run the emulator", description=RUN_DESCRIPTION,
+                       formatter_class=_HelpFormatter)
     common(r)
-    r.add_argument("--duration", type=float, help="simulated seconds to run (default: forever)")
+    r.add_argument("--duration", type=_duration, metavar="SECONDS",
+                   help="simulated seconds to run (default: until Ctrl-C)")
     r.add_argument("--speedup", type=_speedup, default=1.0,
                    help="1 = real time, X = X times real time, max = lockstep")
-    r.add_argument("--takeoff", type=float, metavar="ALT",
-                   help="arm, take off to ALT metres and hold (no ground station needed)")
-    r.add_argument("--out", action="append", metavar="udp:HOST:PORT",
-                   help="send to a ground station (repeatable; default 127.0.0.1:14550 and "
-                        ":14540; any --out replaces both)")
-    r.add_argument("--listen", action="append", metavar="udp:IP:PORT",
-                   help="a port scripts connect to with udpout: (repeatable; default "
-                        "127.0.0.1:14560)")
-    r.add_argument("--serial", action="append", metavar="DEVICE[:BAUD]")
-    r.add_argument("--tcp", action="append", metavar="HOST:PORT", help="listen for TCP clients")
-    r.add_argument("--no-mavlink", action="store_true", help="no links at all")
-    r.add_argument("--sysid", type=int, default=1)
+    r.add_argument("--takeoff", type=_takeoff, metavar="ALT",
+                   help=f"arm, take off to ALT metres above home (0 < ALT <= "
+                        f"{TAKEOFF_MAX_M:g}) and hold, no ground station needed "
+                        "(default: stay on the ground)")
+    r.add_argument("--out", action="append", type=_link("out"), metavar="udp:HOST:PORT",
+                   help="send to a ground station (repeatable; default: 127.0.0.1:14550 and "
+                        "127.0.0.1:14540; any --out replaces both)")
+    r.add_argument("--listen", action="append", type=_link("listen"), metavar="udp:IP:PORT",
+                   help="a port scripts connect to with udpout: (repeatable; default: "
+                        "127.0.0.1:14560; any --listen replaces it)")
+    r.add_argument("--serial", action="append", type=_link("serial"),
+                   metavar="DEVICE[:BAUD]",
+                   help="a serial port, e.g. a telemetry radio (repeatable; baud default: "
+                        "57600; default: none)")
+    r.add_argument("--tcp", action="append", type=_link("tcp"), metavar="HOST:PORT",
+                   help="listen for TCP clients (repeatable; default: none)")
+    r.add_argument("--no-mavlink", action="store_true",
+                   help="no links at all (cannot be combined with link options)")
+    r.add_argument("--sysid", type=_int_in(1, 255, "a MAVLink system id"), default=1,
+                   help="MAVLink system id of the vehicle, 1..255")
     r.add_argument("--home", type=_home, default=(47.397742, 8.545594, 488.0),
-                   metavar="LAT,LON,ALT")
-    r.add_argument("--params", type=Path, help="parameter file (loaded, and saved on change)")
-    r.add_argument("--mission-file", type=Path, help="mission store (default beside --params)")
-    r.add_argument("--tlog", type=Path, help="record all MAVLink traffic to this tlog")
-    r.add_argument("--quiet", action="store_true")
+                   metavar="LAT,LON,ALT",
+                   help="home position [deg, deg, m AMSL] (default: 47.397742,8.545594,488)")
+    r.add_argument("--params", type=_out_file, metavar="FILE",
+                   help="parameter file (JSON): loaded, and saved when a ground station "
+                        "changes a parameter (default: none, defaults not saved)")
+    r.add_argument("--mission-file", type=_out_file, metavar="FILE",
+                   help="mission store (default: beside --params as NAME.mission.json, "
+                        "else none)")
+    r.add_argument("--tlog", type=_out_file, metavar="FILE",
+                   help="record all MAVLink traffic to this tlog (default: none)")
+    r.add_argument("--quiet", action="store_true",
+                   help="no progress lines on stderr (errors are still printed)")
 
-    s = sub.add_parser("step", help="step scenarios and metrics")
+    s = sub.add_parser("step", help="step scenarios and metrics",
+                       formatter_class=_HelpFormatter)
     s.add_argument("--controller", action="append",
-                   choices=["pid", "backstepping", "smc"], help="default: all")
-    s.add_argument("--gains", action="append", choices=["tuned", "thesis"], help="default: both")
-    s.add_argument("--scenario", action="append", help="default: all (see --list)")
-    s.add_argument("--sensors", default="perfect", choices=["noisy", "perfect"])
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--json", type=Path, help="write the metrics as JSON")
-    s.add_argument("--plot", type=Path, metavar="DIR", help="write PNG figures")
-    s.add_argument("--list", action="store_true", help="list the scenarios")
+                   choices=["pid", "backstepping", "smc"],
+                   help="controller to run (repeatable; default: all)")
+    s.add_argument("--gains", action="append", choices=["tuned", "thesis"],
+                   help="gain preset to run (repeatable; default: both)")
+    s.add_argument("--scenario", action="append",
+                   help="scenario to run (repeatable; default: all, see --list)")
+    s.add_argument("--sensors", default="perfect", choices=["noisy", "perfect"],
+                   help="noisy: sensor models + estimator; perfect: true state")
+    s.add_argument("--seed", type=_int_in(0, None, "a seed"), default=0,
+                   help="seed of the sensor noise")
+    s.add_argument("--json", type=_out_file, metavar="FILE",
+                   help="write the metrics as JSON (default: none)")
+    s.add_argument("--plot", type=_out_dir, metavar="DIR",
+                   help="write PNG figures into DIR (default: none)")
+    s.add_argument("--list", action="store_true", help="list the scenarios and exit")
 
-    b = sub.add_parser("bench", help="speed and pacing figures (JSON)")
-    b.add_argument("--lockstep-seconds", type=float, default=60.0)
-    b.add_argument("--pacing-seconds", type=float, default=20.0)
-    b.add_argument("--memory-seconds", type=float, default=0.0,
-                   help="also fly this long in lockstep and compare memory (e.g. 3600)")
-    b.add_argument("--flood-seconds", type=float, default=30.0,
+    b = sub.add_parser("bench", help="speed and pacing figures (JSON)",
+                       formatter_class=_HelpFormatter)
+    b.add_argument("--lockstep-seconds", type=_positive("seconds"), default=60.0,
+                   help="simulated seconds flown in lockstep for the speed figure")
+    b.add_argument("--pacing-seconds", type=_positive("seconds"), default=20.0,
+                   help="wall seconds flown in real time for the pacing figures")
+    b.add_argument("--memory-seconds", type=_non_negative("seconds"), default=0.0,
+                   help="also fly this long in lockstep and compare memory, e.g. 3600 "
+                        "(0 = skip)")
+    b.add_argument("--flood-seconds", type=_non_negative("seconds"), default=30.0,
                    help="MAVLink figures and a packet flood this long (0 = skip)")
-    b.add_argument("--flood-rate", type=float, default=20000.0, help="flood packets/s")
-    b.add_argument("--out", type=Path, help="also write the JSON here")
+    b.add_argument("--flood-rate", type=_positive("packets per second"), default=20000.0,
+                   help="flood packets/s")
+    b.add_argument("--out", type=_out_file, metavar="FILE",
+                   help="also write the JSON here (default: stdout only)")
 
-    p = sub.add_parser("plot", help="draw a flight from a tlog")
-    p.add_argument("tlog", type=Path)
-    p.add_argument("--out", type=Path, help="PNG path (default: beside the tlog)")
+    p = sub.add_parser("plot", help="draw a flight from a tlog",
+                       formatter_class=_HelpFormatter)
+    p.add_argument("tlog", type=_in_file, help="the tlog to draw")
+    p.add_argument("--out", type=_out_file, metavar="FILE",
+                   help="image path, PNG (or any matplotlib format by its suffix) "
+                        "(default: the tlog's name with .png)")
     return ap
 
 
@@ -164,25 +439,40 @@ def cmd_run(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"mavquad: {text}", file=sys.stderr, flush=True)
 
+    if args.no_mavlink:
+        given = [f"--{o.replace('_', '-')}" for o in ("out", "listen", "serial", "tcp", "tlog",
+                                                       "mission_file")
+                 if getattr(args, o) is not None]
+        if given:
+            raise UsageError(f"--no-mavlink: cannot be combined with {', '.join(given)}")
     sim = Simulation(SimConfig(
         loop_rate_hz=args.rate, controller=args.controller, gains=args.gains,
         sensors=args.sensors, seed=args.seed, vehicle_file=args.vehicle,
-        params_file=args.params,
+        params_file=args.params, param_overrides=tuple(args.param),
     ))
     for err in sim.params.load_errors:
         log(f"parameters: {err}")
     if not args.no_mavlink:
         from mavlink_bridge.bridge import Bridge
 
-        links = [link_url("out", u) for u in (args.out or DEFAULT_OUT)]
-        links += [link_url("listen", u) for u in (args.listen or DEFAULT_LISTEN)]
-        links += [link_url("serial", u) for u in (args.serial or [])]
-        links += [link_url("tcp", u) for u in (args.tcp or [])]
+        option_of: dict[str, str] = {}
+        for option, given, default in (("--out", args.out, DEFAULT_OUT),
+                                       ("--listen", args.listen, DEFAULT_LISTEN),
+                                       ("--serial", args.serial, []),
+                                       ("--tcp", args.tcp, [])):
+            kind = option.removeprefix("--")
+            for u in given or default:
+                option_of.setdefault(link_url(kind, u), option)
+        links = list(option_of)
         mission_file = args.mission_file
         if mission_file is None and args.params is not None:
             mission_file = args.params.with_suffix(".mission.json")
-        sim.attach_bridge(Bridge(sim.fc, sim.clock, links, sysid=args.sysid, home=args.home,
-                                 mission_file=mission_file, tlog=args.tlog, log=log))
+        try:
+            bridge = Bridge(sim.fc, sim.clock, links, sysid=args.sysid, home=args.home,
+                            mission_file=mission_file, tlog=args.tlog, log=log)
+        except LinkError as exc:  # name the option the link came from
+            raise LinkError(f"{option_of.get(exc.url, 'link')}: {exc.url}", exc.reason) from None
+        sim.attach_bridge(bridge)
         log("links: " + ", ".join(links))
     if args.takeoff is not None:
         sim.hooks.append(AutoTakeoff(args.takeoff, log))
@@ -218,13 +508,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _dispatch(args: argparse.Namespace) -> int:
     if args.cmd == "run":
         return cmd_run(args)
     if args.cmd == "step":
+        from tools.step import SCENARIOS
         from tools.step import main as step_main
 
+        for name in args.scenario or []:
+            if name not in SCENARIOS:
+                close = difflib.get_close_matches(name, list(SCENARIOS), n=1)
+                hint = f"did you mean {close[0]}? " if close else ""
+                raise UsageError(f"--scenario {name}: unknown scenario ({hint}known: "
+                                 f"{', '.join(SCENARIOS)})")
         return step_main(args)
     if args.cmd == "bench":
         from tools.bench import main as bench_main
@@ -235,6 +531,51 @@ def main(argv: list[str] | None = None) -> int:
 
         return plot_main(args)
     return 2
+
+
+def _user_paths(args: argparse.Namespace) -> list[Path]:
+    return [v for v in vars(args).values() if isinstance(v, Path)]
+
+
+def _is_user_file(filename: Any, paths: list[Path]) -> bool:
+    """Whether an OSError's file is one the user named (or lies inside one of them)."""
+    if filename is None:
+        return False
+    f = Path(str(filename)).absolute()
+    for p in paths:
+        p = p.absolute()
+        if f == p or p in f.parents or f.parent in p.parents:
+            return True  # the file, one inside it, or a folder made for it
+        if f.parent == p.parent and f.name.startswith(f".{p.name}."):
+            return True  # write_atomic's temporary file beside it
+    return False
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse, run the command, and answer every user mistake with one line on stderr:
+    exit 2 for a bad option or input file, 1 for an output that cannot be written, 130
+    for Ctrl-C before or outside ``run``'s own handling. Any other exception is a bug and
+    keeps its traceback."""
+    args = None
+    try:
+        args = build_parser().parse_args(argv)
+        return _dispatch(args)
+    except (UsageError, VehicleFileError, ParamFileError, ParamValueError, LinkError) as exc:
+        print(f"mavquad: error: {exc}", file=sys.stderr)
+        return 2
+    except OutputError as exc:
+        print(f"mavquad: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("mavquad: interrupted; no files written", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        # a file the user named that cannot be read or written (permissions, a full
+        # disk, ...); other OSErrors are bugs and keep their traceback
+        if args is None or not _is_user_file(exc.filename, _user_paths(args)):
+            raise
+        print(f"mavquad: error: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -108,13 +108,28 @@ def plot(series: dict[str, dict[str, list[float]]], out: Path, title: str = "") 
 def main(args) -> int:
     path = Path(args.tlog)
     if not path.exists():
-        print(f"mavquad plot: {path}: no such file", file=sys.stderr)
-        return 1
+        print(f"mavquad: error: {path}: no such file", file=sys.stderr)
+        return 2
     series = read_tlog(path)
     if not series:
-        print(f"mavquad plot: {path}: no vehicle messages to draw", file=sys.stderr)
-        return 1
+        print(f"mavquad: error: {path}: no vehicle messages to draw (not a tlog of a "
+              "vehicle?)", file=sys.stderr)
+        return 2
     out = Path(args.out) if args.out else path.with_suffix(".png")
-    plot(series, out, title=path.name)
+    # drawn into a temporary file beside the target, then renamed over it: Ctrl-C or an
+    # error while drawing leaves no half-written image
+    import os
+    import tempfile
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix or ".png",
+                               dir=out.parent)
+    os.close(fd)
+    try:
+        plot(series, Path(tmp), title=path.name)
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
     print(out)
     return 0

@@ -28,7 +28,7 @@ from typing import Any, Protocol
 from flightcore.controllers.base import REGISTRY, PlantModel
 from flightcore.estimator import ComplementaryEstimator, EstimatorGains, TruthEstimator
 from flightcore.flight_controller import PRESETS, FlightController, all_param_defs
-from flightcore.params import ParamStore
+from flightcore.params import ParamStore, ParamValueError
 from flightcore.types import SensorFrame
 from sim_plant.environment import Environment
 from sim_plant.plant import Plant
@@ -54,6 +54,8 @@ class SimConfig:
     seed: int = 0
     vehicle_file: Path | None = None
     params_file: Path | None = None
+    param_overrides: tuple[tuple[str, float], ...] = ()
+    """(NAME, value) set for this run after gains and controller, not saved to the file."""
     environment: Environment | None = None
     initial_alt_m: float = 0.0
 
@@ -93,14 +95,22 @@ class Simulation:
         self.params = ParamStore(all_param_defs(), path=cfg.params_file)
         self.fc = FlightController(plant_model_of(self.vehicle), self.params, estimator,
                                    cfg.loop_rate_hz, self.vehicle.motors.omega_min_rads)
-        if cfg.gains is not None:
-            if cfg.gains not in PRESETS:
-                raise ValueError(f"unknown gain preset {cfg.gains!r}: {PRESETS}")
-            self.params.set("CTRL_PRESET", PRESETS.index(cfg.gains), save=False)
-        if cfg.controller is not None:
-            if cfg.controller not in REGISTRY:
-                raise ValueError(f"unknown controller {cfg.controller!r}: {sorted(REGISTRY)}")
-            self.params.set("CTRL_TYPE", REGISTRY[cfg.controller].number, save=False)
+        # per-run overrides: in force for this run, never written to the parameter file
+        # (it keeps what a ground station stored; see ParamStore.overriding)
+        with self.params.overriding():
+            if cfg.gains is not None:
+                if cfg.gains not in PRESETS:
+                    raise ValueError(f"unknown gain preset {cfg.gains!r}: {PRESETS}")
+                self.params.set("CTRL_PRESET", PRESETS.index(cfg.gains))
+            if cfg.controller is not None:
+                if cfg.controller not in REGISTRY:
+                    raise ValueError(f"unknown controller {cfg.controller!r}: "
+                                     f"{sorted(REGISTRY)}")
+                self.params.set("CTRL_TYPE", REGISTRY[cfg.controller].number)
+            for name, value in cfg.param_overrides:
+                r = self.params.set(name, value)
+                if not r.ok:
+                    raise ParamValueError(f"{name}={value:g}: {r.reason}")
         self.fc.drain_events()
         self.bridge: Any = None
         self.ticks = 0

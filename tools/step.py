@@ -739,9 +739,28 @@ def main(args: argparse.Namespace) -> int:
             "runs": [r.summary() for r in results],
             "loop_margins": _finite(margins),
         }
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    # outputs are written last and all at once (figures drawn into a temporary folder,
+    # then moved), so Ctrl-C at any earlier moment leaves no partial file behind
+    import os
+    import shutil
+    import tempfile
+
+    from flightcore.params import write_atomic
+
+    paths: list[Path] = []
+    tmp_dir = None
+    try:
+        if args.plot is not None:
+            args.plot.mkdir(parents=True, exist_ok=True)
+            tmp_dir = Path(tempfile.mkdtemp(prefix=".step-figures-", dir=args.plot))
+            paths = write_plots(results, tmp_dir)
+        if args.json is not None:
+            write_atomic(args.json, json.dumps(doc, indent=1, allow_nan=False) + "\n")
+        for p in paths:
+            os.replace(p, args.plot / p.name)
+    finally:
+        if tmp_dir is not None:
+            shutil.rmtree(tmp_dir, ignore_errors=True)
     if args.plot is not None:
-        paths = write_plots(results, args.plot)
         print(f"{len(paths)} figures in {args.plot}")
     return 0
