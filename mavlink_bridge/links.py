@@ -499,6 +499,8 @@ def open_link(url: str) -> Link:
 
 def _bind_reason(exc: OSError, host: str, port: int) -> str:
     """Why a socket could not be bound or opened, for a user."""
+    if isinstance(exc, socket.gaierror) or (exc.errno is not None and exc.errno < 0):
+        return f"cannot resolve host {host!r}"  # getaddrinfo's EAI_* codes are negative
     if exc.errno == errno.EADDRINUSE:
         return (f"port {port} is already in use (another emulator or program listens "
                 "there); choose another port")

@@ -180,7 +180,7 @@ def _param_assignment(text: str) -> tuple[str, float]:
     store = ParamStore(all_param_defs())
     if name not in store:
         close = difflib.get_close_matches(name, store.names(), n=1)
-        hint = f" (did you mean {close[0]}?)" if close else " (see docs for the list)"
+        hint = f" (did you mean {close[0]}?)" if close else " (see docs/parameters.md)"
         raise argparse.ArgumentTypeError(f"{text}: unknown parameter {name}{hint}")
     try:
         value = float(value_s)
@@ -274,7 +274,10 @@ def link_url(kind: str, text: str) -> str:
         dev, _, baud = _split_serial(text.removeprefix("serial:"))
         return f"serial:{dev}:{baud or 57600}"
     if kind == "tcp":
-        return "tcpin:" + text.removeprefix("tcp:")
+        for prefix in ("tcpin:", "tcp:"):
+            if text.startswith(prefix):
+                return "tcpin:" + text[len(prefix):]
+        return "tcpin:" + text
     raise ValueError(kind)
 
 
@@ -452,6 +455,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     ))
     for err in sim.params.load_errors:
         log(f"parameters: {err}")
+    overrides = [n for n, given in (("CTRL_PRESET", args.gains), ("CTRL_TYPE", args.controller))
+                 if given is not None] + [n for n, _ in args.param]
+    if overrides:
+        where = f"not saved to {args.params}" if args.params else "for this run"
+        log(f"per-run overrides ({where}): {', '.join(dict.fromkeys(overrides))}")
     if not args.no_mavlink:
         from mavlink_bridge.bridge import Bridge
 
