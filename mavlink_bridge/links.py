@@ -453,7 +453,10 @@ def check_link_url(url: str) -> str:
     if not sep or scheme not in SCHEMES:
         return f"unknown link type {scheme!r} (udpout:, udpin:, tcpin:, serial:)"
     if scheme == "serial":
-        return "" if rest.strip() else "expected DEVICE[:BAUD]"
+        device, sep, baud = rest.rpartition(":")
+        if sep and baud.isdigit() and int(baud) <= 0:
+            return f"baud rate must be positive, got {baud}"
+        return "" if rest.strip() and (device.strip() or not sep) else "expected DEVICE[:BAUD]"
     host, sep, port = rest.rpartition(":")
     if not sep or not port:
         return "expected HOST:PORT (no port given)"

@@ -81,6 +81,8 @@ BAD_OPTIONS = [
     (("run", "--listen", "udp:127.0.0.1:http"), ["--listen", "'http'"]),
     (("run", "--tcp", "127.0.0.1:abc"), ["--tcp", "'abc'"]),
     (("run", "--out", "tcp:127.0.0.1:5760"), ["--out"]),
+    (("run", "--serial", "/dev/ttyS9:0"), ["--serial", "baud rate must be positive"]),
+    (("run", "--serial", ":57600"), ["--serial", "DEVICE[:BAUD]"]),
     (("run", "--no-mavlink", "--out", "udp:127.0.0.1:30990"), ["--no-mavlink", "--out"]),
     # --param
     (("run", "--param", "WPNAV_SPED=3"), ["--param", "unknown", "did you mean WPNAV_SPEED?"]),

@@ -6,7 +6,7 @@
     mavquad plot   draw a flight from a tlog
 
 A mistake in an option or an input file is answered with one line on stderr,
-``mavquad: error: WHAT: what is wrong``, and exit status 2 (as argparse's own errors);
+"mavquad: error: WHAT: what is wrong", and exit status 2 (as argparse's own errors);
 a file that cannot be written gives exit status 1; Ctrl-C stops any command cleanly.
 """
 
@@ -320,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="seed of the sensor noise and disturbances")
         p.add_argument("--sensors", default="noisy", choices=["noisy", "perfect"],
                        help="noisy: IMU/baro/mag/GPS models + estimator; perfect: true state")
-        p.add_argument("--rate", type=_rate, default=400.0,
+        p.add_argument("--rate", type=_rate, default=400.0, metavar="HZ",
                        help=f"flight-loop rate [Hz], {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g}")
         p.add_argument("--vehicle", type=Path, metavar="FILE",
                        help="vehicle TOML overriding any of the default vehicle's keys "
@@ -331,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     common(r)
     r.add_argument("--duration", type=_duration, metavar="SECONDS",
                    help="simulated seconds to run (default: until Ctrl-C)")
-    r.add_argument("--speedup", type=_speedup, default=1.0,
+    r.add_argument("--speedup", type=_speedup, default=1.0, metavar="X|max",
                    help="1 = real time, X = X times real time, max = lockstep")
     r.add_argument("--takeoff", type=_takeoff, metavar="ALT",
                    help=f"arm, take off to ALT metres above home (0 < ALT <= "
@@ -352,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-mavlink", action="store_true",
                    help="no links at all (cannot be combined with link options)")
     r.add_argument("--sysid", type=_int_in(1, 255, "a MAVLink system id"), default=1,
+                   metavar="ID",
                    help="MAVLink system id of the vehicle, 1..255")
     r.add_argument("--home", type=_home, default=(47.397742, 8.545594, 488.0),
                    metavar="LAT,LON,ALT",
@@ -389,15 +390,20 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="speed and pacing figures (JSON)",
                        formatter_class=_HelpFormatter)
     b.add_argument("--lockstep-seconds", type=_positive("seconds"), default=60.0,
+                   metavar="SECONDS",
                    help="simulated seconds flown in lockstep for the speed figure")
     b.add_argument("--pacing-seconds", type=_positive("seconds"), default=20.0,
+                   metavar="SECONDS",
                    help="wall seconds flown in real time for the pacing figures")
     b.add_argument("--memory-seconds", type=_non_negative("seconds"), default=0.0,
+                   metavar="SECONDS",
                    help="also fly this long in lockstep and compare memory, e.g. 3600 "
                         "(0 = skip)")
     b.add_argument("--flood-seconds", type=_non_negative("seconds"), default=30.0,
+                   metavar="SECONDS",
                    help="MAVLink figures and a packet flood this long (0 = skip)")
     b.add_argument("--flood-rate", type=_positive("packets per second"), default=20000.0,
+                   metavar="PER_S",
                    help="flood packets/s")
     b.add_argument("--out", type=_out_file, metavar="FILE",
                    help="also write the JSON here (default: stdout only)")
@@ -552,7 +558,7 @@ def _is_user_file(filename: Any, paths: list[Path]) -> bool:
     f = Path(str(filename)).absolute()
     for p in paths:
         p = p.absolute()
-        if f == p or p in f.parents or f.parent in p.parents:
+        if f == p or p in f.parents or f in p.parents:
             return True  # the file, one inside it, or a folder made for it
         if f.parent == p.parent and f.name.startswith(f".{p.name}."):
             return True  # write_atomic's temporary file beside it

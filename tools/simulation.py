@@ -110,7 +110,7 @@ class Simulation:
             for name, value in cfg.param_overrides:
                 r = self.params.set(name, value)
                 if not r.ok:
-                    raise ParamValueError(f"{name}={value:g}: {r.reason}")
+                    raise ParamValueError(f"{name}={value}: {r.reason}")
         self.fc.drain_events()
         self.bridge: Any = None
         self.ticks = 0
