@@ -15,6 +15,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from flightcore import controllers as _controllers  # noqa: F401  (registers controllers)
+from flightcore import fence as _fence
 from flightcore.controllers.base import (
     REGISTRY,
     Controller,
@@ -91,6 +92,24 @@ def flight_param_defs() -> list[ParamDef]:
                  "Supervisor: tilt beyond this in flight stops the motors"),
         ParamDef("SUP_RATE_MAX", 20.0, 1.0, 100.0, "rad/s",
                  "Supervisor: body rate beyond this stops the motors"),
+        # geofence and rally points (AC_Fence.cpp, AP_Rally.cpp: names, defaults, units)
+        ParamDef("FENCE_ENABLE", 0, 0, 1, "", "Geofence: 0 off, 1 on", is_int=True),
+        ParamDef("FENCE_TYPE", 7, 0, 7, "", "Fence types bitmask: 1 max altitude, 2 circle "
+                 "around home, 4 uploaded inclusion/exclusion polygons and circles",
+                 is_int=True),
+        ParamDef("FENCE_ACTION", 1, 0, 5, "", "On breach: 0 report only, 1 RTL or land, "
+                 "2 always land, 3 SmartRTL or RTL or land, 4 brake or land, "
+                 "5 SmartRTL or land (no SmartRTL here: its fallback)", is_int=True),
+        ParamDef("FENCE_ALT_MAX", 100.0, 10.0, 1000.0, "m",
+                 "Fence maximum altitude above home"),
+        ParamDef("FENCE_RADIUS", 300.0, 30.0, 10000.0, "m",
+                 "Circle fence radius around home"),
+        ParamDef("FENCE_MARGIN", 2.0, 1.0, 10.0, "m",
+                 "Distance to keep from the fence (margin warnings, pre-arm checks)"),
+        ParamDef("RALLY_LIMIT_KM", 0.3, 0.0, 1000.0, "km", "Rally points farther than "
+                 "this are ignored when home is closer (0 = no limit)"),
+        ParamDef("RALLY_INCL_HOME", 1, 0, 1, "", "RTL may choose home as well as the "
+                 "rally points (the nearest wins)", is_int=True),
     ]
 
 
@@ -216,6 +235,11 @@ class FlightController:
         self.speed_xy = params["WPNAV_SPEED"]
         self.mission_items: list[MissionItem] = []
         self.mission_current = 0
+        self.fence = _fence.Fence()
+        self.rally_points_nwu_m: list[Vec3] = []
+        """Rally points, local NWU [m] (z above the local origin)."""
+        self._fence_next_s = 0.0
+        self._fence_acting = False
         self.reference = Reference()
         self.effort = ControlEffort(0.0, 0.0, 0.0, 0.0)
         self.mix = MixerOutput((0.0, 0.0, 0.0, 0.0))
@@ -249,6 +273,8 @@ class FlightController:
         self.omega_cmd = self._supervise(est, effort, mix)                 # 5 supervisor
         self.reference, self.effort, self.mix = ref, effort, mix
         self._detect_landing(est, effort)                                  # 6 housekeeping
+        if self.t_s >= self._fence_next_s:
+            self._fence_check()
         return self.omega_cmd
 
     def _keep_samples(self, frame: SensorFrame) -> None:
@@ -321,6 +347,61 @@ class FlightController:
             delay = self.p("DISARM_DELAY")
             if delay > 0 and self.t_s - self._landed_since > delay and not self.guided.taking_off:
                 self.disarm(reason="landed, auto-disarm")
+
+    def fence_config(self) -> _fence.FenceConfig:
+        p = self._param_cache
+        return _fence.FenceConfig(p["FENCE_ENABLE"] != 0, int(p["FENCE_TYPE"]),
+                                  p["FENCE_RADIUS"], p["FENCE_ALT_MAX"], p["FENCE_MARGIN"],
+                                  int(p["FENCE_ACTION"]))
+
+    def _fence_check(self) -> None:
+        """ArduCopter's fence_check (ArduCopter/fence.cpp), at CHECK_INTERVAL_S: detect
+        fresh breaches, report them and take FENCE_ACTION while armed; report clearing."""
+        self._fence_next_s = self.t_s + _fence.CHECK_INTERVAL_S
+        f = self.fence
+        if self._param_cache["FENCE_ENABLE"] == 0 and not f.breaches:
+            return  # (cheap when off)
+        before = f.breaches
+        new = f.check(self.fence_config(), self.est.pos_nwu_m, self.home_nwu_m, self.t_s)
+        if not self.armed:
+            return
+        if new:
+            if not self.landed:
+                self.event(5, f"{_fence.fence_names(new)} breached")
+            action = int(self._param_cache["FENCE_ACTION"])
+            if action == _fence.ACTION_REPORT_ONLY:
+                return
+            manual_zero = (self.mode.name == "STABILIZE" and self.sticks.present
+                           and self.sticks.throttle < 0.05
+                           and not f.breaches & _fence.TYPE_ALT_MAX)
+            if self.landed or manual_zero:
+                self.disarm(force=True, reason="fence breach")
+                return
+            modes = _fence.ACTION_MODES.get(action, ("RTL", "LAND"))
+            if f.breach_distance(new) > _fence.GIVE_UP_DISTANCE_M:
+                modes = ("LAND",)
+            self._fence_acting = True
+            try:
+                for m in modes:
+                    if self.set_mode(m).ok:
+                        break
+            finally:
+                self._fence_acting = False
+        elif before and not f.breaches and not self.landed:
+            self.event(5, "Fence breach cleared")
+
+    def set_fence(self, geometry: _fence.FenceGeometry) -> CommandResult:
+        """Replace the uploaded inclusion/exclusion zones (FENCE_TYPE bit 4)."""
+        self.fence.geometry = geometry
+        self._fence_next_s = self.t_s  # check at the next tick
+        return OK
+
+    def set_rally_points(self, points_nwu_m: list[Vec3]) -> CommandResult:
+        """Replace the rally points (local NWU [m])."""
+        if not all(math.isfinite(v) and abs(v) < 1e6 for p in points_nwu_m for v in p):
+            return CommandResult(False, "rally point not finite or too far")
+        self.rally_points_nwu_m = [tuple(p) for p in points_nwu_m]  # type: ignore[misc]
+        return OK
 
     # ================================================================== helpers for modes
     def p(self, name: str) -> float:
@@ -467,6 +548,12 @@ class FlightController:
             return "Need Position Estimate"
         if not self.mode.allows_arming:
             return f"Mode {self.mode.name} not armable"
+        if self._param_cache["FENCE_ENABLE"] != 0:
+            why = self.fence.prearm_failure(self.fence_config(),
+                                            e.pos_nwu_m if e.position_ok else None,
+                                            self._home_if_armed_now())
+            if why:
+                return why
         if self.sticks.present and self.mode.name in ("STABILIZE", "ALT_HOLD", "LOITER") \
                 and self.sticks.throttle > 0.1 and self.mode.name == "STABILIZE":
             return "Throttle too high"
@@ -474,6 +561,10 @@ class FlightController:
         if math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th)))) > 0.43:
             return "Leaning"
         return ""
+
+    def _home_if_armed_now(self) -> Vec3:
+        """Home as arming would set it (arming moves home to the vehicle)."""
+        return (self.est.pos_nwu_m[0], self.est.pos_nwu_m[1], 0.0)
 
     def disarm(self, force: bool = False, reason: str = "") -> CommandResult:
         """Disarm; refused in flight unless forced (ArduCopter's 21196 magic)."""
@@ -508,6 +599,8 @@ class FlightController:
         self.mode.exit(self)
         self.mode = new
         self.event(6, f"Mode {new.name}")
+        if self.fence.breaches and not self._fence_acting:
+            self.fence.manual_recovery_start(self.t_s)
         return OK
 
     def takeoff(self, alt_m: float) -> CommandResult:

@@ -308,8 +308,29 @@ class LandMode(Mode):
         return fc.descend(self.xy, self.yaw, dt)
 
 
+def rtl_target(fc: FlightController) -> tuple[Vec3, bool]:
+    """Where RTL goes (x, y NWU [m], z: the point's altitude above the local origin, or
+    home's), as ArduCopter's AP_Rally::calc_best_rally_or_home_location: the nearest rally
+    point, ignored when all are farther than RALLY_LIMIT_KM (home is used then) or when
+    RALLY_INCL_HOME is set and home is nearer. Returns (target, is a rally point)."""
+    home = fc.home_nwu_m
+    pts = fc.rally_points_nwu_m
+    if not pts:
+        return home, False
+    x, y, _ = fc.est.pos_nwu_m
+    best = min(pts, key=lambda p: math.hypot(p[0] - x, p[1] - y))
+    d = math.hypot(best[0] - x, best[1] - y)
+    limit_m = fc.p("RALLY_LIMIT_KM") * 1000.0
+    if limit_m > 0.0 and d > limit_m:
+        return home, False
+    if fc.p("RALLY_INCL_HOME") != 0 and math.hypot(home[0] - x, home[1] - y) <= d:
+        return home, False
+    return best, True
+
+
 class RtlMode(Mode):
-    """Climb to RTL_ALT_M, fly home, land (RTL)."""
+    """Climb to RTL_ALT_M (or the rally point's altitude if higher), fly to home or the
+    nearest rally point (:func:`rtl_target`), land (RTL)."""
 
     name = "RTL"
     number = 6
@@ -319,25 +340,29 @@ class RtlMode(Mode):
 
     def enter(self, fc: FlightController) -> str:
         fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
-        self.alt = max(fc.p("RTL_ALT_M"), fc.est.pos_nwu_m[2])
+        self.target, rally = rtl_target(fc)
+        self.alt = max(fc.p("RTL_ALT_M"), fc.est.pos_nwu_m[2],
+                       self.target[2] if rally else -math.inf)
         self.phase = "climb"
         self.yaw = fc.est.euler_rad[2]
+        if rally:
+            fc.event(6, "RTL: going to rally point")
         return ""
 
     def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
         if fc.landed:
             return self.idle(fc, est)
-        home = fc.home_nwu_m
+        tx, ty = self.target[0], self.target[1]
         if self.phase == "climb":
             target = (fc.shaper.pos[0], fc.shaper.pos[1], self.alt)
             if est.pos_nwu_m[2] >= self.alt - 0.3:
                 self.phase = "return"
         elif self.phase == "return":
-            target = (home[0], home[1], self.alt)
-            if math.hypot(est.pos_nwu_m[0] - home[0], est.pos_nwu_m[1] - home[1]) < 0.5:
+            target = (tx, ty, self.alt)
+            if math.hypot(est.pos_nwu_m[0] - tx, est.pos_nwu_m[1] - ty) < 0.5:
                 self.phase = "land"
         else:
-            return fc.descend((home[0], home[1]), self.yaw, dt)
+            return fc.descend((tx, ty), self.yaw, dt)
         fc.shaper.step(target, dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"), fc.p("WPNAV_SPEED_DN"),
                        fc.p("WPNAV_ACCEL"))
         return fc.shaper.reference(self.yaw)

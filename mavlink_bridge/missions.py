@@ -24,11 +24,14 @@ upload with the matching MAV_MISSION_INVALID_PARAMx / MAV_MISSION_INVALID.
 Upload timing (simulated clock, like ArduPilot): the next item is asked for again after
 1 s of silence and the upload is cancelled (MAV_MISSION_OPERATION_CANCELLED) after 8 s.
 
-FENCE and RALLY: no such items exist here (and AUTOPILOT_VERSION claims neither): lists
-are empty, clearing and uploading 0 items succeed, anything else is MAV_MISSION_UNSUPPORTED.
+FENCE and RALLY (MAV_MISSION_TYPE_FENCE / _RALLY, no home item at seq 0): the same
+upload, download and clear, with the items and refusals of
+:mod:`mavlink_bridge.fence_rally`; a refused upload keeps the old list. One upload at a
+time, of whichever type.
 
 The mission file (JSON) keeps the items as uploaded, written atomically
-(:func:`flightcore.params.write_atomic`) after every change and loaded at start.
+(:func:`flightcore.params.write_atomic`) after every change and loaded at start; the
+fence and rally files lie beside it (:func:`mavlink_bridge.fence_rally.store_path`).
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightcore.mission import MissionCmd, MissionItem
 from flightcore.params import write_atomic
-from mavlink_bridge import frames
+from mavlink_bridge import fence_rally, frames
 from mavlink_bridge.links import Source
 
 M = mavlink
@@ -256,6 +259,12 @@ class _Upload:
     expected: int = 0
     last_rx_s: float = 0.0
     last_request_s: float = 0.0
+    mtype: int = M.MAV_MISSION_TYPE_MISSION
+
+
+_TYPE_NAMES = {M.MAV_MISSION_TYPE_MISSION: "Mission", M.MAV_MISSION_TYPE_FENCE: "Fence",
+               M.MAV_MISSION_TYPE_RALLY: "Rally"}
+_ZONE_TYPES = (M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY)
 
 
 class MissionService:
@@ -281,8 +290,16 @@ class MissionService:
         self._last_done: tuple[tuple, int, int] | None = None
         """(source key, count, result) of the last finished upload (to re-ACK)."""
         self.next_service_s = math.inf
+        self.fence_items: list[RawItem] = []
+        self.rally_items: list[RawItem] = []
+        self.zone_files: dict[int, Path | None] = {t: None for t in _ZONE_TYPES}
         if self.mission_file is not None:
+            self.zone_files = {
+                M.MAV_MISSION_TYPE_FENCE: fence_rally.store_path(self.mission_file, "fence"),
+                M.MAV_MISSION_TYPE_RALLY: fence_rally.store_path(self.mission_file, "rally")}
             self.load()
+            for t in _ZONE_TYPES:
+                self._load_zone(t)
 
     # ------------------------------------------------------------------ persistence
     def load(self) -> None:
@@ -308,6 +325,61 @@ class MissionService:
         self.items = raws
         self._log(f"mission: {len(raws)} items loaded from {path}")
 
+    def _load_zone(self, mtype: int) -> None:
+        """Load the fence or rally file (missing = empty)."""
+        path = self.zone_files[mtype]
+        name = _TYPE_NAMES[mtype].lower()
+        if path is None or not path.exists():
+            return
+        try:
+            raws = fence_rally.load_items(path)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            self._log(f"{name} file {path}: unreadable ({exc}); starting without it")
+            return
+        result, reason = self._install_zone(mtype, raws, save=False)
+        if result != M.MAV_MISSION_ACCEPTED:
+            self._log(f"{name} file {path}: {reason}; starting without it")
+            return
+        self._log(f"{name}: {len(raws)} items loaded from {path}")
+
+    def _install_zone(self, mtype: int, raws: list[RawItem], save: bool = True
+                      ) -> tuple[int, str]:
+        """Give a fence or rally list to the flight core and store it; (result, reason).
+        Nothing changes when it is refused or cannot be stored."""
+        try:
+            if mtype == M.MAV_MISSION_TYPE_FENCE:
+                geometry = fence_rally.fence_geometry(raws, self.origin)
+            else:
+                points = fence_rally.rally_points(raws, self.origin)
+        except ItemError as exc:
+            return exc.result, exc.reason
+        path = self.zone_files[mtype]
+        if save and path is not None:
+            try:
+                fence_rally.save_items(path, _TYPE_NAMES[mtype].lower(), raws)
+            except OSError as exc:
+                self._log(f"{path}: cannot write ({exc})")
+                return M.MAV_MISSION_ERROR, "cannot be stored"
+        if mtype == M.MAV_MISSION_TYPE_FENCE:
+            self.fc.set_fence(geometry)
+            self.fence_items = list(raws)
+        else:
+            r = self.fc.set_rally_points(points)
+            if not r.ok:
+                return M.MAV_MISSION_INVALID, r.reason
+            self.rally_items = list(raws)
+        return M.MAV_MISSION_ACCEPTED, ""
+
+    def items_of(self, mtype: int) -> list[RawItem] | None:
+        """The stored list of a mission type (None: a type without lists)."""
+        if mtype == M.MAV_MISSION_TYPE_MISSION:
+            return self.items
+        if mtype == M.MAV_MISSION_TYPE_FENCE:
+            return self.fence_items
+        if mtype == M.MAV_MISSION_TYPE_RALLY:
+            return self.rally_items
+        return None
+
     def save(self) -> None:
         if self.mission_file is None:
             return
@@ -327,7 +399,7 @@ class MissionService:
     def _request(self, up: _Upload, now_s: float) -> None:
         src = up.source
         self._send(src, M.MAVLink_mission_request_int_message(
-            src.sysid, src.compid, up.expected, M.MAV_MISSION_TYPE_MISSION))
+            src.sysid, src.compid, up.expected, up.mtype))
         up.last_request_s = now_s
         self.next_service_s = now_s + REQUEST_RETRY_S
 
@@ -335,10 +407,11 @@ class MissionService:
         self.upload = None
         self.next_service_s = math.inf
         self._last_done = (up.source.key(), up.count, result)
-        self._ack(up.source, result)
+        self._ack(up.source, result, up.mtype)
         if reason:
-            self._statustext(4, f"Mission upload: {reason}")
-            self._log(f"mission upload refused: {reason}")
+            name = _TYPE_NAMES.get(up.mtype, "Mission")
+            self._statustext(4, f"{name} upload: {reason}")
+            self._log(f"{name.lower()} upload refused: {reason}")
 
     def _install(self, raws: list[RawItem]) -> tuple[int, str]:
         """Give a mission to the flight core; (MAV_MISSION_RESULT, reason)."""
@@ -363,14 +436,17 @@ class MissionService:
         """MISSION_COUNT: start an upload."""
         mtype = int(getattr(m, "mission_type", 0))
         count = int(m.count)
-        if mtype != M.MAV_MISSION_TYPE_MISSION:
+        if mtype not in _TYPE_NAMES:
             self._ack(src, M.MAV_MISSION_ACCEPTED if count == 0 else M.MAV_MISSION_UNSUPPORTED,
                       mtype)
             return
         up = self.upload
         if up is not None and up.source.key() != src.key():
-            self._ack(src, M.MAV_MISSION_DENIED)
+            self._ack(src, M.MAV_MISSION_DENIED, mtype)
             self._statustext(4, "Mission upload busy with another client")
+            return
+        if mtype in _ZONE_TYPES:
+            self._on_zone_count(src, mtype, count, now_s)
             return
         if count > MAX_ITEMS:
             self._ack(src, M.MAV_MISSION_NO_SPACE)
@@ -388,20 +464,51 @@ class MissionService:
         self.upload = up
         self._request(up, now_s)
 
+    def _on_zone_count(self, src: Source, mtype: int, count: int, now_s: float) -> None:
+        """MISSION_COUNT of a fence or rally list (0 clears it)."""
+        limit = fence_rally.MAX_FENCE_ITEMS if mtype == M.MAV_MISSION_TYPE_FENCE \
+            else fence_rally.MAX_RALLY_ITEMS
+        if count > limit:
+            self._ack(src, M.MAV_MISSION_NO_SPACE, mtype)
+            return
+        if count <= 0:
+            result, reason = self._install_zone(mtype, [])
+            self._last_done = (src.key(), count, result)
+            self._ack(src, result, mtype)
+            self.upload = None
+            self.next_service_s = math.inf
+            if reason:
+                self._statustext(4, f"{_TYPE_NAMES[mtype]} clear: {reason}")
+            return
+        up = _Upload(src, count, [None] * count, 0, now_s, now_s, mtype)
+        self.upload = up
+        self._request(up, now_s)
+
+    def _check_item(self, mtype: int, seq: int, raw: RawItem) -> None:
+        """Refuse one uploaded item on its own (ItemError)."""
+        if mtype == M.MAV_MISSION_TYPE_FENCE:
+            fence_rally.check_fence_item(seq, raw, self.origin)
+        elif mtype == M.MAV_MISSION_TYPE_RALLY:
+            fence_rally.check_rally_item(seq, raw, self.origin)
+        elif seq > 0:
+            flight_item(seq - 1, raw, self.origin)
+
     def on_item(self, m: Any, src: Source, now_s: float) -> None:
         """MISSION_ITEM_INT or MISSION_ITEM during an upload."""
         mtype = int(getattr(m, "mission_type", 0))
-        if mtype != M.MAV_MISSION_TYPE_MISSION:
+        if mtype not in _TYPE_NAMES:
             self._ack(src, M.MAV_MISSION_UNSUPPORTED, mtype)
             return
         seq = int(m.seq)
         up = self.upload
-        if up is None or up.source.key() != src.key():
+        if up is None or up.source.key() != src.key() or up.mtype != mtype:
             done = self._last_done
-            if done is not None and done[0] == src.key() and seq == done[1] - 1:
-                self._ack(src, done[2])  # our final ACK was lost: say it again
+            if up is not None and up.source.key() == src.key():
+                self._ack(src, M.MAV_MISSION_ERROR, mtype)  # another type is uploading
+            elif done is not None and done[0] == src.key() and seq == done[1] - 1:
+                self._ack(src, done[2], mtype)  # our final ACK was lost: say it again
             elif up is None:
-                self._ack(src, M.MAV_MISSION_ERROR)
+                self._ack(src, M.MAV_MISSION_ERROR, mtype)
             return
         up.last_rx_s = now_s
         if seq < up.expected:
@@ -412,16 +519,22 @@ class MissionService:
                          f"item {seq} sent, {up.expected} expected")
             return
         raw = RawItem.from_message(m)
-        if seq > 0:
-            try:
-                flight_item(seq - 1, raw, self.origin)
-            except ItemError as exc:
-                self._finish(up, exc.result, exc.reason)
-                return
+        try:
+            self._check_item(mtype, seq, raw)
+        except ItemError as exc:
+            self._finish(up, exc.result, exc.reason)
+            return
         up.items[seq] = raw
         up.expected += 1
         if up.expected < up.count:
             self._request(up, now_s)
+            return
+        if mtype in _ZONE_TYPES:
+            zraws = [r for r in up.items if r is not None]
+            result, reason = self._install_zone(mtype, zraws)
+            self._finish(up, result, reason)
+            if result == M.MAV_MISSION_ACCEPTED:
+                self._log(f"{_TYPE_NAMES[mtype].lower()}: {len(zraws)} items uploaded")
             return
         raws = [r for r in up.items[1:] if r is not None]
         result, reason = self._install(raws)
@@ -445,7 +558,10 @@ class MissionService:
     # ------------------------------------------------------------------ download
     def on_request_list(self, m: Any, src: Source) -> None:
         mtype = int(getattr(m, "mission_type", 0))
-        count = len(self.items) + 1 if mtype == M.MAV_MISSION_TYPE_MISSION else 0
+        items = self.items_of(mtype)
+        count = 0 if items is None else len(items)
+        if mtype == M.MAV_MISSION_TYPE_MISSION:
+            count += 1  # home at 0
         self._send(src, M.MAVLink_mission_count_message(src.sysid, src.compid, count, mtype))
 
     def on_request(self, m: Any, src: Source, as_int: bool) -> None:
@@ -454,11 +570,15 @@ class MissionService:
         seq = int(m.seq)
         if self.upload is not None and self.upload.source.key() == src.key():
             return  # the client confuses directions; the upload goes on
-        if mtype != M.MAV_MISSION_TYPE_MISSION or not 0 <= seq <= len(self.items):
+        items = self.items_of(mtype)
+        if mtype in _ZONE_TYPES and items is not None and 0 <= seq < len(items):
+            raw, current = items[seq], 0
+        elif mtype == M.MAV_MISSION_TYPE_MISSION and 0 <= seq <= len(self.items):
+            raw = self.home_item() if seq == 0 else self.items[seq - 1]
+            current = 1 if seq == self.current_seq() else 0
+        else:
             self._ack(src, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
-        raw = self.home_item() if seq == 0 else self.items[seq - 1]
-        current = 1 if seq == self.current_seq() else 0
         if as_int:
             x, y = raw.int_xy()
             msg = M.MAVLink_mission_item_int_message(
@@ -473,6 +593,14 @@ class MissionService:
     # ------------------------------------------------------------------ clear, current
     def on_clear_all(self, m: Any, src: Source) -> None:
         mtype = int(getattr(m, "mission_type", 0))
+        if mtype in _ZONE_TYPES or mtype == M.MAV_MISSION_TYPE_ALL:
+            for t in _ZONE_TYPES if mtype == M.MAV_MISSION_TYPE_ALL else (mtype,):
+                result, reason = self._install_zone(t, [])
+                if reason:
+                    self._statustext(4, f"{_TYPE_NAMES[t]} clear: {reason}")
+            if mtype != M.MAV_MISSION_TYPE_ALL:
+                self._ack(src, result, mtype)
+                return
         if mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
             result, reason = self._install([])
             if reason:

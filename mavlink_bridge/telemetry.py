@@ -20,6 +20,7 @@ SYS_STATUS                 2       EXTENDED_STATUS
 GPS_RAW_INT                2       EXTENDED_STATUS
 MISSION_CURRENT            1       EXTENDED_STATUS
 POSITION_TARGET_LOCAL_NED  2       EXTENDED_STATUS
+FENCE_STATUS               2       EXTENDED_STATUS (only while FENCE_ENABLE = 1)
 SCALED_IMU                 2       RAW_SENSORS
 SCALED_PRESSURE            2       RAW_SENSORS
 HIGHRES_IMU                0 (off) RAW_SENSORS
@@ -58,6 +59,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flightcore.fence import TYPE_ALT_MAX, TYPE_CIRCLE, TYPE_POLYGON
 from mavlink_bridge import frames
 
 if TYPE_CHECKING:
@@ -185,8 +187,32 @@ def omega_max_rads(ctx: TelemetryContext) -> float:
 # --------------------------------------------------------------------------- builders
 
 
+def fence_bits(ctx: TelemetryContext) -> tuple[bool, bool, bool]:
+    """MAV_SYS_STATUS_GEOFENCE (present, enabled, healthy) as ArduPilot's
+    GCS_MAVLINK::update_sensor_status_flags and AC_Fence::sys_status_* set them: present
+    when a configured fence type exists, enabled when also FENCE_ENABLE and an action
+    other than report-only, unhealthy only while an enabled fence is breached (MAVProxy
+    says "fence breach" when the health bit clears)."""
+    fc = ctx.fc
+    fence = getattr(fc, "fence", None)
+    if fence is None:
+        return False, False, True
+    cfg = fc.fence_config()
+    present = fence.present(cfg) != 0
+    enabled = present and cfg.enabled and cfg.action != 0
+    failed = present and cfg.enabled and fence.breaches != 0
+    return present, enabled, not failed
+
+
+def fence_breached(ctx: TelemetryContext) -> bool:
+    fence = getattr(ctx.fc, "fence", None)
+    return fence is not None and fence.breaches != 0
+
+
 def build_heartbeat(ctx: TelemetryContext, tel: Telemetry) -> Message:
     status = mavlink.MAV_STATE_ACTIVE if tel.armed else mavlink.MAV_STATE_STANDBY
+    if tel.armed and fence_breached(ctx):
+        status = mavlink.MAV_STATE_CRITICAL  # a failsafe in progress
     return mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode(tel),
         int(tel.mode_number) & 0xFFFFFFFF, status, 3)
@@ -210,12 +236,16 @@ def build_sys_status(ctx: TelemetryContext, tel: Telemetry) -> Message:
         health |= mavlink.MAV_SYS_STATUS_AHRS
     if prearm_ok(ctx, tel):
         health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
-    # no fence exists, so none has failed: ArduPilot reports the geofence bit healthy
-    # whether or not a fence is present (MAVProxy's fence module reads a clear bit as a
-    # breach)
-    health |= mavlink.MAV_SYS_STATUS_GEOFENCE
+    present, enabled = SENSORS_PRESENT, SENSORS_PRESENT
+    f_present, f_enabled, f_healthy = fence_bits(ctx)
+    if f_present:
+        present |= mavlink.MAV_SYS_STATUS_GEOFENCE
+    if f_enabled:
+        enabled |= mavlink.MAV_SYS_STATUS_GEOFENCE
+    if f_healthy:
+        health |= mavlink.MAV_SYS_STATUS_GEOFENCE
     return mavlink.MAVLink_sys_status_message(
-        SENSORS_PRESENT, SENSORS_PRESENT, health, 0, UINT16_MAX, -1, -1, 0,
+        present, enabled, health, 0, UINT16_MAX, -1, -1, 0,
         min(ctx.errors_comm, UINT16_MAX), 0, 0, 0, 0)
 
 
@@ -403,6 +433,24 @@ def build_mission_current(ctx: TelemetryContext, tel: Telemetry) -> Message:
     return mavlink.MAVLink_mission_current_message(seq, n, state, 1 if auto else 0)
 
 
+def build_fence_status(ctx: TelemetryContext, tel: Telemetry) -> Message | None:
+    """FENCE_STATUS as ArduPilot's GCS_MAVLINK::send_fence_status: only while the fence
+    is enabled; breach_type MAXALT or BOUNDARY (circle, polygon), breach_time in ms since
+    boot, breach_mitigation NONE (ArduCopter's fence does not limit velocity)."""
+    fence = getattr(ctx.fc, "fence", None)
+    if fence is None or not ctx.fc.fence_config().enabled:
+        return None
+    b = fence.breaches
+    kind = mavlink.FENCE_BREACH_NONE
+    if b & TYPE_ALT_MAX:
+        kind = mavlink.FENCE_BREACH_MAXALT
+    if b & (TYPE_CIRCLE | TYPE_POLYGON):
+        kind = mavlink.FENCE_BREACH_BOUNDARY
+    return mavlink.MAVLink_fence_status_message(
+        1 if fence.breaches else 0, min(fence.breach_count, 0xFFFF), kind,
+        int(fence.breach_time_s * 1000.0) & 0xFFFFFFFF, mavlink.FENCE_MITIGATE_NONE)
+
+
 def build_home_position(ctx: TelemetryContext, tel: Telemetry) -> Message:
     h = tel.home_nwu_m
     lat, lon, alt_mm = ctx.origin.global_int_from_nwu(h)
@@ -444,6 +492,8 @@ STREAMS: tuple[StreamDef, ...] = (
               _M.MAV_DATA_STREAM_EXTENDED_STATUS, build_mission_current),
     StreamDef(_M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, "POSITION_TARGET_LOCAL_NED", 2.0,
               _M.MAV_DATA_STREAM_EXTENDED_STATUS, build_position_target_local_ned),
+    StreamDef(_M.MAVLINK_MSG_ID_FENCE_STATUS, "FENCE_STATUS", 2.0,
+              _M.MAV_DATA_STREAM_EXTENDED_STATUS, build_fence_status),
     StreamDef(_M.MAVLINK_MSG_ID_SCALED_IMU, "SCALED_IMU", 2.0,
               _M.MAV_DATA_STREAM_RAW_SENSORS, build_scaled_imu),
     StreamDef(_M.MAVLINK_MSG_ID_SCALED_PRESSURE, "SCALED_PRESSURE", 2.0,
