@@ -57,7 +57,8 @@ def test_autopilot_version(gcs):
                 M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT):
         assert caps & bit
     assert not caps & M.MAV_PROTOCOL_CAPABILITY_FTP
-    assert not caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    assert caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    assert caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
     assert av.flight_sw_version & 0xFF == M.FIRMWARE_VERSION_TYPE_OFFICIAL
     ack = command(gcs, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
