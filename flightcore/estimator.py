@@ -197,7 +197,16 @@ class EstimatorGains:
     baro_timeout_s: float = 1.0
     """No baro sample for this long: ``altitude_ok`` false [s]."""
     gps_timeout_s: float = 1.0
-    """No GPS fix for this long: ``position_ok`` false, back to accelerometer levelling [s]."""
+    """No usable GPS fix for this long: ``position_ok`` false, back to accelerometer
+    levelling [s]. A fix is usable if it is new (a later measurement time than the last:
+    a receiver that froze repeats its last solution, time included) and passes the
+    innovation gate; so a GPS that stops, freezes or jumps loses ``position_ok``
+    ``gps_timeout_s`` after its last good fix (at most one tick later)."""
+    gps_gate_m: float = 5.0
+    """Innovation gate: a fix whose horizontal position differs from the prediction by
+    more than this is rejected as a glitch [m] (the default GPS's noise is 0.05 m; a
+    persistent jump is taken as the new position once the position has been declared
+    lost and the filter restarts on the next fix, as an EKF resets to GPS)."""
     history_len: int = 128
     """Ticks of estimate history kept for the GPS latency (128 ticks = 0.32 s at 400 Hz;
     a fix older than that is compared with the oldest entry)."""
@@ -271,7 +280,7 @@ class ComplementaryEstimator:
         "_alt_init", "_t_baro0", "_t_baro",
         "_pos_init", "_t_gps0", "_t_gps", "_t_gps_meas", "_gps_aid", "_gcphi", "_gcth",
         "_base", "_rlx", "_rly", "_galign", "_elp", "_malign",
-        "_att_ok", "_alt_ok", "_pos_ok", "_check_t", "_hist", "_hi",
+        "_att_ok", "_alt_ok", "_pos_ok", "_check_t", "_hist", "_hi", "_pos_ratio",
     )
 
     def __init__(
@@ -310,6 +319,7 @@ class ComplementaryEstimator:
         self._imu_attn = True  # the next IMU sample initialises the attitude
         self._alt_init = self._pos_init = self._gps_aid = False
         self._att_ok = self._alt_ok = self._pos_ok = False
+        self._pos_ratio = 0.0
         self._t_imu0 = self._t_imu = self._t_mag0 = self._t_mag = 0.0
         self._n_imu = self._n_mag = 0
         self._t_baro0 = self._t_baro = self._t_gps0 = self._t_gps = self._t_gps_meas = 0.0
@@ -331,6 +341,13 @@ class ComplementaryEstimator:
     def accel_bias_up_mss(self) -> float:
         """The learned vertical (earth-frame) accelerometer bias [m/s²]."""
         return self._baz
+
+    @property
+    def pos_test_ratio(self) -> float:
+        """The last fix's horizontal position innovation over ``gps_gate_m`` [-]: above 1
+        the fix was rejected (ArduPilot's EKF reports the same ratio as its position
+        "variance"; FS_EKF_THRESH is compared with it)."""
+        return self._pos_ratio
 
     @property
     def gps_aided(self) -> bool:
@@ -616,8 +633,9 @@ class ComplementaryEstimator:
         gains = self.gains
         lag = max(0.0, now - t_m)
         xm, ym, vxm, vym, sxm, sym = self._estimate_at(t_m, now)
-        self._t_gps = now
         if not self._pos_init:
+            self._t_gps = now
+            self._pos_ratio = 0.0
             self._pos_init = True
             self._t_gps0 = now
             self._t_gps_meas = t_m
@@ -627,11 +645,16 @@ class ComplementaryEstimator:
             return
         T = t_m - self._t_gps_meas
         if T <= 0.0:
-            return  # not a new fix
-        self._t_gps_meas = t_m
-        T = min(T, 1.0)
+            return  # not a new fix (or a frozen receiver): does not keep the position
         nx = pos[0] - xm
         ny = pos[1] - ym
+        ratio = math.hypot(nx, ny) / gains.gps_gate_m if gains.gps_gate_m > 0.0 else 0.0
+        self._pos_ratio = ratio
+        if not ratio <= 1.0:  # a glitch (NaN too): rejected, the position is not kept
+            return
+        self._t_gps = now
+        self._t_gps_meas = t_m
+        T = min(T, 1.0)
         kp = min(1.0, gains.gps_pos_gain * T)
         kv = min(1.0, gains.gps_vel_gain * T)
         kpv = gains.gps_pos_vel_gain * T
@@ -711,6 +734,7 @@ class ComplementaryEstimator:
 
     def _gps_lost(self) -> None:
         self._pos_ok = False
+        self._pos_ratio = 0.0
         self._pos_init = False
         self._gps_aid = False
         self._gcphi = self._gcth = 0.0

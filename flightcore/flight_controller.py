@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from flightcore import controllers as _controllers  # noqa: F401  (registers controllers)
@@ -23,6 +24,7 @@ from flightcore.controllers.base import (
     PluginError,
     reserve_param_names,
 )
+from flightcore.ekf_check import EkfCheck, ekf_param_defs
 from flightcore.estimator import Estimator
 from flightcore.mission import MissionItem, validate_mission
 from flightcore.mixer import Mixer
@@ -91,6 +93,7 @@ def flight_param_defs() -> list[ParamDef]:
                  "Supervisor: tilt beyond this in flight stops the motors"),
         ParamDef("SUP_RATE_MAX", 20.0, 1.0, 100.0, "rad/s",
                  "Supervisor: body rate beyond this stops the motors"),
+        *ekf_param_defs(),
     ]
 
 
@@ -223,6 +226,11 @@ class FlightController:
         self.omega_cmd: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self._landed_since: float | None = 0.0
         self._low_thrust_since: float | None = None
+        self.ekf_check = EkfCheck()
+        """ArduCopter's EKF failsafe (flightcore/ekf_check.py)."""
+        self.fault_injector: Callable[[float, float, float], tuple[int, str]] | None = None
+        """Set by a simulator that can inject faults: MAV_CMD_INJECT_FAILURE's
+        (unit, type, instance) → (MAV_RESULT, text); None = the command is unsupported."""
         self.mode: Mode = MODES["STABILIZE"]()
         self.mode.enter(self)
 
@@ -249,6 +257,7 @@ class FlightController:
         self.omega_cmd = self._supervise(est, effort, mix)                 # 5 supervisor
         self.reference, self.effort, self.mix = ref, effort, mix
         self._detect_landing(est, effort)                                  # 6 housekeeping
+        self.ekf_check.update(self, est)
         return self.omega_cmd
 
     def _keep_samples(self, frame: SensorFrame) -> None:
@@ -498,7 +507,7 @@ class FlightController:
             if self.mode.name == cls.name and not isinstance(self.mode, ScriptMode):
                 return OK
             new = cls()
-        if new.needs_position and not self.est.position_ok:
+        if new.needs_position and (not self.est.position_ok or self.ekf_check.failsafe):
             self.event(3, f"Mode change to {new.name} failed: need position estimate")
             return CommandResult(False, "need position estimate")
         reason = new.enter(self)

@@ -295,6 +295,8 @@ class LandMode(Mode):
     number = 9
     allows_arming = False
     is_landing = True
+    no_gps = False
+    """True while landing without a position estimate (see :meth:`run`)."""
 
     def enter(self, fc: FlightController) -> str:
         fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
@@ -305,6 +307,19 @@ class LandMode(Mode):
     def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
         if fc.landed:
             return self.idle(fc, est)
+        if not est.position_ok:
+            # ArduCopter's land without GPS (mode_land.cpp nogps_run): no horizontal
+            # position control, level (or the pilot's roll/pitch), descending as usual
+            self.no_gps = True
+            roll, pitch = self.manual_attitude(fc, est, dt)
+            r = fc.descend((math.nan, math.nan), self.yaw, dt)
+            r.xy_mode = XyMode.ATTITUDE
+            r.roll_rad, r.pitch_rad = roll, pitch
+            return r
+        if self.no_gps:  # position back: hold where it is now
+            self.no_gps = False
+            fc.shaper.reset(est.pos_nwu_m, est.vel_nwu_ms)
+            self.xy = (est.pos_nwu_m[0], est.pos_nwu_m[1])
         return fc.descend(self.xy, self.yaw, dt)
 
 

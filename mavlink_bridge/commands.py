@@ -40,6 +40,9 @@ PREFLIGHT_CALIBRATION (241)                 gyro / baro: ACCEPTED (simulated sen
                                             none); others UNSUPPORTED
 DO_SET_HOME (179)                           param1 1 = here, else param5/6 lat/lon,
                                             param7 altitude AMSL
+INJECT_FAILURE (420)                        param1 unit, param2 type, param3 instance: to
+                                            the simulator (sim_plant/faults.py); DENIED
+                                            unless SYS_FAILURE_EN is 1
 ==========================================  ==================================================
 """
 
@@ -122,6 +125,7 @@ class CommandHandler:
             M.MAV_CMD_GET_HOME_POSITION: self.get_home,
             M.MAV_CMD_DO_SET_HOME: self.set_home,
             M.MAV_CMD_PREFLIGHT_CALIBRATION: self.calibration,
+            M.MAV_CMD_INJECT_FAILURE: self.inject_failure,
         }
 
     # ------------------------------------------------------------------ entry points
@@ -391,3 +395,18 @@ class CommandHandler:
         if gyro != 0.0 or baro != 0.0:
             self.b.statustext(6, "Calibration: simulated sensors need none")
         return ACCEPTED
+
+    # ------------------------------------------------------------------ simulation
+    def inject_failure(self, p: tuple[float, ...], frame: int, src: Source, is_int: bool
+                       ) -> Result:
+        """MAV_CMD_INJECT_FAILURE (as MAVSDK's Failure plugin sends it): param1
+        FAILURE_UNIT, param2 FAILURE_TYPE, param3 instance; handed to the simulator
+        (sim_plant/faults.py), whose text goes out as a flight event (STATUSTEXT,
+        terminal, summary)."""
+        inject = self.fc.fault_injector
+        if inject is None:
+            return (M.MAV_RESULT_UNSUPPORTED, "")
+        code, text = inject(p[0], p[1], p[2])
+        if text:
+            self.fc.event(4 if code == M.MAV_RESULT_ACCEPTED else 3, text)
+        return (code, text)

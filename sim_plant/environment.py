@@ -45,6 +45,12 @@ class Disturbance:
 
 NO_DISTURBANCE = Disturbance((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0, 1.0))
 
+WIND_TURB_TC_S = 5.0
+"""Correlation time of the wind turbulence [s] (ArduPilot's SIM_WIND_TC default)."""
+WIND_DRAG_COEFF = 0.012
+"""Default ½·ρ·Cd·A of the airframe in wind [N s²/m²]: Cd·A ≈ 0.02 m² at ρ = 1.225 kg/m³
+(5 m/s of wind: 0.3 N, a 2.7° lean to hold position)."""
+
 
 @dataclass(slots=True)
 class Environment:
@@ -59,12 +65,22 @@ class Environment:
     impulses: list[Impulse] = field(default_factory=list)
     motor_faults: list[MotorFault] = field(default_factory=list)
     seed: int = 0
+    wind_speed_ms: float = 0.0
+    wind_dir_deg: float = 180.0
+    """Direction the wind comes from, true, clockwise from north [deg]."""
+    wind_turb_ms: float = 0.0
+    wind_drag_coeff: float = WIND_DRAG_COEFF
+    motor_mul: Vec4 = (1.0, 1.0, 1.0, 1.0)
+    _turb: list[float] = field(default_factory=lambda: [0.0, 0.0, -1.0], init=False)
+    """Turbulence state (x, y [m/s]) and the time it was last advanced [s]."""
+    _turb_rng: random.Random = field(init=False)
     _gusts: list[tuple[float, Vec3]] = field(default_factory=list, init=False)
     _gust_horizon_s: float = field(default=0.0, init=False)
     _rng: random.Random = field(init=False)
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed ^ 0x5EED)
+        self._turb_rng = random.Random(self.seed ^ 0x7B2B)
 
     @property
     def is_calm(self) -> bool:
@@ -73,6 +89,9 @@ class Environment:
             and self.gust_peak_n == 0.0
             and not self.impulses
             and not self.motor_faults
+            and self.wind_speed_ms == 0.0
+            and self.wind_turb_ms == 0.0
+            and self.motor_mul == (1.0, 1.0, 1.0, 1.0)
         )
 
     def _extend_gusts(self, t_s: float) -> None:
@@ -109,8 +128,34 @@ class Environment:
                 tx += imp.torque_n[0]
                 ty += imp.torque_n[1]
                 tz += imp.torque_n[2]
-        eff = [1.0, 1.0, 1.0, 1.0]
+        if self.wind_speed_ms != 0.0 or self.wind_turb_ms != 0.0:
+            wx, wy = self._wind_nwu(t_s)
+            k = self.wind_drag_coeff * math.hypot(wx, wy)
+            fx += k * wx
+            fy += k * wy
+        eff = list(self.motor_mul)
         for fault in self.motor_faults:
             if t_s >= fault.t_s:
-                eff[fault.motor - 1] = fault.efficiency
+                eff[fault.motor - 1] = fault.efficiency * self.motor_mul[fault.motor - 1]
         return Disturbance((fx, fy, fz), (tx, ty, tz), (eff[0], eff[1], eff[2], eff[3]))
+
+    def _wind_nwu(self, t_s: float) -> tuple[float, float]:
+        """Air velocity at ``t_s``, NWU [m/s]: the mean wind plus the turbulence."""
+        d = math.radians(self.wind_dir_deg)
+        # it blows toward dir + 180°: north −cos d, east −sin d → NWU y = +sin d
+        wx = -self.wind_speed_ms * math.cos(d)
+        wy = self.wind_speed_ms * math.sin(d)
+        turb = self._turb
+        sigma = self.wind_turb_ms
+        if sigma > 0.0:
+            dt = t_s - turb[2] if turb[2] >= 0.0 else 0.0
+            turb[2] = t_s
+            if dt > 0.0:
+                a = math.exp(-dt / WIND_TURB_TC_S)
+                s = sigma * math.sqrt(1.0 - a * a)
+                g = self._turb_rng.gauss
+                turb[0] = a * turb[0] + s * g(0.0, 1.0)
+                turb[1] = a * turb[1] + s * g(0.0, 1.0)
+            wx += turb[0]
+            wy += turb[1]
+        return wx, wy

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import numpy as np
 
@@ -171,7 +172,7 @@ class SensorSuite:
         "_imu_rng", "_imu_cols", "_imu_bias", "_imu_i", "_imu_bias_last",
         "_imu_white_sigma", "_imu_walk_sigma",
         "_baro_n", "_baro_bias_m", "_mag_n", "_mag_nwu", "_gps_n", "_gps_queue",
-        "_gps_latency_s", "_gps_eph_m", "_gps_epv_m",
+        "_gps_latency_s", "_gps_eph_m", "_gps_epv_m", "faults",
     )
 
     def __init__(self, spec: SensorSpec, seed: int, home_alt_amsl_m: float = 0.0) -> None:
@@ -191,6 +192,10 @@ class SensorSuite:
         self._gps_eph_m = max(float(spec.gps_noise_m), 0.01)
         self._gps_epv_m = max(float(spec.gps_noise_vert_m), 0.01)
         self._mag_nwu = mag_field_nwu_gauss(spec.mag_field_ned_gauss)
+        self.faults: Any = None
+        """A :class:`sim_plant.faults.SimFaults` (or None): while its ``active`` is true,
+        every tick's samples pass through its ``apply`` (sensor faults, GPS disable and
+        glitch, baro drift); otherwise this costs one test per tick."""
         self._imu_white_sigma = np.array(
             [spec.gyro_noise_rads] * 3 + [spec.accel_noise_mss] * 3, dtype=float
         )
@@ -346,6 +351,9 @@ class SensorSuite:
             gps = queue.popleft()[1]
             while queue and queue[0][0] <= te:  # loop slower than the GPS: newest wins
                 gps = queue.popleft()[1]
+        faults = self.faults
+        if faults is not None and faults.active:
+            imu, baro, mag, gps = faults.apply(t, imu, baro, mag, gps)
         return SensorFrame(t, imu, baro, mag, gps)
 
 

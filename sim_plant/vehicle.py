@@ -92,6 +92,9 @@ class Vehicle:
     ground: GroundSpec
     sensors: SensorSpec
     source: str = field(default="default")
+    faults: dict[str, float] = field(default_factory=dict)
+    """The optional ``[faults]`` table: simulator parameters (SIM_*, SYS_FAILURE_EN, see
+    sim_plant/faults.py) set at start, as if by ``--param``."""
 
 
 def _build(cls: type, table: dict[str, Any], section: str) -> Any:
@@ -123,4 +126,20 @@ def load_vehicle(path: Path | None = None) -> Vehicle:
         ground=_build(GroundSpec, data["ground"], "ground"),
         sensors=_build(SensorSpec, data["sensors"], "sensors"),
         source=str(path) if path else "default",
+        faults=_faults(data.get("faults", {})),
     )
+
+
+def _faults(table: dict[str, Any]) -> dict[str, float]:
+    """The ``[faults]`` table: known simulator parameter names with numeric values (their
+    ranges are checked when the parameter store takes them)."""
+    from sim_plant.faults import SIM_PARAM_NAMES
+
+    out: dict[str, float] = {}
+    for name, value in table.items():
+        if name not in SIM_PARAM_NAMES:
+            raise ValueError(f"[faults]: unknown key {name!r} (known: {sorted(SIM_PARAM_NAMES)})")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ValueError(f"[faults]: {name} must be a number, got {value!r}")
+        out[name] = float(value)
+    return out

@@ -41,6 +41,7 @@ from flightcore.flight_controller import PRESETS, FlightController, all_param_de
 from flightcore.params import ParamStore
 from flightcore.types import SensorFrame, StateEstimate, StatusEvent, Telemetry, TruthSample
 from sim_plant.environment import Environment
+from sim_plant.faults import SimFaults, sim_param_defs
 from sim_plant.plant import Plant
 from sim_plant.sensors import PerfectSensing, SensorSuite
 from sim_plant.vehicle import Vehicle, load_vehicle
@@ -107,9 +108,20 @@ class Simulation:
                 mag_declination_rad=self.sensors.mag_declination_rad)
         else:
             raise ValueError(f"unknown sensor model {cfg.sensors!r} (perfect or noisy)")
-        self.params = ParamStore(all_param_defs(), path=cfg.params_file)
+        self.params = ParamStore(all_param_defs() + sim_param_defs(), path=cfg.params_file)
+        # the simulator's own parameters (SIM_*, SYS_FAILURE_EN): faults of the world
+        self.faults = SimFaults(self.plant.environment, seed=cfg.seed)
+        if isinstance(self.sensors, SensorSuite):
+            self.sensors.faults = self.faults
+        for name, value in self.vehicle.faults.items():
+            r = self.params.set(name, value, save=False, notify=False)
+            if not r.ok:
+                raise ValueError(f"{self.vehicle.source}: [faults] {r.reason}")
+        self.faults.load(self.params.values())
+        self.params.subscribe(self.faults.on_param)
         self.fc = FlightController(plant_model_of(self.vehicle), self.params, estimator,
                                    cfg.loop_rate_hz, self.vehicle.motors.omega_min_rads)
+        self.fc.fault_injector = self.faults.inject
         if cfg.gains is not None:
             if cfg.gains not in PRESETS:
                 raise ValueError(f"unknown gain preset {cfg.gains!r}: {PRESETS}")
