@@ -102,6 +102,9 @@ class Vehicle:
     ground: GroundSpec
     sensors: SensorSpec
     source: str = field(default="default")
+    faults: dict[str, float] = field(default_factory=dict)
+    """The optional ``[faults]`` table: simulator parameters (SIM_*, SYS_FAILURE_EN, see
+    sim_plant/faults.py) set at start, as if by ``--param``."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -246,6 +249,7 @@ def load_vehicle(path: Path | None = None) -> Vehicle:
         ground=_build(GroundSpec, data["ground"], "ground", where),
         sensors=_build(SensorSpec, data["sensors"], "sensors", where),
         source=str(path) if path else "default",
+        faults=_faults(data.get("faults", {}), where),
     )
     m = vehicle.motors
     if not m.omega_min_rads < m.omega_max_rads:
@@ -256,3 +260,20 @@ def load_vehicle(path: Path | None = None) -> Vehicle:
                                f"'lag' model (use model = \"ideal\" for no lag), "
                                f"got {m.time_constant_s:g}")
     return vehicle
+
+
+def _faults(table: dict[str, Any], where: str = "") -> dict[str, float]:
+    """The ``[faults]`` table: known simulator parameter names with numeric values (their
+    ranges are checked when the parameter store takes them)."""
+    from sim_plant.faults import SIM_PARAM_NAMES
+
+    out: dict[str, float] = {}
+    for name, value in table.items():
+        if name not in SIM_PARAM_NAMES:
+            raise VehicleFileError(f"{where}[faults] {name}: unknown key"
+                                   f"{_suggest(name, sorted(SIM_PARAM_NAMES))}; known: "
+                                   f"{', '.join(sorted(SIM_PARAM_NAMES))}")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise VehicleFileError(f"{where}[faults] {name}: must be a number, got {value!r}")
+        out[name] = float(value)
+    return out
