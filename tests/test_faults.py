@@ -320,7 +320,7 @@ def test_vehicle_file_faults_table_sets_sim_parameters(tmp_path: Path) -> None:
     assert sim.plant.environment.wind_speed_ms == 3.0
     assert sim.plant.environment.motor_mul == (1.0, 0.5, 1.0, 1.0)
     f.write_text("[faults]\nSIM_WIND_SPEED = 3.0\n")
-    with pytest.raises(ValueError, match="unknown key 'SIM_WIND_SPEED'"):
+    with pytest.raises(ValueError, match="SIM_WIND_SPEED: unknown key"):
         Simulation(SimConfig(vehicle_file=f))
     f.write_text("[faults]\nSIM_ENGINE_MUL = 2.0\n")
     with pytest.raises(ValueError, match=r"\[faults\] SIM_ENGINE_MUL: 2 outside"):
