@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from flightcore import controllers as _controllers  # noqa: F401  (registers controllers)
@@ -24,6 +25,14 @@ from flightcore.controllers.base import (
     reserve_param_names,
 )
 from flightcore.estimator import Estimator
+from flightcore.failsafe import (
+    CHECK_RATE_HZ,
+    SUP_RATE_FLOOR_RADS,
+    SUP_TILT_MARGIN_RAD,
+    Failsafes,
+    envelope_violation,
+    failsafe_param_defs,
+)
 from flightcore.mission import MissionItem, validate_mission
 from flightcore.mixer import Mixer
 from flightcore.modes import MODE_BY_NUMBER, MODES, Mode, ScriptMode, Shaper
@@ -91,6 +100,7 @@ def flight_param_defs() -> list[ParamDef]:
                  "Supervisor: tilt beyond this in flight stops the motors"),
         ParamDef("SUP_RATE_MAX", 20.0, 1.0, 100.0, "rad/s",
                  "Supervisor: body rate beyond this stops the motors"),
+        *failsafe_param_defs(),
     ]
 
 
@@ -181,6 +191,7 @@ class FlightController:
         loop_rate_hz: float = 400.0,
         omega_min_rads: float = 0.0,
     ) -> None:
+        self._boot_args = (model, params, loop_rate_hz, omega_min_rads)
         self.model = model
         self.params = params
         self.estimator = estimator
@@ -225,6 +236,14 @@ class FlightController:
         self._low_thrust_since: float | None = None
         self.mode: Mode = MODES["STABILIZE"]()
         self.mode.enter(self)
+        # failsafes (flightcore/failsafe.py), checked at CHECK_RATE_HZ
+        self.failsafes = Failsafes()
+        self.wall_clock: Callable[[], float] = lambda: self.t_s
+        """Wall-clock seconds (any epoch), injected by the owner; ground stations and
+        pilots live in it. Without one, simulated time stands in for it."""
+        self._fs_every = max(1, round(loop_rate_hz / CHECK_RATE_HZ))
+        self._fs_countdown = self._fs_every
+        params.add_validator(self._cross_check)
 
     # ================================================================== the loop
     def tick(self, frame: SensorFrame) -> Vec4:
@@ -249,6 +268,10 @@ class FlightController:
         self.omega_cmd = self._supervise(est, effort, mix)                 # 5 supervisor
         self.reference, self.effort, self.mix = ref, effort, mix
         self._detect_landing(est, effort)                                  # 6 housekeeping
+        self._fs_countdown -= 1
+        if self._fs_countdown <= 0:                                        # 7 failsafes
+            self._fs_countdown = self._fs_every
+            self.failsafes.check(self, self._fs_every * self.dt_s)
         return self.omega_cmd
 
     def _keep_samples(self, frame: SensorFrame) -> None:
@@ -436,6 +459,10 @@ class FlightController:
         """Arm with ArduCopter's checks (refused with the reason where one fails)."""
         if self.armed:
             return OK
+        if self.failsafes.crashed and not force:
+            reason = "Crashed: reboot the vehicle first"
+            self.event(3, f"Arm: {reason}")
+            return CommandResult(False, reason)
         if not force:
             # ARMING_CHECK = 0 skips the sensor checks, never the mode's own refusal
             reason = self.prearm_failure() if self.p("ARMING_CHECK") != 0 else (
@@ -508,12 +535,20 @@ class FlightController:
         self.mode.exit(self)
         self.mode = new
         self.event(6, f"Mode {new.name}")
+        if new.needs_pilot:
+            # no pilot: the radio failsafe's action now, not a tick of zero throttle
+            self.failsafes.check_radio(self)
         return OK
 
     def takeoff(self, alt_m: float) -> CommandResult:
         """Take off to ``alt_m`` above home (GUIDED, armed, landed), as NAV_TAKEOFF."""
         if not math.isfinite(alt_m) or alt_m <= 0.0:
             return CommandResult(False, "take-off altitude must be positive")
+        out = envelope_violation((math.nan, math.nan, self.home_nwu_m[2] + alt_m),
+                                 self.home_nwu_m)
+        if out:
+            self.event(4, f"Takeoff refused: {out}")
+            return CommandResult(False, out)
         if self.mode.name != "GUIDED":
             return CommandResult(False, "take-off needs GUIDED mode")
         if not self.armed:
@@ -552,6 +587,10 @@ class FlightController:
             return CommandResult(False, "non-finite setpoint")
         if pos_nwu_m is None and vel_nwu_ms is None and yaw_rad is None and yaw_rate_rads is None:
             return CommandResult(False, "empty setpoint")
+        if pos_nwu_m is not None:
+            out = envelope_violation(pos_nwu_m, self.home_nwu_m)
+            if out:
+                return CommandResult(False, f"target outside the envelope: {out}")
         g = self.guided
         if g.kind == "attitude":
             self.hold_here()
@@ -605,6 +644,7 @@ class FlightController:
                 s.throttle = thrust_frac
             s.present = True
             s.stamp_s = self.t_s
+            self.failsafes.pilot.note(self.t_s, self.wall_clock())
             if yaw_rad is not None:
                 self.pilot_yaw_rad = yaw_rad
             return OK
@@ -635,6 +675,7 @@ class FlightController:
         s.throttle = max(0.0, min(1.0, throttle))
         s.present = True
         s.stamp_s = self.t_s
+        self.failsafes.pilot.note(self.t_s, self.wall_clock())
         return OK
 
     def set_speed(self, speed_ms: float) -> CommandResult:
@@ -666,6 +707,10 @@ class FlightController:
             return CommandResult(False, "non-finite position")
         if not self.armed or self.landed:
             return CommandResult(False, "not flying")
+        out = envelope_violation(pos_nwu_m, self.home_nwu_m)
+        if out:
+            self.event(4, f"Reposition refused: {out}")
+            return CommandResult(False, f"target outside the envelope: {out}")
         if self.mode.name != "GUIDED":
             r = self.set_mode("GUIDED")
             if not r.ok:
@@ -681,7 +726,7 @@ class FlightController:
         return OK
 
     def set_mission(self, items: list[MissionItem]) -> CommandResult:
-        reason = validate_mission(items)
+        reason = validate_mission(items, self.home_nwu_m)
         if reason:
             return CommandResult(False, reason)
         self.mission_items = list(items)
@@ -702,6 +747,64 @@ class FlightController:
         """Fly a scripted reference (function of time → Reference), bypassing the modes
         (step scenarios and controller tests)."""
         return self.set_mode(ScriptMode(reference))
+
+    # ================================================================== failsafes, crash, reboot
+    def note_gcs_seen(self, sysid: int, sim_s: float, wall_s: float) -> None:
+        """A HEARTBEAT, MANUAL_CONTROL or RC_CHANNELS_OVERRIDE from system ``sysid`` at
+        simulated time ``sim_s`` and wall-clock time ``wall_s`` [s] (the bridge reports
+        every one; whether it counts is the failsafe's business)."""
+        self.failsafes.note_gcs(self, sysid, sim_s, wall_s)
+
+    def report_crash(self, why: str) -> None:
+        """The vehicle hit the ground beyond its crash limits (the simulator's impact
+        detector, as SITL's): say so, disarm, and refuse to arm until a reboot."""
+        fs = self.failsafes
+        if fs.crashed:
+            return
+        fs.crashed = True
+        if self.armed:
+            self.event(0, f"Crash: Disarming: {why}")
+            self.armed = False
+            self.guided.taking_off = False
+        else:
+            self.event(0, f"Crash: {why}")
+        self.failsafe_reason = f"crash: {why}"
+        self.landed = True
+        self._landed_since = None
+
+    def reboot(self, estimator: Estimator | None = None) -> None:
+        """Start afresh as after a power cycle: disarmed, STABILIZE, every controller,
+        estimator and failsafe state new; parameters, the mission and the injected wall
+        clock are kept. ``estimator`` replaces the old one (else it is reset)."""
+        model, params, rate, omega_min = self._boot_args
+        mission, wall = self.mission_items, self.wall_clock
+        if estimator is None:
+            estimator = self.estimator
+            estimator.reset()
+        self.__init__(model, params, estimator, rate, omega_min)  # type: ignore[misc]
+        self.mission_items = mission
+        self.wall_clock = wall
+        self.event(6, "Rebooted")
+
+    def _cross_check(self, name: str, value: float) -> str:
+        """Settings that contradict each other, or that a flight would trip over, are
+        refused with the reason (ParamStore validator)."""
+        if name == "SUP_TILT_MAX" and value < self.p("ANGLE_MAX") + SUP_TILT_MARGIN_RAD:
+            return (f"SUP_TILT_MAX must be >= ANGLE_MAX+{SUP_TILT_MARGIN_RAD:g} "
+                    f"({self.p('ANGLE_MAX') + SUP_TILT_MARGIN_RAD:.2f})")
+        if name == "ANGLE_MAX" and value > self.p("SUP_TILT_MAX") - SUP_TILT_MARGIN_RAD:
+            return (f"ANGLE_MAX must be <= SUP_TILT_MAX-{SUP_TILT_MARGIN_RAD:g} "
+                    f"({self.p('SUP_TILT_MAX') - SUP_TILT_MARGIN_RAD:.2f})")
+        if name == "SUP_RATE_MAX":
+            floor = max(SUP_RATE_FLOOR_RADS, 2.0 * self.p("PILOT_Y_RATE"))
+            if value < floor:
+                return f"SUP_RATE_MAX must be >= {floor:g} rad/s (normal flight)"
+        if name == "PILOT_Y_RATE" and 2.0 * value > self.p("SUP_RATE_MAX"):
+            return f"PILOT_Y_RATE must be <= SUP_RATE_MAX/2 ({self.p('SUP_RATE_MAX') / 2:g})"
+        if name == "CTRL_PRESET" and int(value) == PRESETS.index("thesis") \
+                and self.armed and not self.landed:
+            return "CTRL_PRESET thesis refused in flight: unstable"
+        return ""
 
     # ================================================================== outputs
     @property

@@ -51,10 +51,30 @@ class MissionItem:
         return self.cmd < 100
 
 
-def validate_mission(items: list[MissionItem]) -> str:
-    """Return "" if the flight core can fly ``items``, else why not."""
+def envelope_field(it: MissionItem, home_nwu_m: Vec3 = (0.0, 0.0, 0.0)) -> str:
+    """"" if the item's position lies inside the flight envelope around home
+    (flightcore/failsafe.py), else which field is out: "xy" (horizontal) or "z"."""
+    from flightcore.failsafe import envelope_violation
+
+    if not envelope_violation(it.pos_nwu_m, home_nwu_m):
+        return ""
+    x, y, _ = it.pos_nwu_m
+    xy_only = (math.nan, math.nan, math.nan) if not (math.isfinite(x) and math.isfinite(y)) \
+        else (x, y, math.nan)
+    return "xy" if envelope_violation(xy_only, home_nwu_m) else "z"
+
+
+def validate_mission(items: list[MissionItem], home_nwu_m: Vec3 = (0.0, 0.0, 0.0)) -> str:
+    """Return "" if the flight core can fly ``items``, else why not (every position
+    inside the flight envelope around ``home_nwu_m``)."""
+    from flightcore.failsafe import envelope_violation
+
     n = len(items)
     for i, it in enumerate(items):
+        if it.is_nav:
+            out = envelope_violation(it.pos_nwu_m, home_nwu_m)
+            if out:
+                return f"item {i}: {out}"
         if it.seq != i:
             return f"item {i}: sequence number {it.seq} out of order"
         if it.cmd in (MissionCmd.NAV_WAYPOINT, MissionCmd.NAV_LOITER_TIME):

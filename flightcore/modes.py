@@ -111,6 +111,9 @@ class Mode:
     """Setpoint kinds it takes: "position", "velocity", "attitude", "manual"."""
     is_landing: ClassVar[bool] = False
     """Disarm once landed."""
+    needs_pilot: ClassVar[bool] = False
+    """Flown from the sticks: without a pilot it takes the radio failsafe's action
+    (flightcore/failsafe.py)."""
 
     def enter(self, fc: FlightController) -> str:
         """Prepare; return "" or why the mode cannot be entered now."""
@@ -145,6 +148,7 @@ class Mode:
 class StabilizeMode(Mode):
     name = "STABILIZE"
     number = 0
+    needs_pilot = True
     accepts = frozenset({"manual", "attitude"})
 
     def enter(self, fc: FlightController) -> str:
@@ -163,6 +167,7 @@ class StabilizeMode(Mode):
 class AltHoldMode(Mode):
     name = "ALT_HOLD"
     number = 2
+    needs_pilot = True
     accepts = frozenset({"manual", "attitude"})
 
     def enter(self, fc: FlightController) -> str:
@@ -235,6 +240,7 @@ class LoiterMode(Mode):
 
     name = "LOITER"
     number = 5
+    needs_pilot = True
     needs_position = True
     accepts = frozenset({"manual"})
 

@@ -61,6 +61,7 @@ class ParamStore:
         self._index = {n: i for i, n in enumerate(self._names)}
         self._values: dict[str, float] = {n: d.default for n, d in self._defs.items()}
         self._listeners: list[Callable[[str, float], None]] = []
+        self._validators: list[Callable[[str, float], str]] = []
         self.path = path
         self.load_errors: list[str] = []
         if path is not None and path.exists():
@@ -96,8 +97,18 @@ class ParamStore:
 
     # -- writing
     def subscribe(self, listener: Callable[[str, float], None]) -> None:
-        """Call ``listener(name, value)`` after every accepted change."""
-        self._listeners.append(listener)
+        """Call ``listener(name, value)`` after every accepted change (once, however
+        often the same listener subscribes)."""
+        if listener not in self._listeners:
+            self._listeners.append(listener)
+
+    def add_validator(self, validator: Callable[[str, float], str]) -> None:
+        """Ask ``validator(name, value)`` before each notified change that passed the
+        range checks: "" lets it through, anything else is the refusal's reason (checks
+        across parameters: SUP_TILT_MAX against ANGLE_MAX, …). Loading a file is not
+        cross-checked (its values arrive one by one, in any order)."""
+        if validator not in self._validators:
+            self._validators.append(validator)
 
     def validate(self, name: str, value: float) -> str:
         """Return "" if ``value`` may be set, else the reason it may not."""
@@ -122,6 +133,11 @@ class ParamStore:
         """Validate and set; refused values leave the old one in force. Listeners hear
         of accepted changes unless ``notify`` is False (loading a file)."""
         reason = self.validate(name, value)
+        if not reason and notify and self._validators:
+            for check in self._validators:
+                reason = check(name, float(value))
+                if reason:
+                    break
         if reason:
             old = self._values.get(name, math.nan)
             return SetResult(False, old, reason)

@@ -203,6 +203,11 @@ class Bridge:
         self.compid = COMPID
         self.origin = frames.GeoOrigin(float(home[0]), float(home[1]), float(home[2]))
         self.log: Callable[[str], None] = log or (lambda _msg: None)
+        self.wall_clock: Callable[[], float] = time.monotonic
+        """Wall-clock seconds, for what ground stations do in wall time (the GCS
+        failsafe's heartbeat stamps); the owner may inject its own."""
+        self.reboot_handler: Callable[[], None] | None = None
+        """What PREFLIGHT_REBOOT_SHUTDOWN runs (set by the owner; None: refused)."""
         epoch = time.time() if boot_epoch_s is None else float(boot_epoch_s)
         self.boot_epoch_us = int(epoch * 1e6)
         now = clock()
@@ -236,7 +241,7 @@ class Bridge:
         self.unknown_messages = 0
         self.garbage_bursts = 0
         self._handlers: dict[int, Callable[[Any, Source], None]] = {
-            M.MAVLINK_MSG_ID_HEARTBEAT: _ignore,
+            M.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
             M.MAVLINK_MSG_ID_SYSTEM_TIME: _ignore,
             M.MAVLINK_MSG_ID_MISSION_ACK: _ignore,
             M.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
@@ -673,13 +678,21 @@ class Bridge:
     def _on_setpoint(self, m: Any, src: Source) -> None:
         if not self._for_us(m.target_system, m.target_component):
             return
+        if m.get_msgId() == M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE:
+            self.fc.note_gcs_seen(src.sysid, self.clock(), self.wall_clock())
         reason = self._setpoint_calls[m.get_msgId()](m)
         if reason:
             self._reject_setpoint(m.get_type(), reason)
 
+    def _on_heartbeat(self, m: Any, src: Source) -> None:
+        """A ground station's heartbeat: reported to the flight core with both clocks
+        (its GCS failsafe decides what counts; flightcore/failsafe.py)."""
+        self.fc.note_gcs_seen(src.sysid, self.clock(), self.wall_clock())
+
     def _on_manual_control(self, m: Any, src: Source) -> None:
         if not self._for_us(m.target):
             return
+        self.fc.note_gcs_seen(src.sysid, self.clock(), self.wall_clock())
         reason = self.setpoints.manual_control(m)
         if reason:
             self._reject_setpoint("MANUAL_CONTROL", reason)

@@ -91,6 +91,14 @@ def _denied(reason: str) -> Result:
     return (M.MAV_RESULT_DENIED, reason)
 
 
+def _target_result(r: Any) -> Result:
+    """A target the flight core refused: DENIED when it lies outside the flight
+    envelope (an invalid parameter), FAILED for anything else."""
+    if not r.ok and ("envelope" in r.reason or "beyond" in r.reason):
+        return _denied(r.reason)
+    return _fc_result(r)
+
+
 def _key_float(v: float) -> bytes:
     return struct.pack("<d", v)  # NaN-safe equality for the duplicate cache
 
@@ -122,6 +130,7 @@ class CommandHandler:
             M.MAV_CMD_GET_HOME_POSITION: self.get_home,
             M.MAV_CMD_DO_SET_HOME: self.set_home,
             M.MAV_CMD_PREFLIGHT_CALIBRATION: self.calibration,
+            M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self.reboot,
         }
 
     # ------------------------------------------------------------------ entry points
@@ -215,9 +224,9 @@ class CommandHandler:
 
     def takeoff(self, p: tuple[float, ...], frame: int, src: Source, is_int: bool) -> Result:
         alt = p[6]
-        if not math.isfinite(alt) or not 0.0 < alt <= 1000.0:
+        if not math.isfinite(alt) or not 0.0 < alt:
             return _denied(f"take-off altitude {alt:g} m")
-        return _fc_result(self.fc.takeoff(alt))
+        return _target_result(self.fc.takeoff(alt))  # (the envelope caps it)
 
     def condition_yaw(self, p: tuple[float, ...], frame: int, src: Source, is_int: bool
                       ) -> Result:
@@ -289,7 +298,7 @@ class CommandHandler:
                 return (M.MAV_RESULT_DENIED, r.reason)
         r = self.fc.reposition((x, y, z))
         if not r.ok:
-            return _fc_result(r)
+            return _target_result(r)
         if math.isfinite(p[3]):
             r = self.fc.set_guided_target(pos_nwu_m=(x, y, z),
                                           yaw_rad=frames.thesis_yaw_from_mav(math.radians(p[3])))
@@ -390,4 +399,21 @@ class CommandHandler:
             return (M.MAV_RESULT_UNSUPPORTED, "")
         if gyro != 0.0 or baro != 0.0:
             self.b.statustext(6, "Calibration: simulated sensors need none")
+        return ACCEPTED
+
+    def reboot(self, p: tuple[float, ...], frame: int, src: Source, is_int: bool) -> Result:
+        """PREFLIGHT_REBOOT_SHUTDOWN: param1 1 reboots the autopilot (ACK first, then the
+        vehicle starts afresh at home on the ground, parameters, mission and links kept);
+        refused while armed, as ArduPilot; 0 does nothing; shutdown and bootloader are
+        unsupported."""
+        if p[0] == 0.0:
+            return ACCEPTED
+        if p[0] != 1.0:
+            return (M.MAV_RESULT_UNSUPPORTED, "")
+        handler = self.b.reboot_handler
+        if handler is None:
+            return (M.MAV_RESULT_UNSUPPORTED, "")
+        if self.fc.armed:
+            return (M.MAV_RESULT_FAILED, "Reboot refused: armed")
+        self._after_ack.append(handler)
         return ACCEPTED

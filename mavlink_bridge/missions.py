@@ -42,7 +42,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightcore.mission import MissionCmd, MissionItem
+from flightcore.failsafe import envelope_violation
+from flightcore.mission import MissionCmd, MissionItem, envelope_field
 from flightcore.params import write_atomic
 from mavlink_bridge import frames
 from mavlink_bridge.links import Source
@@ -232,6 +233,8 @@ def flight_item(fc_seq: int, raw: RawItem, origin: frames.GeoOrigin) -> MissionI
 def _result_for_reason(reason: str) -> int:
     """A MAV_MISSION_RESULT for one of validate_mission's reasons."""
     r = reason.lower()
+    if "from home" in r:  # the envelope's horizontal limit
+        return M.MAV_MISSION_INVALID_PARAM5_X
     if "jump" in r:
         return M.MAV_MISSION_INVALID_PARAM1
     if "take-off" in r or "altitude" in r:
@@ -414,9 +417,17 @@ class MissionService:
         raw = RawItem.from_message(m)
         if seq > 0:
             try:
-                flight_item(seq - 1, raw, self.origin)
+                item = flight_item(seq - 1, raw, self.origin)
             except ItemError as exc:
                 self._finish(up, exc.result, exc.reason)
+                return
+            # the flight envelope (flightcore/failsafe.py), refused at the item that leaves it
+            out = envelope_field(item, self.fc.home_nwu_m) if item.is_nav else ""
+            if out:
+                reason = envelope_violation(item.pos_nwu_m, self.fc.home_nwu_m)
+                self._finish(up, M.MAV_MISSION_INVALID_PARAM5_X if out == "xy"
+                             else M.MAV_MISSION_INVALID_PARAM7,
+                             f"item {seq}: outside the envelope: {reason}")
                 return
         up.items[seq] = raw
         up.expected += 1

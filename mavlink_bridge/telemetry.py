@@ -187,6 +187,9 @@ def omega_max_rads(ctx: TelemetryContext) -> float:
 
 def build_heartbeat(ctx: TelemetryContext, tel: Telemetry) -> Message:
     status = mavlink.MAV_STATE_ACTIVE if tel.armed else mavlink.MAV_STATE_STANDBY
+    fs = getattr(ctx.fc, "failsafes", None)
+    if fs is not None and fs.active:
+        status = mavlink.MAV_STATE_CRITICAL  # ArduCopter: any failsafe triggered
     return mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode(tel),
         int(tel.mode_number) & 0xFFFFFFFF, status, 3)
@@ -214,8 +217,16 @@ def build_sys_status(ctx: TelemetryContext, tel: Telemetry) -> Message:
     # whether or not a fence is present (MAVProxy's fence module reads a clear bit as a
     # breach)
     health |= mavlink.MAV_SYS_STATUS_GEOFENCE
+    # RC receiver: present once a pilot (MANUAL_CONTROL, RC override) has been heard,
+    # unhealthy in the radio failsafe, as ArduPilot
+    present = SENSORS_PRESENT
+    fs = getattr(ctx.fc, "failsafes", None)
+    if fs is not None and (fs.pilot.ever or fs.radio_failsafe):
+        present |= mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+        if not fs.radio_failsafe:
+            health |= mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
     return mavlink.MAVLink_sys_status_message(
-        SENSORS_PRESENT, SENSORS_PRESENT, health, 0, UINT16_MAX, -1, -1, 0,
+        present, present, health, 0, UINT16_MAX, -1, -1, 0,
         min(ctx.errors_comm, UINT16_MAX), 0, 0, 0, 0)
 
 

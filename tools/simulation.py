@@ -97,16 +97,7 @@ class Simulation:
         self.plant = Plant(self.vehicle, cfg.environment or Environment(seed=cfg.seed),
                            substeps=cfg.physics_substeps)
         self.plant.reset(pos_nwu_m=(0.0, 0.0, cfg.initial_alt_m))
-        if cfg.sensors == "perfect":
-            self.sensors: SensorModel = PerfectSensing(self.vehicle.sensors)
-            estimator: Any = TruthEstimator(self.vehicle.airframe.gravity_mss)
-        elif cfg.sensors == "noisy":
-            self.sensors = SensorSuite(self.vehicle.sensors, seed=cfg.seed)
-            estimator = ComplementaryEstimator(
-                EstimatorGains(), gravity_mss=self.vehicle.airframe.gravity_mss,
-                mag_declination_rad=self.sensors.mag_declination_rad)
-        else:
-            raise ValueError(f"unknown sensor model {cfg.sensors!r} (perfect or noisy)")
+        estimator = self._make_sensing()
         self.params = ParamStore(all_param_defs(), path=cfg.params_file)
         self.fc = FlightController(plant_model_of(self.vehicle), self.params, estimator,
                                    cfg.loop_rate_hz, self.vehicle.motors.omega_min_rads)
@@ -119,6 +110,7 @@ class Simulation:
                 raise ValueError(f"unknown controller {cfg.controller!r}: {sorted(REGISTRY)}")
             self.params.set("CTRL_TYPE", REGISTRY[cfg.controller].number, save=False)
         self.fc.drain_events()
+        self.fc.wall_clock = time.monotonic
         self.bridge: Any = None
         self.ticks = 0
         self.hooks: list[Callable[[Simulation], None]] = []
@@ -127,6 +119,54 @@ class Simulation:
         self.monitors: list[Callable[[Simulation], None]] = []
         self._monitor_every = max(1, round(cfg.loop_rate_hz / MONITOR_RATE_HZ))
         self._next_monitor_tick = sys.maxsize
+        self._crash_told = False
+        self.add_monitor(Simulation._watch_crash)
+
+    def _make_sensing(self) -> Any:
+        """Build the sensor model (``self.sensors``) and return its estimator."""
+        cfg = self.cfg
+        if cfg.sensors == "perfect":
+            self.sensors: SensorModel = PerfectSensing(self.vehicle.sensors)
+            return TruthEstimator(self.vehicle.airframe.gravity_mss)
+        if cfg.sensors == "noisy":
+            self.sensors = SensorSuite(self.vehicle.sensors, seed=cfg.seed)
+            return ComplementaryEstimator(
+                EstimatorGains(), gravity_mss=self.vehicle.airframe.gravity_mss,
+                mag_declination_rad=self.sensors.mag_declination_rad)
+        raise ValueError(f"unknown sensor model {cfg.sensors!r} (perfect or noisy)")
+
+    def _watch_crash(self) -> None:
+        """The simulator's impact detector (a monitor): a touchdown beyond the airframe's
+        crash limits (plant GroundEvent "crash") is reported to the flight core as a
+        crash, which disarms it (never "Landed")."""
+        if not self.plant.crashed or self._crash_told:
+            return
+        self._crash_told = True
+        ev = next((e for e in reversed(self.plant.events) if e.kind == "crash"), None)
+        g = self.vehicle.ground
+        if ev is not None and ev.speed_ms > g.crash_speed_ms:
+            why = f"Impact={ev.speed_ms:.1f}>{g.crash_speed_ms:.1f} m/s"
+        elif ev is not None:
+            why = f"Tilt={math.degrees(ev.tilt_rad):.0f}>" \
+                  f"{math.degrees(g.crash_tilt_rad):.0f} deg at impact"
+        else:
+            why = "hit the ground"
+        self.fc.report_crash(why)
+        self.publish_events()
+
+    def reset(self) -> None:
+        """Reboot the vehicle without restarting the process (after a crash, say): the
+        plant back at home, on the ground, at rest; sensors, estimator and flight
+        controller fresh (disarmed, STABILIZE); parameters, the mission, the links and
+        the simulated clock (it keeps counting) kept. PREFLIGHT_REBOOT_SHUTDOWN runs
+        this too."""
+        self.plant.reset(pos_nwu_m=(0.0, 0.0, 0.0))
+        self.fc.reboot(self._make_sensing())
+        self._fc_events = self.fc.event_queue
+        self._crash_told = False
+        self.publish_events()
+
+    reboot = reset
 
     @property
     def t_s(self) -> float:
@@ -142,6 +182,8 @@ class Simulation:
         pending events (after a COMMAND_ACK) come here, so every subscriber sees them."""
         self.bridge = bridge
         self.event_sinks.insert(0, bridge.on_event)
+        bridge.wall_clock = self.fc.wall_clock
+        bridge.reboot_handler = self.reset
         bridge.take_events_from(self.publish_events)
 
     def publish_events(self) -> int:
