@@ -251,12 +251,46 @@ def memory(seconds: float) -> dict[str, Any]:
             "rss_at_end_kib": last, "growth_kib": last - first}
 
 
+def failsafe_reaction(speedups: tuple[float, ...] = (1.0, 10.0), timeout_s: float = 2.0
+                      ) -> dict[str, dict[str, float]]:
+    """GCS failsafe reaction time: a ground station (sysid 255) heartbeats at 1 Hz of wall
+    time for 3 s and stops; the time from its last heartbeat to the mode change (LAND,
+    FS_GCS_TIMEOUT = ``timeout_s``), in wall and simulated seconds, at each speed-up."""
+    from tools.simulation import Runner
+
+    out: dict[str, dict[str, float]] = {}
+    for speedup in speedups:
+        sim = _hovering_sim()
+        sim.params.set("FS_GCS_TIMEOUT", timeout_s, save=False)
+        sim.params.set("FS_GCS_ENABLE", 5, save=False)
+        runner = Runner(sim, speedup)
+        start = time.monotonic()
+        last = {"wall": -1.0, "sim": 0.0}
+        result: dict[str, float] = {}
+
+        def gcs(s, runner=runner, start=start, last=last, result=result) -> None:
+            now = time.monotonic()
+            if now - start < 3.0 and now - last["wall"] >= 1.0:
+                last["wall"], last["sim"] = now, s.t_s
+                s.fc.note_gcs_seen(255, s.t_s, now)
+            elif s.fc.mode.name == "LAND" and not result:
+                result["wall_s"] = now - last["wall"]
+                result["sim_s"] = s.t_s - last["sim"]
+                runner.stop_requested = True
+
+        sim.hooks.append(gcs)
+        runner.run(duration_s=(timeout_s + 10.0) * speedup)
+        out[f"speedup_{speedup:g}"] = result or {"wall_s": float("nan"), "sim_s": float("nan")}
+    return out
+
+
 def main(args) -> int:
     report: dict[str, Any] = {"python": sys.version.split()[0]}
     report["startup_s"] = startup()
     report["lockstep"] = lockstep_speed(args.lockstep_seconds)
     report["stages_us"] = stage_costs()
     report["pacing"] = pacing(args.pacing_seconds)
+    report["gcs_failsafe_reaction"] = failsafe_reaction()
     if args.memory_seconds > 0:
         report["memory"] = memory(args.memory_seconds)
     if args.flood_seconds > 0:
