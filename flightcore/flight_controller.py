@@ -768,7 +768,7 @@ class FlightController:
             self.guided.taking_off = False
         else:
             self.event(0, f"Crash: {why}")
-        self.failsafe_reason = f"crash: {why}"
+        self.failsafe_reason = self.failsafe_reason or f"crash: {why}"
         self.landed = True
         self._landed_since = None
 

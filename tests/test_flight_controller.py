@@ -207,6 +207,7 @@ def test_arming_check_zero_skips_the_sensor_checks_but_not_the_mode() -> None:
 def test_yaw_stick_right_turns_clockwise() -> None:
     """Sticks are pilot-convention (yaw right = clockwise); ψ is counter-clockwise."""
     sim = _airborne(5.0, sensors="perfect")
+    sim.fc.set_manual(0.0, 0.0, 0.0, 0.5)  # a pilot, or the radio failsafe takes over
     assert sim.fc.set_mode("ALT_HOLD").ok
     psi0 = sim.plant.truth().euler_rad[2]
     for _ in range(int(1.0 / sim.dt_s)):
