@@ -211,8 +211,9 @@ def fence_breached(ctx: TelemetryContext) -> bool:
 
 def build_heartbeat(ctx: TelemetryContext, tel: Telemetry) -> Message:
     status = mavlink.MAV_STATE_ACTIVE if tel.armed else mavlink.MAV_STATE_STANDBY
-    if tel.armed and fence_breached(ctx):
-        status = mavlink.MAV_STATE_CRITICAL  # a failsafe in progress
+    fs = getattr(ctx.fc, "failsafes", None)
+    if tel.armed and fence_breached(ctx) or fs is not None and fs.active:
+        status = mavlink.MAV_STATE_CRITICAL  # ArduCopter: any failsafe triggered
     return mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode(tel),
         int(tel.mode_number) & 0xFFFFFFFF, status, 3)
@@ -244,6 +245,14 @@ def build_sys_status(ctx: TelemetryContext, tel: Telemetry) -> Message:
         enabled |= mavlink.MAV_SYS_STATUS_GEOFENCE
     if f_healthy:
         health |= mavlink.MAV_SYS_STATUS_GEOFENCE
+    # RC receiver: present once a pilot (MANUAL_CONTROL, RC override) has been heard,
+    # unhealthy in the radio failsafe, as ArduPilot
+    fs = getattr(ctx.fc, "failsafes", None)
+    if fs is not None and (fs.pilot.ever or fs.radio_failsafe):
+        present |= mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+        enabled |= mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+        if not fs.radio_failsafe:
+            health |= mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
     return mavlink.MAVLink_sys_status_message(
         present, enabled, health, 0, UINT16_MAX, -1, -1, 0,
         min(ctx.errors_comm, UINT16_MAX), 0, 0, 0, 0)

@@ -189,6 +189,16 @@ class SimFaults:
         )
 
     # ------------------------------------------------------------------ injection
+    def clear_injected(self) -> None:
+        """Forget every INJECT_FAILURE fault (on a reboot); SIM_* parameters stay."""
+        for u in self.mode:
+            self.mode[u] = TYPE_OK
+        self._injected_eff = [1.0, 1.0, 1.0, 1.0]
+        self._last.clear()
+        self._gps_held.clear()
+        self._update_motors()
+        self._update_active()
+
     def inject(self, unit: float, ftype: float, instance: float) -> tuple[int, str]:
         """MAV_CMD_INJECT_FAILURE: (MAV_RESULT, text for the STATUSTEXT or "")."""
         if not self.enabled:

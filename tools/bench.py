@@ -251,6 +251,39 @@ def memory(seconds: float) -> dict[str, Any]:
             "rss_at_end_kib": last, "growth_kib": last - first}
 
 
+def failsafe_reaction(speedups: tuple[float, ...] = (1.0, 10.0), timeout_s: float = 2.0
+                      ) -> dict[str, dict[str, float]]:
+    """GCS failsafe reaction time: a ground station (sysid 255) heartbeats at 1 Hz of wall
+    time for 3 s and stops; the time from its last heartbeat to the mode change (LAND,
+    FS_GCS_TIMEOUT = ``timeout_s``), in wall and simulated seconds, at each speed-up."""
+    from tools.simulation import Runner
+
+    out: dict[str, dict[str, float]] = {}
+    for speedup in speedups:
+        sim = _hovering_sim()
+        sim.params.set("FS_GCS_TIMEOUT", timeout_s, save=False)
+        sim.params.set("FS_GCS_ENABLE", 5, save=False)
+        runner = Runner(sim, speedup)
+        start = time.monotonic()
+        last = {"wall": -1.0, "sim": 0.0}
+        result: dict[str, float] = {}
+
+        def gcs(s, runner=runner, start=start, last=last, result=result) -> None:
+            now = time.monotonic()
+            if now - start < 3.0 and now - last["wall"] >= 1.0:
+                last["wall"], last["sim"] = now, s.t_s
+                s.fc.note_gcs_seen(255, s.t_s, now)
+            elif s.fc.mode.name == "LAND" and not result:
+                result["wall_s"] = now - last["wall"]
+                result["sim_s"] = s.t_s - last["sim"]
+                runner.stop_requested = True
+
+        sim.hooks.append(gcs)
+        runner.run(duration_s=(timeout_s + 10.0) * speedup)
+        out[f"speedup_{speedup:g}"] = result or {"wall_s": float("nan"), "sim_s": float("nan")}
+    return out
+
+
 def main(args) -> int:
     from tools.progress import progress_bar
 
@@ -261,6 +294,7 @@ def main(args) -> int:
             args.lockstep_seconds)),
         ("stages_us", "stage costs", stage_costs),
         ("pacing", f"pacing {args.pacing_seconds:g} s", lambda: pacing(args.pacing_seconds)),
+        ("gcs_failsafe_reaction", "failsafe reaction", failsafe_reaction),
     ]
     if args.memory_seconds > 0:
         phases.append(("memory", f"memory {args.memory_seconds:g} s",
