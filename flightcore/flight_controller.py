@@ -15,6 +15,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from flightcore import controllers as _controllers  # noqa: F401  (registers controllers)
+from flightcore.battery import LOW, BatteryMonitor, battery_param_defs
 from flightcore.controllers.base import (
     REGISTRY,
     Controller,
@@ -30,6 +31,7 @@ from flightcore.modes import MODE_BY_NUMBER, MODES, Mode, ScriptMode, Shaper
 from flightcore.params import ParamDef, ParamStore
 from flightcore.types import (
     BaroSample,
+    BatterySample,
     ControlEffort,
     GpsSample,
     ImuSample,
@@ -91,6 +93,7 @@ def flight_param_defs() -> list[ParamDef]:
                  "Supervisor: tilt beyond this in flight stops the motors"),
         ParamDef("SUP_RATE_MAX", 20.0, 1.0, 100.0, "rad/s",
                  "Supervisor: body rate beyond this stops the motors"),
+        *battery_param_defs(),
     ]
 
 
@@ -223,6 +226,8 @@ class FlightController:
         self.omega_cmd: Vec4 = (0.0, 0.0, 0.0, 0.0)
         self._landed_since: float | None = 0.0
         self._low_thrust_since: float | None = None
+        self.battery = BatteryMonitor()
+        """What the flight core knows of the pack: the power module's readings only."""
         self.mode: Mode = MODES["STABILIZE"]()
         self.mode.enter(self)
 
@@ -231,6 +236,8 @@ class FlightController:
         """One iteration of the flight loop; returns rotor speed commands M1..M4 [rad/s]."""
         self.t_s = frame.t_s
         self._keep_samples(frame)
+        if frame.battery is not None:                                      # (~10 Hz)
+            self._battery_reading(frame.battery)
         est = self.estimator.update(frame, self.dt_s)                      # 1 estimator
         self.est = est
         ref = self.mode.run(self, est, self.dt_s)                          # 2 flight mode
@@ -261,6 +268,40 @@ class FlightController:
             self.last_gps = frame.gps
         if frame.mag is not None:
             self.last_mag = frame.mag
+
+    def _battery_reading(self, b: BatterySample) -> None:
+        """Count the charge; while armed, raise the battery failsafe as ArduCopter does."""
+        m = self.battery
+        m.update(b)
+        if self.armed:
+            level = m.level_now(self._param_cache, b.t_s)
+            if level > m.failsafe:
+                m.failsafe = level
+                self._battery_failsafe(level)
+
+    def _battery_failsafe(self, level: int) -> None:
+        """AP_BattMonitor::check_failsafes' text, then ArduCopter's handle_battery_failsafe
+        and do_failsafe_action (ArduCopter/events.cpp): on the ground disarm, in the air
+        the BATT_FS_*_ACT action (no SmartRTL here: 3 and 6 fly RTL, 4 lands)."""
+        m = self.battery
+        kind = "low" if level == LOW else "critical"
+        self.event(4, f"Battery 1 is {kind} {m.voltage_v:.2f}V used {m.consumed_mah:.0f} mAh")
+        action = int(self.p("BATT_FS_LOW_ACT" if level == LOW else "BATT_FS_CRT_ACT"))
+        if self.landed:
+            self.event(4, "Battery Failsafe - Disarming")
+            self.disarm(force=True, reason="battery failsafe")
+            return
+        self.event(4, "Battery Failsafe")
+        if action in (2, 3, 6):
+            if not self.set_mode("RTL").ok:
+                self.set_mode("LAND")
+        elif action in (1, 4):
+            self.set_mode("LAND")
+        elif action == 7:
+            if not self.set_mode("BRAKE").ok:
+                self.set_mode("LAND")
+        elif action == 5:
+            self.disarm(force=True, reason="battery failsafe terminate")
 
     def _supervise(self, est: StateEstimate, effort: ControlEffort, mix: MixerOutput) -> Vec4:
         """The last word before the motors."""
@@ -473,7 +514,7 @@ class FlightController:
         phi, th, _ = e.euler_rad
         if math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th)))) > 0.43:
             return "Leaning"
-        return ""
+        return self.battery.prearm_failure(self._param_cache)
 
     def disarm(self, force: bool = False, reason: str = "") -> CommandResult:
         """Disarm; refused in flight unless forced (ArduCopter's 21196 magic)."""
@@ -757,5 +798,7 @@ class FlightController:
             prearm_failure="" if self.armed else self.prearm_failure(),
             sensors_healthy={"gyro": e.attitude_ok, "accel": e.attitude_ok,
                              "mag": e.attitude_ok, "baro": e.altitude_ok, "gps": e.position_ok},
+            battery=(self.battery.status(self.p("BATT_CAPACITY")) if self.battery.healthy
+                     else None),
         )
 

@@ -69,6 +69,17 @@ class GpsSample:
 
 
 @dataclass(slots=True)
+class BatterySample:
+    """One reading of the power module (what an autopilot's voltage/current sensor gives)."""
+
+    t_s: float
+    voltage_v: float
+    """Pack voltage at the terminals, under load [V]."""
+    current_a: float
+    """Current drawn from the pack [A]."""
+
+
+@dataclass(slots=True)
 class TruthSample:
     """The plant's true state, given to the flight controller only by the "perfect
     sensing" sensor model (for reproducing the thesis)."""
@@ -91,6 +102,7 @@ class SensorFrame:
     mag: MagSample | None = None
     gps: GpsSample | None = None
     truth: TruthSample | None = None
+    battery: BatterySample | None = None
 
 
 # --------------------------------------------------------------------------- estimate
@@ -218,3 +230,21 @@ class Telemetry:
     prearm_failure: str = ""
     """Why arming would be refused now ("" when it would not, or when armed)."""
     sensors_healthy: dict[str, bool] = field(default_factory=dict)
+    battery: BatteryStatus | None = None
+    """The flight controller's battery monitor (None before its first reading)."""
+
+
+@dataclass(slots=True)
+class BatteryStatus:
+    """What the flight controller's battery monitor knows (flightcore.battery)."""
+
+    voltage_v: float
+    current_a: float
+    consumed_mah: float
+    """Counted from the measured current since boot [mAh]."""
+    remaining_pct: int
+    """100·(1 − consumed/BATT_CAPACITY), clamped to [0, 100]; −1 when BATT_CAPACITY is 0."""
+    time_remaining_s: int
+    """Remaining capacity over the (filtered) present current [s]; 0 when unknown."""
+    failsafe: int
+    """0 none, 1 low, 2 critical (latched until reboot, as ArduPilot's)."""

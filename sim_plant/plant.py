@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightcore.types import TruthSample, Vec3, Vec4
+from sim_plant.battery import Battery
 from sim_plant.dynamics import (
     IPHI,
     IPHID,
@@ -94,6 +95,9 @@ class Plant:
         logs one each time)."""
         self._last_disturbance: Disturbance = NO_DISTURBANCE
         self._accel_nwu: Vec3 = (0.0, 0.0, 0.0)
+        self.battery = Battery(vehicle.battery, vehicle.airframe.drag_coeff_d)
+        """The flight battery, drained by the rotors once per :meth:`step` (a reset moves
+        the vehicle, not the pack's charge)."""
 
     # ------------------------------------------------------------------ set-up
     def reset(
@@ -174,6 +178,7 @@ class Plant:
             self._n_steps += 1
             # time from a step count, not a running sum: no drift over long flights
             self.t_s = self._n_steps * h
+        self.battery.step(dt_s, self.omega_rads.tolist())
         self._truth = None
         if self.on_ground or not self.compiled:
             if self.on_ground:

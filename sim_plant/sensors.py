@@ -29,6 +29,9 @@ magnetic field. The noise figures come from the vehicle file's ``[sensors]`` tab
   horizontal, ``gps_noise_vert_m`` vertical, ``gps_vel_noise_ms`` per axis), 3D fix, a fixed
   satellite count; a fix measured at time t is delivered ``gps_latency_s`` later, stamped
   with its measurement time t.
+- battery (power module, :class:`BatterySensor`): the pack's terminal voltage and current
+  (``sim_plant.battery``) at the vehicle file's ``[battery] sensor_rate_hz`` with white noise;
+  :class:`PerfectSensing` gives the exact values on every tick.
 
 Scheduling: each sensor samples on the first tick at or after its due time; due times are
 ``t0 + k/rate`` (t0 = the plant time of the first ``sample`` call, k = 0, 1, 2 …), so rates
@@ -51,6 +54,7 @@ import numpy as np
 
 from flightcore.types import (
     BaroSample,
+    BatterySample,
     GpsSample,
     ImuSample,
     MagSample,
@@ -59,7 +63,7 @@ from flightcore.types import (
     Vec3,
 )
 from sim_plant.plant import Plant, earth_to_body
-from sim_plant.vehicle import SensorSpec
+from sim_plant.vehicle import BatterySpec, SensorSpec
 
 _BLOCK = 4096
 """Samples of noise generated per numpy call (per sensor)."""
@@ -171,7 +175,7 @@ class SensorSuite:
         "_imu_rng", "_imu_cols", "_imu_bias", "_imu_i", "_imu_bias_last",
         "_imu_white_sigma", "_imu_walk_sigma",
         "_baro_n", "_baro_bias_m", "_mag_n", "_mag_nwu", "_gps_n", "_gps_queue",
-        "_gps_latency_s", "_gps_eph_m", "_gps_epv_m",
+        "_gps_latency_s", "_gps_eph_m", "_gps_epv_m", "_battery",
     )
 
     def __init__(self, spec: SensorSpec, seed: int, home_alt_amsl_m: float = 0.0) -> None:
@@ -197,6 +201,7 @@ class SensorSuite:
         self._imu_walk_sigma = np.array(
             [spec.gyro_bias_walk_rads] * 3 + [spec.accel_bias_walk_mss] * 3, dtype=float
         ) * math.sqrt(self._imu_s.period_s)
+        self._battery: BatterySensor | None = None
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -222,6 +227,7 @@ class SensorSuite:
         self._started = False
         for s in (self._imu_s, self._baro_s, self._mag_s, self._gps_s):
             s.next_s = math.inf
+        self._battery = None
 
     def _refill_imu(self) -> None:
         """The next ``_BLOCK`` IMU errors (bias + white noise), gyro xyz then accel xyz."""
@@ -276,6 +282,7 @@ class SensorSuite:
             self._started = True
             for s in (self._imu_s, self._baro_s, self._mag_s, self._gps_s):
                 s.start(t)
+            self._battery = BatterySensor(plant.battery.spec, self.seed, t)
         te = t + _EPS_S
         imu = baro = mag = gps = None
 
@@ -346,7 +353,37 @@ class SensorSuite:
             gps = queue.popleft()[1]
             while queue and queue[0][0] <= te:  # loop slower than the GPS: newest wins
                 gps = queue.popleft()[1]
-        return SensorFrame(t, imu, baro, mag, gps)
+        batt_s = self._battery
+        batt = batt_s.sample(plant, te) if te >= batt_s.next_s else None  # type: ignore[union-attr]
+        return SensorFrame(t, imu, baro, mag, gps, None, batt)
+
+
+class BatterySensor:
+    """The power module: pack voltage and current at ``spec.sensor_rate_hz`` with white noise
+    (``voltage_noise_v``, ``current_noise_a``, 1 σ), from its own random stream (seeded from
+    the suite's seed, apart from the other sensors' streams, so adding it changed none of
+    theirs). Built by :class:`SensorSuite` on its first sample, from the plant's pack."""
+
+    __slots__ = ("spec", "_sched", "_n", "next_s")
+
+    def __init__(self, spec: BatterySpec, seed: int, t0_s: float) -> None:
+        self.spec = spec
+        self._sched = _Schedule(spec.sensor_rate_hz)
+        self._sched.start(t0_s)
+        self.next_s = t0_s
+        """Due time of the next reading [s]."""
+        ss = np.random.SeedSequence(int(seed), spawn_key=(0xBA77,))
+        self._n = _Normals(np.random.default_rng(ss))
+
+    def sample(self, plant: Plant, te: float) -> BatterySample:
+        """A reading now (the caller checked that one is due)."""
+        self._sched.advance(plant.t_s)
+        self.next_s = self._sched.next_s
+        nv, ni = self._n.take(2)
+        b = plant.battery
+        spec = self.spec
+        return BatterySample(plant.t_s, b.voltage_v + spec.voltage_noise_v * nv,
+                             b.current_a + spec.current_noise_a * ni)
 
 
 class PerfectSensing:
@@ -389,4 +426,5 @@ class PerfectSensing:
             MagSample(t, earth_to_body(phi, th, psi, self._mag_nwu)),
             GpsSample(t, truth.pos_nwu_m, truth.vel_nwu_ms, 3, self._num_sats, 0.01, 0.01),
             truth,
+            BatterySample(t, plant.battery.voltage_v, plant.battery.current_a),
         )

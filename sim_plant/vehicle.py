@@ -86,11 +86,30 @@ class SensorSpec:
 
 
 @dataclass(frozen=True, slots=True)
+class BatterySpec:
+    """The flight battery and its voltage/current sensor (``[battery]``, see sim_plant.battery)."""
+
+    model: str
+    """"lipo": the pack drains; "ideal": a pack that cannot run out."""
+    cells: int
+    capacity_mah: float
+    internal_resistance_ohm: float
+    """Per cell [Ω]."""
+    efficiency: float
+    """Motor × ESC efficiency: electrical power = mechanical power / efficiency."""
+    avionics_current_a: float
+    sensor_rate_hz: float
+    voltage_noise_v: float
+    current_noise_a: float
+
+
+@dataclass(frozen=True, slots=True)
 class Vehicle:
     airframe: Airframe
     motors: MotorSpec
     ground: GroundSpec
     sensors: SensorSpec
+    battery: BatterySpec
     source: str = field(default="default")
 
 
@@ -122,5 +141,6 @@ def load_vehicle(path: Path | None = None) -> Vehicle:
         motors=_build(MotorSpec, data["motors"], "motors"),
         ground=_build(GroundSpec, data["ground"], "ground"),
         sensors=_build(SensorSpec, data["sensors"], "sensors"),
+        battery=_build(BatterySpec, data["battery"], "battery"),
         source=str(path) if path else "default",
     )

@@ -31,7 +31,7 @@ import sys
 import time
 from array import array
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -73,6 +73,10 @@ class SimConfig:
     params_file: Path | None = None
     environment: Environment | None = None
     initial_alt_m: float = 0.0
+    battery: str | None = None
+    """The pack's model: None keeps the vehicle file's ``[battery] model`` ("lipo" by
+    default); "ideal" is a pack that cannot run out (the step scenarios and the long
+    benchmark runs fly on it, so that their figures do not depend on the pack)."""
 
 
 def plant_model_of(vehicle: Vehicle) -> PlantModel:
@@ -93,6 +97,9 @@ class Simulation:
         cfg = cfg or SimConfig()
         self.cfg = cfg
         self.vehicle = load_vehicle(cfg.vehicle_file)
+        if cfg.battery is not None:
+            self.vehicle = replace(self.vehicle,
+                                   battery=replace(self.vehicle.battery, model=cfg.battery))
         self.dt_s = 1.0 / cfg.loop_rate_hz
         self.plant = Plant(self.vehicle, cfg.environment or Environment(seed=cfg.seed),
                            substeps=cfg.physics_substeps)
@@ -118,6 +125,7 @@ class Simulation:
             if cfg.controller not in REGISTRY:
                 raise ValueError(f"unknown controller {cfg.controller!r}: {sorted(REGISTRY)}")
             self.params.set("CTRL_TYPE", REGISTRY[cfg.controller].number, save=False)
+        self.plant.battery.follow_params(self.params)  # SIM_BATT_VOLTAGE
         self.fc.drain_events()
         self.bridge: Any = None
         self.ticks = 0
