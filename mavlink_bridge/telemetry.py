@@ -32,6 +32,7 @@ ATTITUDE_TARGET            2       EXTRA1
 VFR_HUD                    4       EXTRA2
 SYSTEM_TIME                1       EXTRA3
 EXTENDED_SYS_STATE         1       EXTRA3
+BATTERY_STATUS             1       EXTRA3
 HOME_POSITION              0 (off) (sent when home changes and on request)
 =========================  ======  =======================
 
@@ -44,8 +45,16 @@ SERVO_OUTPUT_RAW: servo1..4 are the motors M1 front, M2 right, M3 rear, M4 left 
 thesis's '+' frame, M1/M3 spinning one way and M2/M4 the other), as PWM
 1000 + 1000·Ω_cmd/Ω_max [µs]; servo5..8 are 0 (unused).
 
-Honesty: there is no battery model, so SYS_STATUS says voltage UINT16_MAX, current −1,
-remaining −1 (unknown) and claims no battery sensor; BATTERY_STATUS is not sent.
+Battery (the flight controller's monitor, flightcore.battery): SYS_STATUS carries
+voltage_battery [mV], current_battery [cA], battery_remaining [%] and the
+MAV_SYS_STATUS_SENSOR_BATTERY bit (present and enabled; healthy while a reading has come and
+no battery failsafe has triggered, as ArduPilot). BATTERY_STATUS goes in the EXTRA3 group, as
+ArduCopter's GCS_Mavlink.cpp has it, at 1 Hz: voltages[0] is the whole pack (the monitor
+measures no cells; ArduPilot's GCS_Common.cpp fills it so for an analog monitor), the rest
+UINT16_MAX; current_consumed [mAh], energy_consumed −1, battery_remaining [%],
+time_remaining [s], charge_state OK / LOW / CRITICAL. With a battery failsafe triggered the
+HEARTBEAT's system_status is MAV_STATE_CRITICAL (ArduCopter's vehicle_system_status: any
+failsafe), armed or not, until reboot.
 """
 
 from __future__ import annotations
@@ -87,6 +96,7 @@ SENSORS_PRESENT = (
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | mavlink.MAV_SYS_STATUS_AHRS
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
 )
 _CONTROL_BITS = (
     mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
@@ -187,6 +197,8 @@ def omega_max_rads(ctx: TelemetryContext) -> float:
 
 def build_heartbeat(ctx: TelemetryContext, tel: Telemetry) -> Message:
     status = mavlink.MAV_STATE_ACTIVE if tel.armed else mavlink.MAV_STATE_STANDBY
+    if tel.battery is not None and tel.battery.failsafe:
+        status = mavlink.MAV_STATE_CRITICAL
     return mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode(tel),
         int(tel.mode_number) & 0xFFFFFFFF, status, 3)
@@ -214,9 +226,36 @@ def build_sys_status(ctx: TelemetryContext, tel: Telemetry) -> Message:
     # whether or not a fence is present (MAVProxy's fence module reads a clear bit as a
     # breach)
     health |= mavlink.MAV_SYS_STATUS_GEOFENCE
+    b = tel.battery
+    if b is None:
+        mv, ca, pct = UINT16_MAX, -1, -1
+    else:
+        mv = _clamp_int(b.voltage_v * 1000.0, 0, UINT16_MAX - 1)
+        ca = _i16(b.current_a * 100.0)
+        pct = b.remaining_pct
+        if not b.failsafe:
+            health |= mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
     return mavlink.MAVLink_sys_status_message(
-        SENSORS_PRESENT, SENSORS_PRESENT, health, 0, UINT16_MAX, -1, -1, 0,
+        SENSORS_PRESENT, SENSORS_PRESENT, health, 0, mv, ca, pct, 0,
         min(ctx.errors_comm, UINT16_MAX), 0, 0, 0, 0)
+
+
+_CHARGE_STATE = (mavlink.MAV_BATTERY_CHARGE_STATE_OK, mavlink.MAV_BATTERY_CHARGE_STATE_LOW,
+                 mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL)
+
+
+def build_battery_status(ctx: TelemetryContext, tel: Telemetry) -> Message | None:
+    """BATTERY_STATUS of battery 0 (None before the monitor's first reading)."""
+    b = tel.battery
+    if b is None:
+        return None
+    volts = [UINT16_MAX] * 10
+    volts[0] = _clamp_int(b.voltage_v * 1000.0, 0, UINT16_MAX - 1)
+    return mavlink.MAVLink_battery_status_message(
+        0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, INT16_MAX, volts,
+        _i16(b.current_a * 100.0), _clamp_int(b.consumed_mah, 0, 2**31 - 1), -1,
+        b.remaining_pct, max(0, b.time_remaining_s), _CHARGE_STATE[min(b.failsafe, 2)],
+        [0, 0, 0, 0], 0, 0)
 
 
 def build_attitude(ctx: TelemetryContext, tel: Telemetry) -> Message:
@@ -468,6 +507,8 @@ STREAMS: tuple[StreamDef, ...] = (
               _M.MAV_DATA_STREAM_EXTRA3, build_system_time),
     StreamDef(_M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, "EXTENDED_SYS_STATE", 1.0,
               _M.MAV_DATA_STREAM_EXTRA3, build_extended_sys_state),
+    StreamDef(_M.MAVLINK_MSG_ID_BATTERY_STATUS, "BATTERY_STATUS", 1.0,
+              _M.MAV_DATA_STREAM_EXTRA3, build_battery_status),
     StreamDef(_M.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION", 0.0, None,
               build_home_position),
 )

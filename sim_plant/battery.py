@@ -110,7 +110,8 @@ class Battery:
         """Draw the current of the rotors at ``omega_rads`` (4 speeds [rad/s]) for ``dt_s``."""
         w1, w2, w3, w4 = omega_rads
         spec = self.spec
-        p_w = self._d * (abs(w1) ** 3 + abs(w2) ** 3 + abs(w3) ** 3 + abs(w4) ** 3)
+        # (rotor speeds are >= 0: the plant clamps them to [omega_min, omega_max])
+        p_w = self._d * (w1 * w1 * w1 + w2 * w2 * w2 + w3 * w3 * w3 + w4 * w4 * w4)
         p_w /= spec.efficiency
         r = self.r_ohm
         i_av = spec.avionics_current_a

@@ -234,7 +234,7 @@ def test_set_message_interval_measured(gcs):
     assert wait_for(gcs, "VFR_HUD", 1.5) is not None
     command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0)
     # a message this vehicle cannot stream
-    ack = command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_BATTERY_STATUS, 1e5)
+    ack = command(gcs, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_DISTANCE_SENSOR, 1e5)
     assert ack.result == M.MAV_RESULT_UNSUPPORTED
 
 

@@ -35,11 +35,12 @@ def _rss_kib() -> int:
     return -1
 
 
-def _hovering_sim(bridge: bool = False, sink: socket.socket | None = None):
+def _hovering_sim(bridge: bool = False, sink: socket.socket | None = None,
+                  battery: str | None = None):
     from tools.cli import AutoTakeoff
     from tools.simulation import SimConfig, Simulation
 
-    sim = Simulation(SimConfig())
+    sim = Simulation(SimConfig(battery=battery))
     if bridge:
         from mavlink_bridge.bridge import Bridge
 
@@ -242,13 +243,52 @@ def startup() -> dict[str, float]:
 
 
 def memory(seconds: float) -> dict[str, Any]:
-    sim = _hovering_sim()
+    sim = _hovering_sim(battery="ideal")  # a pack that cannot run out: an hour of hover
     sim.run_for(60.0)
     first = _rss_kib()
     sim.run_for(max(0.0, seconds - 80.0))
     last = _rss_kib()
     return {"sim_seconds": seconds, "rss_after_first_minute_kib": first,
             "rss_at_end_kib": last, "growth_kib": last - first}
+
+
+def battery_figures(max_sim_s: float = 3600.0) -> dict[str, Any]:
+    """Hover time of the default pack, measured: lockstep hover at 10 m (full stack, noisy
+    sensors; the low failsafe's action switched off) until the low and then the critical
+    battery failsafe (whose LAND ends the hover), beside the model's own
+    integration (``sim_plant.battery.hover_estimate`` to BATT_CRT_VOLT); and the cost of
+    ``Battery.step`` per tick [µs]."""
+    from sim_plant.battery import Battery, hover_estimate
+
+    sim = _hovering_sim()
+    sim.params.set("BATT_FS_LOW_ACT", 0, save=False)  # hover on past the low level
+    wall0 = time.perf_counter()
+    # (_hovering_sim flew the first 20 s; the pack was full at t = 0)
+    sim.run_until(lambda s: s.fc.battery.failsafe >= 1, max_sim_s)
+    low_s = sim.t_s
+    sim.run_until(lambda s: s.fc.battery.failsafe >= 2, max_sim_s)
+    measured = sim.t_s
+    wall = time.perf_counter() - wall0
+    v, a = sim.vehicle, sim.vehicle.airframe
+    est = hover_estimate(v.battery, a.mass_kg, a.gravity_mss, a.thrust_coeff_b, a.drag_coeff_d,
+                         sim.params["BATT_CRT_VOLT"] / v.battery.cells)
+    bat = Battery(v.battery, a.drag_coeff_d)
+    w = [a.hover_omega_rads] * 4
+    n = 200_000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        bat.step(0.0025, w)
+    step_us = (time.perf_counter() - t0) / n * 1e6
+    return {"pack": f"{v.battery.cells}S {v.battery.capacity_mah:.0f} mAh",
+            "hover_current_a": round(est["current_a"], 2),
+            "hover_power_w": round(est["electrical_power_w"], 1),
+            "hover_to_low_s_measured": round(low_s, 1),
+            "hover_to_critical_s_measured": round(measured, 1),
+            "hover_to_critical_s_model": est["hover_time_s"],
+            "consumed_mah_at_critical": round(sim.fc.battery.consumed_mah, 0),
+            "mode_after_critical": sim.fc.mode.name,
+            "lockstep_wall_s": round(wall, 1),
+            "battery_step_us": round(step_us, 3)}
 
 
 def main(args) -> int:
@@ -259,6 +299,7 @@ def main(args) -> int:
     report["pacing"] = pacing(args.pacing_seconds)
     if args.memory_seconds > 0:
         report["memory"] = memory(args.memory_seconds)
+    report["battery"] = battery_figures()
     if args.flood_seconds > 0:
         from tools.bench_mavlink import mavlink_figures
 

@@ -341,7 +341,7 @@ def run_scenario(
     parameters (gains) after the preset."""
     scn = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     sim = Simulation(SimConfig(controller=controller, gains=gains, sensors=sensors, seed=seed,
-                               initial_alt_m=START_ALT_M))
+                               initial_alt_m=START_ALT_M, battery="ideal"))
     for name, value in (overrides or {}).items():
         r = sim.params.set(name, value, save=False)
         if not r.ok:
