@@ -10,7 +10,7 @@ import pytest
 from flightcore.battery import CRITICAL, LOW
 from sim_plant.battery import LIPO_OCV_TABLE, Battery, cell_ocv_v, soc_of_cell_ocv
 from sim_plant.vehicle import load_vehicle
-from tests.bridge_harness import M, Vehicle, arm_and_takeoff, command, wait_armable, wait_for
+from tests.bridge_harness import M, Vehicle, arm_and_takeoff, command, drain, wait_armable, wait_for
 from tools.cli import AutoTakeoff
 from tools.simulation import SimConfig, Simulation
 
@@ -156,7 +156,8 @@ def test_udp_telemetry_and_failsafe():
         assert ack is not None and ack.result != M.MAV_RESULT_ACCEPTED
         _texts_until(c, "Battery 1 low voltage failsafe", 5.0)
         _param_set(c, "SIM_BATT_VOLTAGE", 12.6)
-        wait_for(c, "SYS_STATUS", 5.0, lambda m: m.voltage_battery > 12000)
+        drain(c)  # (SYS_STATUS sent before the change are still queued)
+        assert wait_for(c, "SYS_STATUS", 5.0, lambda m: m.voltage_battery > 12000) is not None
 
         # in flight: low (RTL), then critical (LAND)
         _param_set(c, "BATT_LOW_TIMER", 2)
