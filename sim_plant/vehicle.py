@@ -18,6 +18,7 @@ from typing import Any
 DEFAULT_VEHICLE_FILE = Path(__file__).with_name("default_vehicle.toml")
 
 MOTOR_MODELS = ("lag", "ideal")
+BATTERY_MODELS = ("lipo", "ideal")
 """``[motors] model``: "lag" = first-order lag of rotor speed, "ideal" = no lag."""
 
 
@@ -96,11 +97,30 @@ class SensorSpec:
 
 
 @dataclass(frozen=True, slots=True)
+class BatterySpec:
+    """The flight battery and its voltage/current sensor (``[battery]``, see sim_plant.battery)."""
+
+    model: str
+    """"lipo": the pack drains; "ideal": a pack that cannot run out."""
+    cells: int
+    capacity_mah: float
+    internal_resistance_ohm: float
+    """Per cell [Ω]."""
+    efficiency: float
+    """Motor × ESC efficiency: electrical power = mechanical power / efficiency."""
+    avionics_current_a: float
+    sensor_rate_hz: float
+    voltage_noise_v: float
+    current_noise_a: float
+
+
+@dataclass(frozen=True, slots=True)
 class Vehicle:
     airframe: Airframe
     motors: MotorSpec
     ground: GroundSpec
     sensors: SensorSpec
+    battery: BatterySpec
     source: str = field(default="default")
     faults: dict[str, float] = field(default_factory=dict)
     """The optional ``[faults]`` table: simulator parameters (SIM_*, SYS_FAILURE_EN, see
@@ -152,6 +172,9 @@ LIMITS: dict[str, Limit] = {
     "imu_rate_hz": _POS, "baro_rate_hz": _POS, "mag_rate_hz": _POS, "gps_rate_hz": _POS,
     "gps_latency_s": Limit(0.0, 2.0, lo_incl=True),
     "gps_num_sats": Limit(0.0, 255.0, lo_incl=True),
+    # [battery]
+    "cells": Limit(0.0, 14.0), "capacity_mah": _POS, "internal_resistance_ohm": _NONNEG,
+    "efficiency": Limit(0.0, 1.0), "avionics_current_a": _NONNEG, "sensor_rate_hz": _POS,
 }
 """Range of every numeric key; keys not listed (noise, bias) must not be negative."""
 
@@ -160,8 +183,9 @@ def _check_value(section: str, key: str, value: Any, where: str) -> Any:
     """The value of one key, checked (and converted to float where a number belongs)."""
     at = f"{where}[{section}] {key}"
     if key == "model":
-        if not isinstance(value, str) or value not in MOTOR_MODELS:
-            raise VehicleFileError(f"{at}: must be one of {', '.join(map(repr, MOTOR_MODELS))}"
+        models = BATTERY_MODELS if section == "battery" else MOTOR_MODELS
+        if not isinstance(value, str) or value not in models:
+            raise VehicleFileError(f"{at}: must be one of {', '.join(map(repr, models))}"
                                    f", got {value!r}")
         return value
     if key == "mag_field_ned_gauss":
@@ -173,7 +197,7 @@ def _check_value(section: str, key: str, value: Any, where: str) -> Any:
         if not all(math.isfinite(v) for v in vec) or not any(vec):
             raise VehicleFileError(f"{at}: must be a finite, non-zero field, got {value!r}")
         return vec
-    if key == "gps_num_sats":
+    if key in ("gps_num_sats", "cells"):
         if isinstance(value, bool) or not isinstance(value, int):
             raise VehicleFileError(f"{at}: must be a whole number, got {value!r}")
     elif not _is_number(value):
@@ -183,7 +207,7 @@ def _check_value(section: str, key: str, value: Any, where: str) -> Any:
     why = LIMITS.get(key, _NONNEG).check(float(value))
     if why:
         raise VehicleFileError(f"{at}: {why}, got {value!r}")
-    return value if key == "gps_num_sats" else float(value)
+    return value if key in ("gps_num_sats", "cells") else float(value)
 
 
 def _is_number(v: Any) -> bool:
@@ -248,6 +272,7 @@ def load_vehicle(path: Path | None = None) -> Vehicle:
         motors=_build(MotorSpec, data["motors"], "motors", where),
         ground=_build(GroundSpec, data["ground"], "ground", where),
         sensors=_build(SensorSpec, data["sensors"], "sensors", where),
+        battery=_build(BatterySpec, data["battery"], "battery", where),
         source=str(path) if path else "default",
         faults=_faults(data.get("faults", {}), where),
     )
