@@ -47,6 +47,11 @@ class GroundEvent:
     tilt_rad: float
 
 
+BATTERY_STEP_S = 0.02 - 1e-9
+"""The pack is drained at 50 Hz (with the rotor speeds at that tick), not at the loop
+rate: a pack changes slowly, its sensor reads at 10 Hz, and stepping it every 400 Hz tick
+cost 3 µs, a tenth of the whole tick (measured)."""
+
 MAX_GROUND_EVENTS = 256
 """Ground events kept (the oldest go first)."""
 
@@ -96,6 +101,7 @@ class Plant:
         self._last_disturbance: Disturbance = NO_DISTURBANCE
         self._accel_nwu: Vec3 = (0.0, 0.0, 0.0)
         self.battery = Battery(vehicle.battery, vehicle.airframe.drag_coeff_d)
+        self._battery_dt_s = 0.0
         """The flight battery, drained by the rotors once per :meth:`step` (a reset moves
         the vehicle, not the pack's charge)."""
 
@@ -178,7 +184,10 @@ class Plant:
             self._n_steps += 1
             # time from a step count, not a running sum: no drift over long flights
             self.t_s = self._n_steps * h
-        self.battery.step(dt_s, self.omega_rads.tolist())
+        self._battery_dt_s += dt_s
+        if self._battery_dt_s >= BATTERY_STEP_S:
+            self.battery.step(self._battery_dt_s, self.omega_rads.tolist())
+            self._battery_dt_s = 0.0
         self._truth = None
         if self.on_ground or not self.compiled:
             if self.on_ground:
