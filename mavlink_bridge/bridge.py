@@ -44,10 +44,18 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge import frames
 from mavlink_bridge.commands import CommandHandler
-from mavlink_bridge.links import Addr, Link, Source, open_link
+from mavlink_bridge.links import (
+    Addr,
+    Link,
+    Source,
+    all_interfaces_warning,
+    is_loopback,
+    open_link,
+)
 from mavlink_bridge.missions import MissionService
 from mavlink_bridge.params import ParamService
 from mavlink_bridge.setpoints import Setpoints
+from mavlink_bridge.signing import Signing
 from mavlink_bridge.telemetry import (
     STREAM_BY_ID,
     STREAM_GROUPS,
@@ -71,6 +79,14 @@ SETPOINT_REJECT_INTERVAL_S = 1.0
 MAX_REQUEST_DATA_STREAM_HZ = 50.0
 GARBAGE_QUIET_S = 1.0
 """A new garbage burst is logged after this long without garbage [s]."""
+MAX_DATAGRAMS_PER_POLL = 64
+"""Datagrams (or TCP/serial reads) taken from all links in one :meth:`Bridge.poll`; the
+rest wait in the sockets for the next tick (the kernel drops what overflows them)."""
+MAX_MESSAGES_PER_POLL = 64
+"""Messages handled in one poll; the rest of a datagram waits in its parser."""
+POLL_BUDGET_S = 0.001
+"""Wall time one poll may spend on input before it leaves the rest for the next tick [s]
+(checked every few messages), so that no flood can stop the flight loop."""
 
 CAPABILITIES = (
     M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -119,6 +135,8 @@ def flight_sw_version() -> int:
 @dataclass(slots=True)
 class _PeerState:
     parser: Any
+    schedule: StreamSchedule
+    """This peer's streams: rates one peer sets are its own."""
     in_garbage: bool = False
     last_garbage_s: float = -math.inf
     garbage_bytes: int = 0
@@ -129,7 +147,6 @@ class _LinkState:
     link: Link
     mav: Any
     """The link's encoder (its own sequence numbers)."""
-    schedule: StreamSchedule
     peers: dict[Addr, _PeerState] = field(default_factory=dict)
     fds: list[int] = field(default_factory=list)
 
@@ -194,6 +211,7 @@ class Bridge:
         tlog: Path | None = None,
         log: Callable[[str], None] | None = None,
         boot_epoch_s: float | None = None,
+        signing: Signing | None = None,
     ) -> None:
         if not 1 <= int(sysid) <= 255:
             raise ValueError(f"sysid {sysid} outside 1..255")
@@ -206,6 +224,12 @@ class Bridge:
         epoch = time.time() if boot_epoch_s is None else float(boot_epoch_s)
         self.boot_epoch_us = int(epoch * 1e6)
         now = clock()
+        self.signing = signing if signing is not None else Signing(log=self.log)
+        self.refused_setup_signing = 0
+        self._backlog: list[tuple[_LinkState, Addr, _PeerState]] = []
+        self._budget = [MAX_DATAGRAMS_PER_POLL, MAX_MESSAGES_PER_POLL, 0.0]
+        self.input_deferred = 0
+        """Polls that left input for the next tick (the per-tick budget was spent)."""
         self._poller = _Poller()
         self._poll_fds = self._poller.poll_function()
         self._states: list[_LinkState] = []
@@ -261,6 +285,7 @@ class Bridge:
             M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._on_setpoint,
             M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
             M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
+            M.MAVLINK_MSG_ID_SETUP_SIGNING: self._on_setup_signing,
         }
         self._setpoint_calls: dict[int, Callable[[Any], str]] = {
             M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self.setpoints.set_attitude_target,
@@ -274,6 +299,9 @@ class Bridge:
             self.log(f"mavlink: {st.link.kind} link {st.link.url}"
                      + (f" (local port {st.link.local_port})"
                         if hasattr(st.link, "local_port") else ""))
+            warning = all_interfaces_warning(st.link.url, getattr(st.link, "bind_host", "-"))
+            if warning:
+                self.log(warning)
         self._first_heartbeat(now)
 
     def _first_heartbeat(self, now: float) -> None:
@@ -285,19 +313,27 @@ class Bridge:
         msg = STREAM_BY_ID[hb].build(self.ctx, tel)
         logged = False
         for st in self._states:
-            if hb in st.schedule.next_s:
-                buf = self._pack(st, msg)
-                st.link.broadcast(buf)
-                if self.tlog is not None and not logged:  # once, not once per link
-                    self.tlog.write(now, buf)
-                    logged = True
-                st.schedule.next_s[hb] = now + st.schedule.interval_s[hb]
-                st.schedule.next_due = min(st.schedule.next_s.values())
+            if not st.link.peers:
+                continue
+            buf = self._pack(st, msg)
+            for addr in list(st.link.peers):
+                sched = self._peer(st, addr).schedule
+                if hb in sched.next_s:
+                    st.link.write(buf, addr)
+                    sched.next_s[hb] = now + sched.interval_s[hb]
+                    sched.next_due = min(sched.next_s.values())
+            if self.tlog is not None and not logged:  # once, not once per link
+                self.tlog.write(now, buf)
+                logged = True
 
     # ================================================================== links
     def _add_link(self, link: Link, now: float) -> None:
         mav = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
-        st = _LinkState(link, mav, StreamSchedule(now))
+        self.signing.attach(mav)
+        mav.signing.link_id = 0
+        st = _LinkState(link, mav)
+        for addr in link.peers:
+            self._peer(st, addr, now)
         self._states.append(st)
         self._by_link[id(link)] = st
         self._watch(st)
@@ -315,6 +351,19 @@ class Bridge:
             self._unwatched.remove(st)
         st.link.changed = False
 
+    def _peer(self, st: _LinkState, addr: Addr, now: float | None = None) -> _PeerState:
+        """The bridge's state for one address of a link (created on first use)."""
+        peer = st.peers.get(addr)
+        if peer is None:
+            parser = self.signing.new_parser(self.sysid, self.compid)
+            peer = _PeerState(parser, StreamSchedule(self.clock() if now is None else now))
+            st.peers[addr] = peer
+            if len(st.peers) > 64:  # forget parsers of long-gone peers
+                for old in list(st.peers)[:16]:
+                    if old not in st.link.peers and old != addr:
+                        del st.peers[old]
+        return peer
+
     @property
     def links(self) -> list[Link]:
         return [st.link for st in self._states]
@@ -324,9 +373,15 @@ class Bridge:
         """Handle all pending input on every link; returns the number of messages
         handled. Never blocks; costs one epoll call when there is nothing to read."""
         ready = self._poll_fds()
-        if not ready and not self._unwatched:
+        if not ready and not self._unwatched and not self._backlog:
             return 0
+        self._budget = [MAX_DATAGRAMS_PER_POLL, MAX_MESSAGES_PER_POLL,
+                        time.perf_counter() + POLL_BUDGET_S]
         n = 0
+        if self._backlog:
+            backlog, self._backlog = self._backlog, []
+            for st, addr, peer in backlog:
+                n += self._take(st, addr, peer)
         seen: set[int] = set()
         owner = self._poller.owner
         for ev in ready:
@@ -338,17 +393,23 @@ class Bridge:
             n += self._read(st)
         for st in self._unwatched:
             n += self._read(st)
+        if self._backlog or self._budget[0] <= 0:
+            self.input_deferred += 1
         if n:
             self._next_due = -math.inf  # answers may be queued: look at once
         return n
 
     def _read(self, st: _LinkState) -> int:
         link = st.link
+        budget = self._budget
+        if budget[0] <= 0 or budget[1] <= 0:
+            return 0
         try:
-            chunks = link.recv()
+            chunks = link.recv(budget[0])
         except Exception as exc:  # noqa: BLE001  (a transport bug must not stop the loop)
             self._note_error(f"recv {link.url}", exc)
             chunks = []
+        budget[0] -= len(chunks)
         n = 0
         for data, addr in chunks:
             n += self._feed(st, data, addr)
@@ -359,40 +420,70 @@ class Bridge:
         return n
 
     def _feed(self, st: _LinkState, data: bytes, addr: Addr) -> int:
-        peer = st.peers.get(addr)
-        if peer is None:
-            parser = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
-            parser.robust_parsing = True
-            peer = _PeerState(parser)
-            st.peers[addr] = peer
-            if len(st.peers) > 64:  # forget parsers of long-gone peers
-                for old in list(st.peers)[:16]:
-                    if old not in st.link.peers:
-                        del st.peers[old]
-        try:
-            msgs = peer.parser.parse_buffer(data) or ()
-        except Exception as exc:  # noqa: BLE001  (MAVError and friends on bad input)
-            self._garbage(st, peer, addr, len(data), f"parser: {exc}")
-            peer.parser.buf = bytearray()
-            peer.parser.buf_index = 0
-            return 0
+        peer = self._peer(st, addr)
+        return self._take(st, addr, peer, data)
+
+    def _take(self, st: _LinkState, addr: Addr, peer: _PeerState, data: bytes = b"") -> int:
+        """Parse and handle what ``data`` (added to the peer's parser) holds, within the
+        poll's budget; what is left waits in the parser for the next poll."""
+        parser = peer.parser
+        budget = self._budget
         n = 0
-        for msg in msgs:
+        accepted = signed = False
+        first = True
+        while True:
+            if budget[1] <= 0 or (n & 7 == 7 and time.perf_counter() > budget[2]):
+                budget[1] = 0
+                self._backlog.append((st, addr, peer))
+                break
+            try:
+                msg = parser.parse_char(data if first else b"")
+            except Exception as exc:  # noqa: BLE001  (MAVError and friends on bad input)
+                self._garbage(st, peer, addr, len(data), f"parser: {exc}")
+                parser.buf = bytearray()
+                parser.buf_index = 0
+                break
+            first = False
+            if msg is None:
+                break
+            budget[1] -= 1
             mid = msg.get_msgId()
             if mid == M.MAVLINK_MSG_ID_BAD_DATA:
                 reason = str(getattr(msg, "reason", ""))
                 if reason.startswith("unknown MAVLink message ID"):
                     self.unknown_messages += 1
                     continue
+                if reason == "Invalid signature":
+                    kind = parser.refusal or "unsigned"
+                    parser.refusal = None
+                    self.signing.note_refused(kind, f"{st.link.url} from {addr}",
+                                              self.statustext)
+                    continue
                 self._garbage(st, peer, addr, len(msg.get_msgbuf()), reason)
                 continue
             peer.in_garbage = False
             n += 1
             self.rx_messages += 1
+            if not accepted:
+                accepted = True
+                if st.link.heard(addr):
+                    self._hello(st, addr)
+            if msg._signed and not signed:
+                signed = True
+                if addr not in st.link.peers:
+                    st.link.confirm(addr)
             if self.tlog is not None:
                 self.tlog.write(self.clock(), msg.get_msgbuf())
             self._dispatch(st, addr, msg)
         return n
+
+    def _hello(self, st: _LinkState, addr: Addr) -> None:
+        """A new address: HEARTBEAT to it at once (a quick answer for the client, and the
+        packet whose bounce shows a forged or closed source port)."""
+        now = self.clock()
+        self.ctx.now_s = now
+        msg = STREAM_BY_ID[M.MAVLINK_MSG_ID_HEARTBEAT].build(self.ctx, self.fc.telemetry())
+        st.link.write(self._pack(st, msg), addr)
 
     def _garbage(self, st: _LinkState, peer: _PeerState, addr: Addr, nbytes: int,
                  reason: str) -> None:
@@ -510,35 +601,48 @@ class Bridge:
             for seq in self.fc.drain_mission_reached():
                 self.send(None, self.missions.reached_message(seq))
             self.send(None, self.missions.mission_current_message())
+        next_stream = math.inf
         for st in self._states:
-            if st.schedule.next_due > now + eps:
-                continue
-            for mid in st.schedule.pop_due(now):
-                if mid in built:
-                    msg = built[mid]
-                else:
-                    if tel is None:
-                        tel = self.fc.telemetry()
-                        ctx.now_s = now
-                    msg = STREAM_BY_ID[mid].build(ctx, tel)
-                    built[mid] = msg
-                if msg is not None:
-                    buf = self._pack(st, msg)
-                    st.link.broadcast(buf)
-                    if self.tlog is not None and mid not in logged:  # once per message
-                        self.tlog.write(now, buf)
-                        logged.add(mid)
+            link = st.link
+            packed: dict[int, bytes] = {}
+            for addr in link.peers:
+                sched = st.peers[addr].schedule if addr in st.peers else \
+                    self._peer(st, addr, now).schedule
+                if sched.next_due > now + eps:
+                    next_stream = min(next_stream, sched.next_due)
+                    continue
+                for mid in sched.pop_due(now):
+                    buf = packed.get(mid)
+                    if buf is None:
+                        if mid in built:
+                            msg = built[mid]
+                        else:
+                            if tel is None:
+                                tel = self.fc.telemetry()
+                                ctx.now_s = now
+                            msg = STREAM_BY_ID[mid].build(ctx, tel)
+                            built[mid] = msg
+                        if msg is None:
+                            continue
+                        buf = packed[mid] = self._pack(st, msg)
+                        if self.tlog is not None and mid not in logged:  # once per message
+                            self.tlog.write(now, buf)
+                            logged.add(mid)
+                    link.write(buf, addr)
+                next_stream = min(next_stream, sched.next_due)
         if now + eps >= self._next_events_s:
             self._next_events_s += EVENTS_INTERVAL_S
             if self._next_events_s <= now:
                 self._next_events_s = now + EVENTS_INTERVAL_S
             self._events(now, tel)
+            self.signing.tick()
+            for st in self._states:
+                st.link.maintain()
         if self.params.busy:
             self.params.pump()
         if now + eps >= self.missions.next_service_s:
             self.missions.service(now)
-        nxt = min(self._next_events_s, self.missions.next_service_s,
-                  min((st.schedule.next_due for st in self._states), default=math.inf))
+        nxt = min(self._next_events_s, self.missions.next_service_s, next_stream)
         if self.params.busy:
             nxt = now
         self._next_due = nxt
@@ -560,17 +664,27 @@ class Bridge:
             self.send(None, build_home_position(self.ctx, tel))
 
     # ================================================================== streams
-    def set_stream_rate(self, link: Link, msg_id: int, hz: float | None) -> None:
-        """Stream ``msg_id`` on ``link`` at ``hz`` (0 off, None default)."""
-        st = self._by_link.get(id(link))
-        if st is None:
-            return
-        st.schedule.set_rate(msg_id, hz, self.clock())
+    def _schedules(self, who: Link | Source) -> list[StreamSchedule]:
+        """The stream schedules a rate request changes: the requesting peer's (a
+        Source), or those of every peer of a link."""
+        if isinstance(who, Source):
+            st = self._by_link.get(id(who.link))
+            return [] if st is None else [self._peer(st, who.addr).schedule]
+        st = self._by_link.get(id(who))
+        return [] if st is None else [self._peer(st, a).schedule for a in who.peers]
+
+    def set_stream_rate(self, who: Link | Source, msg_id: int, hz: float | None) -> None:
+        """Stream ``msg_id`` at ``hz`` (0 off, None default) to the peer that asked (a
+        :class:`Source`: rates are per peer), or to every peer of a link."""
+        now = self.clock()
+        for sched in self._schedules(who):
+            sched.set_rate(msg_id, hz, now)
         self._next_due = -math.inf
 
-    def stream_rate(self, link: Link, msg_id: int) -> float:
-        st = self._by_link.get(id(link))
-        return 0.0 if st is None else st.schedule.rate_hz(msg_id)
+    def stream_rate(self, who: Link | Source, msg_id: int) -> float:
+        """The rate of ``msg_id`` for a peer (or the first peer of a link) [Hz]."""
+        scheds = self._schedules(who)
+        return scheds[0].rate_hz(msg_id) if scheds else 0.0
 
     def autopilot_version(self) -> Any:
         uid = (0x6D61767175 << 16) | (self.sysid << 8) | self.compid
@@ -668,7 +782,7 @@ class Bridge:
                 return
             hz = min(hz, MAX_REQUEST_DATA_STREAM_HZ)
         for mid in ids:
-            self.set_stream_rate(src.link, mid, hz)
+            self.set_stream_rate(src, mid, hz)
 
     def _on_setpoint(self, m: Any, src: Source) -> None:
         if not self._for_us(m.target_system, m.target_component):
@@ -728,9 +842,51 @@ class Bridge:
         self.send(src, M.MAVLink_file_transfer_protocol_message(
             int(m.target_network), src.sysid, src.compid, list(body)))
 
+    def _on_setup_signing(self, m: Any, src: Source) -> None:
+        """SETUP_SIGNING: allowed while disarmed, and then only from a packet signed with
+        the key in force or, while no key is set, from this machine (a loopback address
+        or a serial port: the nearest thing to ArduPilot's USB); refused silently
+        otherwise, with a line in the log."""
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        local = src.addr is None or is_loopback(src.addr)
+        why = ""
+        if getattr(self.fc, "armed", False):
+            why = "armed"
+        elif self.signing.active and not getattr(m, "_signed", False):
+            why = "not signed"
+        elif not self.signing.active and not local:
+            why = f"from {src.addr}, not from this machine"
+        if why:
+            self.refused_setup_signing += 1
+            self.log(f"mavlink: SETUP_SIGNING refused ({why})")
+            return
+        key = bytes(bytearray(m.secret_key))
+        try:
+            self.signing.setup(key, int(m.initial_timestamp))
+        except OSError as exc:
+            self.log(f"mavlink: SETUP_SIGNING: cannot store the key: {exc}")
+            self.statustext(M.MAV_SEVERITY_ERROR, "Failed to save signing key")
+            return
+        state = "on" if self.signing.active else "off"
+        self.log(f"mavlink: signing {state} (SETUP_SIGNING from {src.sysid}/{src.compid})")
+
+    def mavlink_summary(self) -> dict[str, Any]:
+        """For the run's summary: refused packets, what the per-tick input budget held
+        back, writes to unconfirmed peers held back by their byte budget."""
+        return {
+            **self.signing.summary(),
+            "refused_setup_signing": self.refused_setup_signing,
+            "input_deferred_ticks": self.input_deferred,
+            "tx_limited": sum(st.link.tx_limited for st in self._states),
+        }
+
     # ================================================================== teardown
     def close(self) -> None:
-        """Close every link and the tlog."""
+        """Close every link and the tlog; store the signing timestamp."""
+        signing = getattr(self, "signing", None)
+        if signing is not None:
+            signing.close()
         for st in getattr(self, "_states", []):
             try:
                 st.link.close()

@@ -55,6 +55,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_bridge import frames
 from mavlink_bridge.links import Source
 from mavlink_bridge.telemetry import STREAM_BY_ID
+from mavlink_bridge.throttle import Throttle
+
+REPORT_INTERVAL_S = 2.0
+"""The same refused command is logged, and its STATUSTEXT sent, at most once per this
+time [s, wall clock] (a flood of commands must not flood the terminal or the GCS)."""
 
 if TYPE_CHECKING:
     from mavlink_bridge.bridge import Bridge
@@ -104,6 +109,9 @@ class CommandHandler:
         self._recent: dict[tuple, tuple[float, int, str]] = {}
         self._after_ack: list[Callable[[], object]] = []
         """Replies to send after the COMMAND_ACK (as ArduPilot orders them)."""
+        self._log_throttled = Throttle(bridge.log, REPORT_INTERVAL_S)
+        self._text_throttled = Throttle(lambda t: bridge.statustext(4, t), REPORT_INTERVAL_S,
+                                        suffix=False)
         self._table: dict[int, Callable[[tuple[float, ...], int, Source, bool], Result]] = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self.arm_disarm,
             M.MAV_CMD_DO_SET_MODE: self.do_set_mode,
@@ -183,10 +191,11 @@ class CommandHandler:
         told = self.b.flush_events()
         if code not in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_UNSUPPORTED) and reason \
                 and not told:
-            self.b.statustext(4, f"{name}: {reason}")
+            self._text_throttled((name, reason), f"{name}: {reason}")
         if code != M.MAV_RESULT_ACCEPTED:
-            self.b.log(f"{name} from {src.sysid}/{src.compid}: result {code}"
-                       + (f" ({reason})" if reason else ""))
+            self._log_throttled((name, code, reason),
+                                f"{name} from {src.sysid}/{src.compid}: result {code}"
+                                + (f" ({reason})" if reason else ""))
 
     # ------------------------------------------------------------------ vehicle
     def arm_disarm(self, p: tuple[float, ...], frame: int, src: Source, is_int: bool
@@ -344,7 +353,7 @@ class CommandHandler:
             hz = 1e6 / interval_us
         else:
             return _denied(f"bad interval {interval_us:g}")
-        self.b.set_stream_rate(src.link, int(mid), hz)
+        self.b.set_stream_rate(src, int(mid), hz)
         return ACCEPTED
 
     def get_message_interval(self, p: tuple[float, ...], frame: int, src: Source,
@@ -352,7 +361,7 @@ class CommandHandler:
         mid = p[0]
         if not math.isfinite(mid) or int(mid) not in STREAM_BY_ID:
             return (M.MAV_RESULT_UNSUPPORTED, "")
-        hz = self.b.stream_rate(src.link, int(mid))
+        hz = self.b.stream_rate(src, int(mid))
         interval = -1 if hz <= 0.0 else int(round(1e6 / hz))
         msg = M.MAVLink_message_interval_message(int(mid), interval)
         self._after_ack.append(lambda: self.b.send(src, msg))

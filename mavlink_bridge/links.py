@@ -25,16 +25,38 @@ Link URLs (:func:`open_link`):
 ``tcpin:HOST:PORT``
     Listen for TCP clients; each connection is a peer.
 
-Peers are remembered without a time limit (pymavlink scripts send nothing periodically,
-so a script that only listens must keep its telemetry); a link keeps the ``MAX_PEERS``
-most recently heard peers and forgets the oldest beyond that. A failed write is counted
-in ``tx_dropped`` and never raises.
+Peers (who gets telemetry and broadcasts): the ``udpout`` target, every TCP client and
+the serial port's other end from the start; a UDP address only once it has proven to be
+a real two-way peer (:meth:`Link.heard` is called for every accepted message):
+
+- on a loopback address, when the vehicle's first packets to it have not bounced (ICMP
+  port unreachable, read with ``IP_RECVERR``) for ``CONFIRM_S``: a forged source port
+  or one nobody listens on is never confirmed;
+- anywhere, when it sent a packet signed with the vehicle's key (the bridge calls
+  :meth:`Link.confirm`).
+
+Until then it is *pending*: it gets the answers to what it asks and one HEARTBEAT, within
+a byte budget (``PENDING_BURST_BYTES``, refilled at ``PENDING_RATE_BPS``), never the
+streams; at most ``MAX_PENDING`` pending addresses are kept (the oldest go), and a pending
+address never pushes a peer off. A link keeps the ``MAX_PEERS`` most recently heard peers.
+Peers on loopback are kept without a time limit (pymavlink scripts send nothing
+periodically, so a script that only listens keeps its telemetry) until packets to them
+bounce (the script has exited); peers elsewhere are forgotten after ``PEER_TIMEOUT_S``
+without a packet. A failed write is counted in ``tx_dropped``, a write held back by the
+budget in ``tx_limited``; neither raises.
+
+Binding: a ``udpout`` link's socket is bound to the local address that reaches its
+target (127.0.0.1 for a loopback target), not to every interface; a ``udpin`` or
+``tcpin`` link on all interfaces (0.0.0.0, ::, or no host) is allowed, and
+:func:`all_interfaces_warning` gives the one line to say about it.
 """
 
 from __future__ import annotations
 
 import errno
 import socket
+import sys
+import time
 from collections.abc import Hashable
 
 Addr = Hashable
@@ -49,6 +71,53 @@ MAX_DATAGRAMS_PER_RECV = 256
 
 TCP_BACKLOG_MAX_BYTES = 256 * 1024
 """Unsent bytes kept per TCP client before its backlog is dropped."""
+
+CONFIRM_S = 0.2
+"""A pending loopback address whose packets have not bounced this long after the first
+one is a peer [s, wall clock]."""
+PENDING_BURST_BYTES = 2048
+"""Bytes a pending address may be sent at once (answers, one HEARTBEAT)."""
+PENDING_RATE_BPS = 256.0
+"""Refill of a pending address's budget [bytes/s, wall clock]."""
+PENDING_TIMEOUT_S = 10.0
+"""A pending address not confirmed within this time is forgotten [s, wall clock]."""
+MAX_PENDING = 64
+"""Pending addresses remembered per link (the oldest go)."""
+PEER_TIMEOUT_S = 30.0
+"""A UDP peer on other than a loopback address is forgotten after this long without a
+packet [s, wall clock] (a ground station sends HEARTBEAT at 1 Hz)."""
+_IP_RECVERR = 11
+"""Linux's IP_RECVERR (not exported by Python's socket module)."""
+_IPV6_RECVERR = 25
+
+
+def is_loopback(addr: Addr) -> bool:
+    """``addr`` is a UDP (host, port) on a loopback address."""
+    if not isinstance(addr, tuple) or not addr:
+        return False
+    host = str(addr[0])
+    return host.startswith("127.") or host in ("::1", "localhost") \
+        or host.startswith("::ffff:127.")
+
+
+def all_interfaces_warning(url: str, host: str) -> str | None:
+    """The one line to say when a listening link binds every interface, else None."""
+    if host in ("", "0.0.0.0", "::", "[::]"):
+        return (f"mavlink: {url} listens on every network interface: anyone who can reach "
+                "this machine can command the vehicle (use a signing key, or 127.0.0.1)")
+    return None
+
+
+class _Pending:
+    """An address heard from but not yet a peer."""
+
+    __slots__ = ("first_heard", "first_write", "tokens", "refill_t")
+
+    def __init__(self, now: float) -> None:
+        self.first_heard = now
+        self.first_write: float | None = None
+        self.tokens = float(PENDING_BURST_BYTES)
+        self.refill_t = now
 
 
 class Link:
@@ -65,14 +134,21 @@ class Link:
         self.rx_bytes = 0
         self.tx_bytes = 0
         self.tx_dropped = 0
+        self.tx_limited = 0
+        """Writes to pending addresses held back by their byte budget."""
         self.last_error = ""
+        self.pending: dict[Addr, _Pending] = {}
+        self.last_heard: dict[Addr, float] = {}
+        """Wall-clock time of the last accepted packet of each peer [s]."""
+        self.fixed: set[Addr] = set()
+        """Peers that are never timed out (the udpout target)."""
 
     def fds(self) -> list[int]:
         """File descriptors to watch for input."""
         return []
 
-    def recv(self) -> list[tuple[bytes, Addr]]:
-        """Everything that has arrived (non-blocking)."""
+    def recv(self, limit: int = MAX_DATAGRAMS_PER_RECV) -> list[tuple[bytes, Addr]]:
+        """What has arrived, at most ``limit`` datagrams or reads (non-blocking)."""
         return []
 
     def write(self, data: bytes, addr: Addr) -> None:
@@ -85,6 +161,71 @@ class Link:
 
     def close(self) -> None:
         self.closed = True
+
+    def heard(self, addr: Addr, now: float | None = None) -> bool:
+        """An accepted packet from ``addr``; returns True when the address is new (the
+        bridge then says HEARTBEAT to it at once)."""
+        if addr in self.peers:
+            self._seen(addr)
+            self.last_heard[addr] = time.monotonic() if now is None else now
+            return False
+        if addr in self.pending:
+            return False
+        t = time.monotonic() if now is None else now
+        self.pending[addr] = _Pending(t)
+        while len(self.pending) > MAX_PENDING:
+            del self.pending[next(iter(self.pending))]
+        return True
+
+    def confirm(self, addr: Addr) -> None:
+        """``addr`` is a real two-way peer: it gets telemetry from now on."""
+        self.pending.pop(addr, None)
+        self.last_heard[addr] = time.monotonic()
+        self._seen(addr)
+
+    def maintain(self, now: float | None = None) -> None:
+        """Confirm pending loopback addresses that did not bounce, forget stale pending
+        addresses and peers elsewhere that fell silent. Call a few times a second."""
+        now = time.monotonic() if now is None else now
+        if self.pending:
+            for addr, p in list(self.pending.items()):
+                if p.first_write is not None and now - p.first_write >= CONFIRM_S \
+                        and is_loopback(addr):
+                    self.confirm(addr)
+                elif now - p.first_heard > PENDING_TIMEOUT_S:
+                    del self.pending[addr]
+        for addr, t in list(self.last_heard.items()):
+            if addr not in self.peers:
+                del self.last_heard[addr]
+            elif addr not in self.fixed and not is_loopback(addr) \
+                    and now - t > PEER_TIMEOUT_S and isinstance(addr, tuple):
+                self._forget(addr)
+                self.last_heard.pop(addr, None)
+
+    def _bounced(self, addr: Addr) -> None:
+        """Packets to ``addr`` bounce: nobody listens there."""
+        self.pending.pop(addr, None)
+        if addr in self.peers and addr not in self.fixed:
+            self._forget(addr)
+            self.last_heard.pop(addr, None)
+
+    def _budget_ok(self, addr: Addr, nbytes: int) -> bool:
+        """May ``nbytes`` go to an address that is not a peer?"""
+        p = self.pending.get(addr)
+        if p is None:
+            self.tx_limited += 1
+            return False
+        now = time.monotonic()
+        if p.first_write is None:
+            p.first_write = now
+        p.tokens = min(float(PENDING_BURST_BYTES),
+                       p.tokens + (now - p.refill_t) * PENDING_RATE_BPS)
+        p.refill_t = now
+        if p.tokens < nbytes:
+            self.tx_limited += 1
+            return False
+        p.tokens -= nbytes
+        return True
 
     def _seen(self, addr: Addr) -> None:
         """Note traffic from ``addr`` (most recent last; forget the oldest)."""
@@ -119,33 +260,66 @@ class _UdpLink(Link):
         sock.setblocking(False)
         self._recvfrom = sock.recvfrom
         self._sendto = sock.sendto
+        self._errqueue = False
+        if sys.platform.startswith("linux"):
+            try:
+                if sock.family == socket.AF_INET6:
+                    sock.setsockopt(socket.IPPROTO_IPV6, _IPV6_RECVERR, 1)
+                else:
+                    sock.setsockopt(socket.IPPROTO_IP, _IP_RECVERR, 1)
+                self._errqueue = True
+            except OSError:
+                pass
 
     def fds(self) -> list[int]:
         return [] if self.closed else [self.sock.fileno()]
 
-    def recv(self) -> list[tuple[bytes, Addr]]:
+    def recv(self, limit: int = MAX_DATAGRAMS_PER_RECV) -> list[tuple[bytes, Addr]]:
         out: list[tuple[bytes, Addr]] = []
         rf = self._recvfrom
-        for _ in range(MAX_DATAGRAMS_PER_RECV):
+        for _ in range(min(limit, MAX_DATAGRAMS_PER_RECV)):
             try:
                 data, addr = rf(65535)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:  # ICMP errors reported on the socket, and the like
+                if self._errqueue and self._drain_errors():
+                    continue
                 self.last_error = str(exc)
                 break
             self.rx_bytes += len(data)
-            self._seen(addr)
             out.append((data, addr))
         return out
 
+    def _drain_errors(self) -> bool:
+        """Read the socket's error queue (ICMP port unreachable: the destination of each
+        bounced packet); returns True if there was anything."""
+        any_ = False
+        for _ in range(MAX_DATAGRAMS_PER_RECV):
+            try:
+                _data, _anc, _flags, addr = self.sock.recvmsg(1, 512, socket.MSG_ERRQUEUE)
+            except OSError:
+                break
+            any_ = True
+            if addr:
+                self._bounced(addr[:2])
+        return any_
+
     def write(self, data: bytes, addr: Addr) -> None:
-        try:
-            self._sendto(data, addr)  # type: ignore[arg-type]
-            self.tx_bytes += len(data)
-        except OSError as exc:
-            self.tx_dropped += 1
-            self.last_error = str(exc)
+        if addr not in self.peers and not self._budget_ok(addr, len(data)):
+            return
+        for attempt in (0, 1):
+            try:
+                self._sendto(data, addr)  # type: ignore[arg-type]
+                self.tx_bytes += len(data)
+                return
+            except OSError as exc:
+                # an earlier packet's ICMP error is reported here: read it, send again
+                if attempt == 0 and self._errqueue and self._drain_errors():
+                    continue
+                self.tx_dropped += 1
+                self.last_error = str(exc)
+                return
 
     def close(self) -> None:
         if not self.closed:
@@ -165,10 +339,11 @@ class UdpOutLink(_UdpLink):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
         except OSError:
             pass
-        sock.bind(("", 0) if family == socket.AF_INET else ("::", 0))
+        sock.bind((_local_address_for(family, addr), 0))
         super().__init__(url, sock)
         self.target = addr
         self.peers[addr] = None
+        self.fixed.add(addr)
 
     def _forget(self, addr: Addr) -> bool:
         if addr == self.target:
@@ -195,10 +370,23 @@ class UdpInLink(_UdpLink):
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind(addr)
         super().__init__(url, sock)
+        self.bind_host = str(addr[0])
 
     @property
     def local_port(self) -> int:
         return int(self.sock.getsockname()[1])
+
+
+def _local_address_for(family: int, dest: tuple) -> str:
+    """The local address the system would send to ``dest`` from (a connected UDP socket
+    asks the routing table and sends nothing); every interface if that fails (a
+    broadcast address, no route yet)."""
+    try:
+        with socket.socket(family, socket.SOCK_DGRAM) as probe:
+            probe.connect(dest)
+            return str(probe.getsockname()[0])
+    except OSError:
+        return "" if family == socket.AF_INET else "::"
 
 
 def _resolve_udp(host: str, port: int) -> tuple[int, tuple]:
@@ -235,7 +423,7 @@ class SerialLink(Link):
         except (AttributeError, OSError, ValueError):  # no fd on this platform
             return []
 
-    def recv(self) -> list[tuple[bytes, Addr]]:
+    def recv(self, limit: int = MAX_DATAGRAMS_PER_RECV) -> list[tuple[bytes, Addr]]:
         if self.closed:
             return []
         try:
@@ -292,7 +480,8 @@ class TcpInLink(Link):
 
     def __init__(self, url: str, host: str, port: int) -> None:
         super().__init__(url)
-        self.server = socket.create_server((host or "0.0.0.0", port), reuse_port=False)
+        self.bind_host = host or "0.0.0.0"
+        self.server = socket.create_server((self.bind_host, port), reuse_port=False)
         self.server.setblocking(False)
         self.clients: dict[int, socket.socket] = {}
         self._by_fd: dict[int, int] = {}
@@ -308,7 +497,7 @@ class TcpInLink(Link):
             return []
         return [self.server.fileno(), *self._by_fd]
 
-    def recv(self) -> list[tuple[bytes, Addr]]:
+    def recv(self, limit: int = MAX_DATAGRAMS_PER_RECV) -> list[tuple[bytes, Addr]]:
         out: list[tuple[bytes, Addr]] = []
         while True:
             try:
@@ -330,7 +519,7 @@ class TcpInLink(Link):
             self._seen(cid)
             self.changed = True
         for cid, conn in list(self.clients.items()):
-            while True:
+            while len(out) < limit:
                 try:
                     data = conn.recv(65536)
                 except (BlockingIOError, InterruptedError):

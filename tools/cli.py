@@ -105,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--params", type=Path, help="parameter file (loaded, and saved on change)")
     r.add_argument("--mission-file", type=Path, help="mission store (default beside --params)")
     r.add_argument("--tlog", type=Path, help="record all MAVLink traffic to this tlog")
+    r.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing: FILE holds the key as 64 hex characters or a "
+                        "passphrase (as MAVProxy's 'signing setup')")
     r.add_argument("--quiet", action="store_true")
 
     s = sub.add_parser("step", help="step scenarios and metrics")
@@ -214,8 +217,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         mission_file = args.mission_file
         if mission_file is None and args.params is not None:
             mission_file = args.params.with_suffix(".mission.json")
+        from mavlink_bridge.signing import Signing, default_state_file, read_key_file
+
+        try:
+            key = read_key_file(args.signing_key) if args.signing_key else None
+            signing = Signing(key, default_state_file(args.params, args.signing_key), log)
+        except ValueError as exc:
+            print(f"mavquad: error: {exc}", file=sys.stderr)
+            return 2
         sim.attach_bridge(Bridge(sim.fc, sim.clock, links, sysid=args.sysid, home=args.home,
-                                 mission_file=mission_file, tlog=args.tlog, log=log))
+                                 mission_file=mission_file, tlog=args.tlog, log=log,
+                                 signing=signing))
         log("links: " + ", ".join(links))
     if args.takeoff is not None:
         sim.hooks.append(AutoTakeoff(args.takeoff, log))
@@ -247,6 +259,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         "mode": fc.mode.name, "armed": fc.armed,
         **report.summary(),
     }
+    if sim.bridge is not None:
+        summary["mavlink"] = sim.bridge.mavlink_summary()
     if args.speedup is not None:
         summary["pacing"] = runner.pacing()
     print(json.dumps(summary))
