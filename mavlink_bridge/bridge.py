@@ -224,6 +224,7 @@ class Bridge:
         epoch = time.time() if boot_epoch_s is None else float(boot_epoch_s)
         self.boot_epoch_us = int(epoch * 1e6)
         now = clock()
+        self._t0 = now
         self.signing = signing if signing is not None else Signing(log=self.log)
         self.refused_setup_signing = 0
         self._backlog: list[tuple[_LinkState, Addr, _PeerState]] = []
@@ -356,7 +357,15 @@ class Bridge:
         peer = st.peers.get(addr)
         if peer is None:
             parser = self.signing.new_parser(self.sysid, self.compid)
-            peer = _PeerState(parser, StreamSchedule(self.clock() if now is None else now))
+            t = self.clock() if now is None else now
+            sched = StreamSchedule(t)
+            # in phase with the vehicle's start: a message goes out (and into the tlog)
+            # at the same moments for every peer, not once per peer
+            t0 = self._t0
+            for mid, interval in sched.interval_s.items():
+                sched.next_s[mid] = t0 + math.ceil((t - t0) / interval - 1e-9) * interval
+            sched.next_due = min(sched.next_s.values(), default=math.inf)
+            peer = _PeerState(parser, sched)
             st.peers[addr] = peer
             if len(st.peers) > 64:  # forget parsers of long-gone peers
                 for old in list(st.peers)[:16]:
