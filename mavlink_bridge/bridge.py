@@ -86,7 +86,8 @@ MAX_MESSAGES_PER_POLL = 64
 """Messages handled in one poll; the rest of a datagram waits in its parser."""
 POLL_BUDGET_S = 0.001
 """Wall time one poll may spend on input before it leaves the rest for the next tick [s]
-(checked every few messages), so that no flood can stop the flight loop."""
+(checked after every message: one COMMAND_LONG costs ~0.1-0.4 ms of Python), so that no
+flood can stop the flight loop."""
 
 CAPABILITIES = (
     M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -413,15 +414,24 @@ class Bridge:
         budget = self._budget
         if budget[0] <= 0 or budget[1] <= 0:
             return 0
-        try:
-            chunks = link.recv(budget[0])
-        except Exception as exc:  # noqa: BLE001  (a transport bug must not stop the loop)
-            self._note_error(f"recv {link.url}", exc)
-            chunks = []
-        budget[0] -= len(chunks)
         n = 0
-        for data, addr in chunks:
-            n += self._feed(st, data, addr)
+        while budget[0] > 0 and budget[1] > 0 and time.perf_counter() < budget[2]:
+            try:
+                chunks = link.recv(min(8, budget[0]))
+            except Exception as exc:  # noqa: BLE001  (a transport bug must not stop the loop)
+                self._note_error(f"recv {link.url}", exc)
+                chunks = []
+            budget[0] -= len(chunks)
+            for data, addr in chunks:
+                peer = self._peer(st, addr)
+                if budget[1] <= 0:  # spent: this datagram waits in its parser
+                    peer.parser.buf.extend(data)
+                    if (st, addr, peer) not in self._backlog:
+                        self._backlog.append((st, addr, peer))
+                    continue
+                n += self._take(st, addr, peer, data)
+            if len(chunks) < 8:
+                break
         if link.changed:
             if link.closed:
                 self.log(f"mavlink: link {link.url} closed: {link.last_error}")
@@ -441,7 +451,7 @@ class Bridge:
         accepted = signed = False
         first = True
         while True:
-            if budget[1] <= 0 or (n & 7 == 7 and time.perf_counter() > budget[2]):
+            if budget[1] <= 0 or (not first and time.perf_counter() > budget[2]):
                 budget[1] = 0
                 self._backlog.append((st, addr, peer))
                 break
@@ -614,7 +624,7 @@ class Bridge:
         for st in self._states:
             link = st.link
             packed: dict[int, bytes] = {}
-            for addr in link.peers:
+            for addr in tuple(link.peers):  # a write may find a bounce and drop a peer
                 sched = st.peers[addr].schedule if addr in st.peers else \
                     self._peer(st, addr, now).schedule
                 if sched.next_due > now + eps:
@@ -888,6 +898,7 @@ class Bridge:
             "refused_setup_signing": self.refused_setup_signing,
             "input_deferred_ticks": self.input_deferred,
             "tx_limited": sum(st.link.tx_limited for st in self._states),
+            "peers": sum(len(st.link.peers) for st in self._states),
         }
 
     # ================================================================== teardown

@@ -174,8 +174,10 @@ class CommandHandler:
                 self._after_ack.clear()
         if cmd not in REPEATABLE:
             if len(self._recent) > 64:
-                self._recent = {k: v for k, v in self._recent.items()
-                                if now - v[0] <= DUPLICATE_WINDOW_S}
+                # a flood of distinct commands: keep the 64 latest (filtering a dict
+                # of every command of the last second, per command, froze the loop)
+                for old_key in list(self._recent)[:len(self._recent) - 64]:
+                    del self._recent[old_key]
             self._recent[key] = (now, result[0], result[1])
         self._answer(cmd, result, src, command_name(cmd))
 

@@ -156,7 +156,7 @@ class Link:
 
     def broadcast(self, data: bytes) -> None:
         """Send ``data`` to every peer."""
-        for addr in self.peers:
+        for addr in tuple(self.peers):  # a write may find a bounce and drop a peer
             self.write(data, addr)
 
     def close(self) -> None:
