@@ -182,3 +182,96 @@ def mavlink_figures(flood_seconds: float = 30.0, flood_rate_hz: float = 20000.0,
             proc.wait()
         gcs.close()
     return out_figures
+
+
+def _command_flood(port: int, rate_hz: float, seconds: float, go: Any) -> None:
+    """Send ``rate_hz`` COMMAND_LONGs (an unsupported command, each with other
+    parameters, so none is a duplicate) per second to 127.0.0.1:port for ``seconds``."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    mav = mavlink.MAVLink(None, srcSystem=200, srcComponent=190)
+    packets = [mav.command_long_encode(1, 1, 31999, 0, float(i), 0, 0, 0, 0, 0, 0).pack(mav)
+               for i in range(1000)]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    dest = ("127.0.0.1", port)
+    go.wait()
+    t0 = time.perf_counter()
+    n = 0
+    while time.perf_counter() - t0 < seconds:
+        due = int((time.perf_counter() - t0) * rate_hz)
+        while n < due:
+            try:
+                sock.sendto(packets[n % len(packets)], dest)
+            except OSError:
+                pass
+            n += 1
+        time.sleep(0.0005)
+    sock.close()
+
+
+def command_flood_figures(rates_hz: tuple[float, ...] = (2500.0, 10000.0),
+                          seconds: float = 10.0) -> dict[str, Any]:
+    """The COMMAND_LONG flood of issue 6: for each rate, an emulator (real time, 400 Hz)
+    is flooded for ``seconds`` while a ground station on its --out port counts ATTITUDE
+    per wall second (10 Hz by default); the emulator's pacing (lateness, resyncs) and
+    simulated vs wall time come from its exit summary."""
+    from pymavlink import mavutil
+
+    out_figures: dict[str, Any] = {}
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    ctx = mp.get_context("spawn")
+    for rate in rates_hz:
+        listen, out = _free_port(), _free_port()
+        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{out}", source_system=255,
+                                         source_component=190)
+        go = ctx.Event()
+        sender = ctx.Process(target=_command_flood, args=(listen, rate, seconds, go))
+        sender.start()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "tools.cli", "run", "--speedup", "1", "--listen",
+             f"udpin:127.0.0.1:{listen}", "--out", f"udpout:127.0.0.1:{out}", "--quiet"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+        try:
+            if gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=60.0) is None:
+                out_figures[str(int(rate))] = {"error": "no heartbeat"}
+                continue
+            go.set()
+            per_second: list[int] = []
+            n = 0
+            t0 = time.perf_counter()
+            mark = t0 + 1.0
+            while time.perf_counter() - t0 < seconds:
+                if gcs.recv_match(type="ATTITUDE", blocking=True, timeout=0.2) is not None:
+                    n += 1
+                if time.perf_counter() >= mark:
+                    per_second.append(n)
+                    n = 0
+                    mark += 1.0
+            sender.join(timeout=10)
+            proc.terminate()
+            stdout, _ = proc.communicate(timeout=60)
+            summary = json.loads(stdout.strip().splitlines()[-1])
+            pacing = summary.get("pacing", {})
+            out_figures[str(int(rate))] = {
+                "seconds": seconds,
+                "attitude_per_s_min": min(per_second) if per_second else 0,
+                "attitude_per_s_mean": round(sum(per_second) / max(1, len(per_second)), 1),
+                "sim_over_wall": round(summary["sim_s"] / max(summary["wall_s"], 1e-9), 3),
+                "lateness_p99_ms": round(pacing.get("lateness_p99_us", 0.0) / 1e3, 2),
+                "lateness_max_ms": round(pacing.get("lateness_max_us", 0.0) / 1e3, 2),
+                "resyncs": pacing.get("resyncs"),
+                "input_deferred_ticks": summary.get("mavlink", {}).get("input_deferred_ticks"),
+            }
+        finally:
+            go.set()
+            if sender.is_alive():
+                sender.join(timeout=seconds + 10)
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            gcs.close()
+    return out_figures
+
+
+if __name__ == "__main__":
+    print(json.dumps(command_flood_figures(), indent=1))
