@@ -8,7 +8,8 @@ loopback UDP with pymavlink clients (real time, 400 Hz):
   20,000/s for 30 s: a third each of GCS heartbeats, packets with a broken CRC, and random
   bytes); meanwhile the ATTITUDE stream is counted per second, and the emulator's resident
   memory read at the flood's start and end; its own pacing figures (lateness p50/p99/max,
-  missed deadlines) come from its exit summary.
+  missed deadlines) come from its exit summary;
+- ``command_flood``: COMMAND_LONG floods of 2,500 and 10,000/s (:func:`command_flood_figures`).
 """
 
 from __future__ import annotations
@@ -181,6 +182,7 @@ def mavlink_figures(flood_seconds: float = 30.0, flood_rate_hz: float = 20000.0,
             proc.kill()
             proc.wait()
         gcs.close()
+    out_figures["command_flood"] = command_flood_figures(seconds=min(10.0, flood_seconds))
     return out_figures
 
 
