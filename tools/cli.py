@@ -367,6 +367,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "else none)")
     r.add_argument("--tlog", type=_out_file, metavar="FILE",
                    help="record all MAVLink traffic to this tlog (default: none)")
+    r.add_argument("--signing-key", type=_in_file, metavar="FILE",
+                   help="MAVLink 2 signing: FILE holds the key as 64 hex characters or a "
+                        "passphrase (as MAVProxy's 'signing setup') (default: no signing)")
     r.add_argument("--quiet", action="store_true",
                    help="no progress lines on stderr (errors are still printed)")
 
@@ -486,7 +489,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if args.no_mavlink:
         given = [f"--{o.replace('_', '-')}" for o in ("out", "listen", "serial", "tcp", "tlog",
-                                                       "mission_file")
+                                                       "mission_file", "signing_key")
                  if getattr(args, o) is not None]
         if given:
             raise UsageError(f"--no-mavlink: cannot be combined with {', '.join(given)}")
@@ -517,10 +520,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         mission_file = args.mission_file
         if mission_file is None and args.params is not None:
             mission_file = args.params.with_suffix(".mission.json")
+        from mavlink_bridge.signing import Signing, default_state_file, read_key_file
+
+        try:
+            key = read_key_file(args.signing_key) if args.signing_key else None
+            signing = Signing(key, default_state_file(args.params, args.signing_key), log)
+        except ValueError as exc:
+            raise UsageError(f"--signing-key: {exc}") from None
         try:
             bridge = Bridge(sim.fc, sim.clock, links, sysid=args.sysid, home=args.home,
                             mission_file=mission_file, tlog=args.tlog, log=log,
-                            seed=args.seed)
+                            seed=args.seed, signing=signing)
         except LinkError as exc:  # name the option the link came from
             raise LinkError(f"{option_of.get(exc.url, 'link')}: {exc.url}", exc.reason) from None
         sim.attach_bridge(bridge)
@@ -564,6 +574,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         "mode": fc.mode.name, "armed": fc.armed,
         **report.summary(),
     }
+    if sim.bridge is not None:
+        summary["mavlink"] = sim.bridge.mavlink_summary()
     if args.speedup is not None:
         summary["pacing"] = runner.pacing()
     print(json.dumps(summary))
