@@ -33,7 +33,10 @@ a real two-way peer (:meth:`Link.heard` is called for every accepted message):
   port unreachable, read with ``IP_RECVERR``) for ``CONFIRM_S``: a forged source port
   or one nobody listens on is never confirmed;
 - anywhere, when it sent a packet signed with the vehicle's key (the bridge calls
-  :meth:`Link.confirm`).
+  :meth:`Link.confirm`);
+- elsewhere, unsigned, when it has kept sending: ``CONFIRM_REMOTE_PACKETS`` packets over
+  ``CONFIRM_REMOTE_S`` (a ground station's HEARTBEAT), and it is forgotten again after
+  ``PEER_TIMEOUT_S`` of silence, so a forged source must keep sending to keep a stream.
 
 Until then it is *pending*: it gets the answers to what it asks and one HEARTBEAT, within
 a byte budget (``PENDING_BURST_BYTES``, refilled at ``PENDING_RATE_BPS``), never the
@@ -80,6 +83,11 @@ TCP_BACKLOG_MAX_BYTES = 256 * 1024
 CONFIRM_S = 0.2
 """A pending loopback address whose packets have not bounced this long after the first
 one is a peer [s, wall clock]."""
+CONFIRM_REMOTE_PACKETS = 3
+CONFIRM_REMOTE_S = 1.0
+"""An address that is not loopback and not signed becomes a peer once it has sent this
+many accepted packets over at least this long [s, wall clock] (a ground station or a
+script on another machine that sends HEARTBEAT; a single forged packet never does)."""
 PENDING_BURST_BYTES = 2048
 """Bytes a pending address may be sent at once (answers, one HEARTBEAT)."""
 PENDING_RATE_BPS = 256.0
@@ -116,10 +124,11 @@ def all_interfaces_warning(url: str, host: str) -> str | None:
 class _Pending:
     """An address heard from but not yet a peer."""
 
-    __slots__ = ("first_heard", "first_write", "tokens", "refill_t")
+    __slots__ = ("first_heard", "first_write", "tokens", "refill_t", "packets")
 
     def __init__(self, now: float) -> None:
         self.first_heard = now
+        self.packets = 1
         self.first_write: float | None = None
         self.tokens = float(PENDING_BURST_BYTES)
         self.refill_t = now
@@ -186,9 +195,16 @@ class Link:
             self._seen(addr)
             self.last_heard[addr] = time.monotonic() if now is None else now
             return False
-        if addr in self.pending:
-            return False
         t = time.monotonic() if now is None else now
+        p = self.pending.get(addr)
+        if p is not None:
+            # an address elsewhere that keeps talking (a ground station's 1 Hz
+            # HEARTBEAT) is a peer once it has for CONFIRM_REMOTE_S; until it falls silent
+            # for PEER_TIMEOUT_S (a forged source must keep sending to keep its stream)
+            p.packets += 1
+            if p.packets >= CONFIRM_REMOTE_PACKETS and t - p.first_heard >= CONFIRM_REMOTE_S:
+                self.confirm(addr)
+            return False
         self.pending[addr] = _Pending(t)
         while len(self.pending) > MAX_PENDING:
             del self.pending[next(iter(self.pending))]
@@ -254,7 +270,10 @@ class Link:
             return
         peers[addr] = None
         while len(peers) > MAX_PEERS:
-            oldest = next(iter(peers))
+            # the oldest peer elsewhere goes first: addresses off this machine never push
+            # a quiet local script off the link
+            remote = [a for a in peers if not is_loopback(a) and a not in self.fixed]
+            oldest = remote[0] if remote else next(iter(peers))
             if not self._forget(oldest):
                 break
 

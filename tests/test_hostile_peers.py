@@ -142,3 +142,29 @@ def test_udpout_binds_the_route_address_and_silent_remote_peers_time_out() -> No
         assert ("127.0.0.1", 38419) in link.peers  # the configured target stays
     finally:
         link.close()
+
+
+def test_a_remote_ground_station_that_keeps_talking_becomes_a_peer() -> None:
+    """An unsigned address off this machine: one packet gets answers only; a heartbeat
+    kept up for a second makes it a peer (it gets the streams); addresses elsewhere never
+    push a local script off the link. (The link's bookkeeping alone: no traffic leaves
+    loopback.)"""
+    link = open_link("udpin:127.0.0.1:0")
+    try:
+        local = ("127.0.0.1", 40001)
+        link.heard(local, now=0.0)
+        link.confirm(local)
+        remote = ("192.0.2.7", 14550)  # TEST-NET-1: never reached, only named
+        link.heard(remote, now=0.0)
+        assert remote not in link.peers  # a single packet: pending
+        link.heard(remote, now=0.5)
+        assert remote not in link.peers  # two packets in half a second: still pending
+        link.heard(remote, now=1.0)
+        assert remote in link.peers  # three over a second: a ground station
+        for i in range(20):  # many remote talkers: the local script stays
+            addr = ("192.0.2.8", 20000 + i)
+            for t in (0.0, 0.6, 1.2):
+                link.heard(addr, now=t)
+        assert local in link.peers and len(link.peers) <= links.MAX_PEERS
+    finally:
+        link.close()
