@@ -11,7 +11,8 @@ TEMPORARILY_REJECTED for calibration while armed. NaN in a parameter means "leav
 
 Duplicates: the same command with the same parameters from the same sender within
 ``DUPLICATE_WINDOW_S`` (simulated), or any resend with confirmation > 0 of a command
-already answered, is answered again with the first answer and not executed twice. Requests
+already answered, is answered again with the first answer and not executed twice; a plain
+repeat (confirmation 0) of a refused command is judged afresh (it changed nothing). Requests
 for information (REQUEST_MESSAGE and friends) are served again each time.
 
 Commands:
@@ -71,6 +72,7 @@ M = mavlink
 
 DUPLICATE_WINDOW_S = 1.0
 """A repeat of the same command within this time is a duplicate [s, simulated]."""
+_CARRIED_OUT = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
 FORCE_MAGIC = 21196
 """param2 of COMPONENT_ARM_DISARM that forces it (ArduPilot)."""
 
@@ -172,7 +174,11 @@ class CommandHandler:
         key = (src.key(), cmd, is_int, frame, b"".join(_key_float(v) for v in params))
         if cmd not in REPEATABLE:
             prev = self._recent.get(key)
-            if prev is not None and (now - prev[0] <= DUPLICATE_WINDOW_S or confirmation > 0):
+            # a resend (confirmation > 0) gets the first answer; a plain repeat within the
+            # window only if the first was carried out: a refused command changed nothing,
+            # so a script that fixed the cause and asks again is judged afresh
+            if prev is not None and (confirmation > 0 or now - prev[0] <= DUPLICATE_WINDOW_S
+                                     and prev[1] in _CARRIED_OUT):
                 self.b.send(src, self._ack(cmd, prev[1], src))
                 return
         handler = self._table.get(cmd)

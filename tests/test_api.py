@@ -75,3 +75,35 @@ def test_emulator_calls_run_between_ticks_and_report_errors() -> None:
     assert emu2.wait(30.0)
     assert emu2.sim.t_s == pytest.approx(2.0)
     emu2.stop()
+
+
+def test_a_refused_command_repeated_after_the_cause_is_fixed_is_judged_afresh() -> None:
+    """Arming refused on a low pack, the pack restored, the same ARM (confirmation 0)
+    again within the duplicate window: carried out, not answered from the cache. The
+    emulator runs at a tenth of real time so both commands fall inside the 1 s window."""
+    from bridge_harness import free_udp_port
+    from pymavlink import mavutil
+
+    port = free_udp_port()
+    emu = Emulator(SimConfig(sensors="perfect"), speedup=0.1, links=[f"udpin:127.0.0.1:{port}"])
+    with emu:
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255)
+        gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=20) is not None
+        assert emu.wait_until(lambda s: s.fc.prearm_failure() == "", timeout_s=60)
+
+        def arm() -> int:
+            gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=20,
+                                 condition="COMMAND_ACK.command == 400")
+            assert ack is not None
+            return ack.result
+
+        emu.call(lambda s: s.params.set("SIM_BATT_VOLTAGE", 10.0))
+        assert emu.wait_until(lambda s: s.fc.prearm_failure() != "", timeout_s=30)
+        t0 = emu.call(lambda s: s.t_s)
+        assert arm() != mavutil.mavlink.MAV_RESULT_ACCEPTED
+        emu.call(lambda s: s.params.set("SIM_BATT_VOLTAGE", 12.6))
+        assert emu.wait_until(lambda s: s.fc.prearm_failure() == "", timeout_s=30)
+        assert arm() == mavutil.mavlink.MAV_RESULT_ACCEPTED
+        assert emu.call(lambda s: s.t_s) - t0 < 1.0  # inside the duplicate window
