@@ -32,8 +32,9 @@ intermittent  each sample dropped with probability 0.5 (seeded)
 ============  =============================================================================
 
 Motors (instance 0 = all, 1..4 = motor 1..4): ``off`` stops the motor (efficiency 0),
-``wrong`` halves its thrust and torque (efficiency 0.5), ``ok`` restores it. Battery:
-UNSUPPORTED (no battery model to act on yet).
+``wrong`` halves its thrust and torque (efficiency 0.5), ``ok`` restores it. Battery (the
+power module's readings, not the pack): off, stuck, garbage (0–60 V, −10–200 A), wrong
+(the voltage reads 2.5 V low), slow, intermittent.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ import random
 from collections import deque
 
 from flightcore.params import ParamDef
-from flightcore.types import BaroSample, GpsSample, ImuSample, MagSample
+from flightcore.types import BaroSample, BatterySample, GpsSample, ImuSample, MagSample
 from sim_plant.environment import Environment
 
 # MAVLink FAILURE_UNIT / FAILURE_TYPE (common.xml)
@@ -64,6 +65,8 @@ MOTOR_TYPES = frozenset({TYPE_OK, TYPE_OFF, TYPE_WRONG})
 
 SLOW_DIVIDER = 10
 """``slow``: one sample in this many is delivered."""
+BATTERY_WRONG_V = 2.5
+"""``wrong`` (battery): the voltage reading's error [V]."""
 GPS_DELAY_S = 1.0
 """``delayed`` (GPS): extra latency [s]."""
 M_PER_DEG = 111319.49
@@ -113,7 +116,8 @@ class SimFaults:
         self.home_lat_deg = float(home_lat_deg)
         self.enabled = False
         self.mode: dict[int, int] = {u: TYPE_OK for u in
-                                     (UNIT_GYRO, UNIT_ACCEL, UNIT_MAG, UNIT_BARO, UNIT_GPS)}
+                                     (UNIT_GYRO, UNIT_ACCEL, UNIT_MAG, UNIT_BARO, UNIT_GPS,
+                                      UNIT_BATTERY)}
         self.active = False
         """True while any sensor fault, drift, glitch or GPS disable is in force."""
         self._engine_fail = 0
@@ -208,7 +212,7 @@ class SimFaults:
         u, t, inst = int(unit), int(ftype), int(instance)
         uname = UNIT_NAMES.get(u)
         tname = TYPE_NAMES.get(t)
-        if uname is None or tname is None or u == UNIT_BATTERY:
+        if uname is None or tname is None:
             return UNSUPPORTED, ""
         if u == UNIT_MOTOR:
             if t not in MOTOR_TYPES or not 0 <= inst <= 4:
@@ -291,6 +295,23 @@ class SimFaults:
                 bx, by, bz = mag.field_flu_gauss
                 mag = MagSample(t, (-by, bx, bz))
         return imu, baro, mag, self._gps(t, gps)
+
+    def battery(self, t: float, batt: BatterySample | None) -> BatterySample | None:
+        """The power module's reading as the faulty sensor gives it (the pack itself is
+        untouched: use SIM_BATT_VOLTAGE for that). ``wrong`` reads 2.5 V low, which trips
+        the low-battery failsafe of a full 3S pack."""
+        m = self.mode[UNIT_BATTERY]
+        if batt is None or m == TYPE_OK:
+            return batt
+        if not self._keep(UNIT_BATTERY, batt):
+            return None
+        if m == TYPE_STUCK:
+            return self._stuck(UNIT_BATTERY, batt, t)
+        if m == TYPE_GARBAGE:
+            return BatterySample(t, self._rng.uniform(0.0, 60.0), self._rng.uniform(-10, 200))
+        if m == TYPE_WRONG:
+            return BatterySample(t, batt.voltage_v - BATTERY_WRONG_V, batt.current_a)
+        return batt
 
     def _stuck(self, unit: int, sample, t: float):  # noqa: ANN001, ANN202 (any sample type)
         """The first sample since the fault, again and again, with time ``t``."""

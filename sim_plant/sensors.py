@@ -363,6 +363,7 @@ class SensorSuite:
         faults = self.faults
         if faults is not None and faults.active:
             imu, baro, mag, gps = faults.apply(t, imu, baro, mag, gps)
+            batt = faults.battery(t, batt)
         return SensorFrame(t, imu, baro, mag, gps, None, batt)
 
 

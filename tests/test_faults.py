@@ -84,7 +84,7 @@ def test_inject_refused_then_gps_off_failsafe_and_recovery() -> None:
         assert wait_text(c, "SYS_FAILURE_EN", 5.0, seen), seen
         echo = param_set(c, "SYS_FAILURE_EN", 1)
         assert echo is not None and echo.param_value == 1.0
-        ack = command(c, INJECT, 100, 1, 0)  # battery: no model to act on
+        ack = command(c, INJECT, 100, 6, 0)  # battery delayed: not modelled
         assert ack is not None and ack.result == M.MAV_RESULT_UNSUPPORTED, ack
         ack = command(c, INJECT, 0, 6, 0)  # gyro delayed: not modelled
         assert ack is not None and ack.result == M.MAV_RESULT_UNSUPPORTED, ack
@@ -325,3 +325,22 @@ def test_vehicle_file_faults_table_sets_sim_parameters(tmp_path: Path) -> None:
     f.write_text("[faults]\nSIM_ENGINE_MUL = 2.0\n")
     with pytest.raises(ValueError, match=r"\[faults\] SIM_ENGINE_MUL: 2 outside"):
         Simulation(SimConfig(vehicle_file=f))
+
+
+def test_battery_sensor_fault_reads_low_and_trips_the_failsafe() -> None:
+    """INJECT_FAILURE battery wrong: the power module reads 2.5 V low (the pack is full), the
+    flight controller believes it and refuses to arm; ok restores the reading."""
+    from tools.simulation import SimConfig, Simulation
+
+    sim = Simulation(SimConfig(sensors="noisy", seed=2))
+    sim.params.set("SYS_FAILURE_EN", 1)
+    sim.run_until(lambda s: s.fc.prearm_failure() in ("", "Mode STABILIZE not armable"), 10.0)
+    code, text = sim.faults.inject(100, 4, 0)
+    assert code == 0 and text == "Failure injected: battery wrong"
+    sim.run_for(1.0)
+    assert sim.plant.battery.voltage_v > 12.0
+    assert sim.telemetry().battery.voltage_v < 10.7
+    assert "Battery 1 low voltage" in sim.fc.prearm_failure()
+    assert sim.faults.inject(100, 0, 0)[0] == 0
+    sim.run_for(1.0)
+    assert sim.telemetry().battery.voltage_v > 12.0 and sim.fc.prearm_failure() == ""
