@@ -5,9 +5,17 @@ description; the MAVLink parameter list, the README table and validation all com
 the declarations. Names are at most 16 characters (MAVLink's ``param_id``) and built in
 levels (``PID_RLL_P``, ``SMC_Z_ZETA1``), as ArduPilot names them.
 
-Saving writes a temporary file beside the target, flushes and fsyncs it, then renames it
-over the target (``os.replace`` is atomic on POSIX and Windows), so a crash at any moment
-leaves either the old file or the new one, never a torn one.
+Saving goes through :mod:`flightcore.storage` (temporary file + fsync + rename: a crash at
+any moment leaves the old file or the new one; the file keeps its mode). Loading is
+lossless: a file that cannot be read, is empty, is not a JSON object or holds an entry
+outside its range (or ``true``/``false`` for a number) raises :class:`ParamFileError` (one
+line naming the file and the entry) and nothing is written over it; entries this build does
+not declare (a plug-in controller's parameters, not loaded this time) are kept as they are
+on every save and named once in :attr:`ParamStore.load_warnings`.
+
+Values that travelled as float32 (MAVLink's PARAM_SET) are checked with ``as_float32``: a
+value whose float32 rounding equals a range end's is that end (1.2 arrives as
+1.2000000477, and is ANGLE_MAX's maximum 1.2).
 
 Per-run overrides (``mavquad run --controller/--gains/--param``) are set inside
 :meth:`ParamStore.overriding`: they are in force for this run, but the file keeps what a
@@ -20,12 +28,17 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
+import struct
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+from flightcore.storage import StoredFileError, read_stored, write_atomic
+
+__all__ = ["ParamDef", "ParamFileError", "ParamStore", "ParamValueError", "SetResult",
+           "write_atomic"]
 
 MAX_NAME_LEN = 16
 
@@ -47,8 +60,9 @@ class ParamDef:
             raise ValueError(f"default of {self.name} outside its range")
 
 
-class ParamFileError(ValueError):
-    """A parameter file that cannot be used (unreadable, not JSON, not a table)."""
+class ParamFileError(StoredFileError):
+    """A parameter file that cannot be used (unreadable, empty, not JSON, not a table,
+    an entry out of range)."""
 
 
 class ParamValueError(ValueError):
@@ -79,9 +93,13 @@ class ParamStore:
         self._stored: dict[str, float] = {}
         """Overridden parameters and the value the file keeps for them."""
         self._overriding = 0
+        self._unknown: dict[str, Any] = {}
+        """Entries of the file this build does not declare: kept on every save."""
+        self._defer = 0
+        self._dirty = False
         self.path = path
-        self.load_errors: list[str] = []
-        if path is not None and path.exists():
+        self.load_warnings: list[str] = []
+        if path is not None:
             self.load(path)
 
     # -- reading
@@ -125,34 +143,57 @@ class ParamStore:
         """Call ``listener(name, value)`` after every accepted change."""
         self._listeners.append(listener)
 
-    def validate(self, name: str, value: float) -> str:
-        """Return "" if ``value`` may be set, else the reason it may not."""
+    @property
+    def load_errors(self) -> list[str]:
+        """Former name of :attr:`load_warnings` (bad entries now stop the load)."""
+        return self.load_warnings
+
+    def unknown_entries(self) -> dict[str, Any]:
+        """Entries of the loaded file that no declared parameter takes (kept on save)."""
+        return dict(self._unknown)
+
+    def _check(self, name: str, value: Any, as_float32: bool) -> tuple[float, str]:
+        """(the value to set, "") or (nan, the reason it may not be set)."""
         d = self._defs.get(name)
         if d is None:
-            return f"unknown parameter {name}"
+            return math.nan, f"unknown parameter {name}"
+        if isinstance(value, bool):
+            return math.nan, f"{name}: must be a number, not {str(value).lower()}"
         try:
             v = float(value)
         except (TypeError, ValueError):
-            return f"{name}: not a number"
+            return math.nan, f"{name}: not a number"
         if not math.isfinite(v):
-            return f"{name}: value must be finite"
+            return math.nan, f"{name}: value must be finite"
+        if as_float32:
+            f32 = _float32(v)
+            if f32 == _float32(d.min):
+                v = d.min
+            elif f32 == _float32(d.max):
+                v = d.max
         if d.is_int and v != round(v):
-            return f"{name}: must be a whole number"
+            return math.nan, f"{name}: must be a whole number"
         if not (d.min <= v <= d.max):
-            return f"{name}: {v:g} outside [{d.min:g}, {d.max:g}] {d.unit}".rstrip()
-        return ""
+            return math.nan, f"{name}: {v:g} outside [{d.min:g}, {d.max:g}] {d.unit}".rstrip()
+        return (float(round(v)) if d.is_int else v), ""
+
+    def validate(self, name: str, value: float, as_float32: bool = False) -> str:
+        """Return "" if ``value`` may be set, else the reason it may not. With
+        ``as_float32`` (the value travelled as a float32, as in MAVLink's PARAM_SET) a
+        value whose float32 rounding equals a range end's counts as that end."""
+        return self._check(name, value, as_float32)[1]
 
     def set(
-        self, name: str, value: float, save: bool = True, notify: bool = True
+        self, name: str, value: float, save: bool = True, notify: bool = True,
+        as_float32: bool = False,
     ) -> SetResult:
         """Validate and set; refused values leave the old one in force. Listeners hear
-        of accepted changes unless ``notify`` is False (loading a file)."""
-        reason = self.validate(name, value)
+        of accepted changes unless ``notify`` is False (loading a file). ``as_float32``:
+        see :meth:`validate` (a range end given as float32 is set to the exact end)."""
+        v, reason = self._check(name, value, as_float32)
         if reason:
             old = self._values.get(name, math.nan)
             return SetResult(False, old, reason)
-        d = self._defs[name]
-        v = float(round(float(value))) if d.is_int else float(value)
         if self._overriding:
             self._stored.setdefault(name, self._values[name])
             save = False  # nothing stored changes while overriding
@@ -186,66 +227,91 @@ class ParamStore:
         for n, d in self._defs.items():
             self.set(n, d.default, save=False, notify=False)
 
+    @contextmanager
+    def deferring_saves(self) -> Iterator[ParamStore]:
+        """Within this block :meth:`save` writes nothing but notes that the file is out
+        of date (:meth:`take_dirty`): the bridge then has :meth:`file_text` written off
+        the flight loop and answers once it is durable."""
+        self._defer += 1
+        try:
+            yield self
+        finally:
+            self._defer -= 1
+
+    def take_dirty(self) -> bool:
+        """Whether a save was asked for inside :meth:`deferring_saves` (and forget it)."""
+        dirty, self._dirty = self._dirty, False
+        return dirty
+
     # -- persistence
+    def file_text(self) -> str:
+        """What :meth:`save` writes: the stored values (overridden parameters with
+        their stored value) and the file's unknown entries, as JSON."""
+        return json.dumps({**self._unknown, **self.stored_values()}, indent=1,
+                          sort_keys=True) + "\n"
+
     def save(self, path: Path) -> None:
-        """Write the stored values atomically (temp file + fsync + rename); overridden
-        parameters are written with their stored value. Nothing is written while
-        overriding."""
+        """Write :meth:`file_text` atomically (temp file + fsync + rename, mode kept).
+        Nothing is written while overriding; inside :meth:`deferring_saves` the save is
+        only noted."""
         if self._overriding:
             return
-        write_atomic(path, json.dumps(self.stored_values(), indent=1, sort_keys=True) + "\n")
+        if self._defer:
+            self._dirty = True
+            return
+        write_atomic(path, self.file_text())
 
     def load(self, path: Path) -> None:
-        """Load values from ``path``; bad entries are skipped and listed in load_errors.
+        """Load values from ``path`` (a missing file leaves the defaults).
 
-        Raises :class:`ParamFileError` if the file cannot be read, is not JSON or is not a
-        table of parameters (running on with the defaults would then overwrite it)."""
+        Raises :class:`ParamFileError`, one line naming the file and the problem, if the
+        file cannot be read, is empty, is not JSON, is not a table of parameters or holds
+        an entry its parameter cannot take (running on would write over the user's
+        values). Undeclared entries are kept for saving and named in load_warnings."""
         path = Path(path)
         try:
-            text = path.read_text()
-        except IsADirectoryError:
-            raise ParamFileError(f"{path}: is a directory, not a parameter file") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            why = getattr(exc, "strerror", None) or exc
-            raise ParamFileError(f"{path}: cannot read ({why})") from None
+            text = read_stored(path, "parameter file")
+        except StoredFileError as exc:
+            raise ParamFileError(str(exc)) from None
+        if text is None:
+            return
         try:
             data = json.loads(text)
         except ValueError as exc:
-            raise ParamFileError(f"{path}: not valid JSON: {exc}") from None
+            raise ParamFileError(f"parameter file {path}: not valid JSON: {exc}") from None
         if not isinstance(data, dict):
-            raise ParamFileError(f"{path}: must be a JSON object of NAME: value, "
-                                 f"got {type(data).__name__}")
+            raise ParamFileError(f"parameter file {path}: must be a JSON object of "
+                                 f"NAME: value, got {type(data).__name__}")
+        bad: list[str] = []
+        accepted: dict[str, float] = {}
+        unknown: dict[str, Any] = {}
         for name, value in data.items():
             if name not in self._defs:
-                self.load_errors.append(f"{name}: unknown, ignored")
+                unknown[name] = value
                 continue
-            r = self.set(name, value, save=False, notify=False)
-            if not r.ok:
-                self.load_errors.append(r.reason)
+            v, reason = self._check(name, value, False)
+            if reason:
+                bad.append(f"entry {reason}" if reason.startswith(name) else
+                           f"entry {name}: {reason}")
+            else:
+                accepted[name] = v
+        if bad:
+            more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+            raise ParamFileError(f"parameter file {path}: {bad[0]}{more}; fix or remove "
+                                 f"the entry")
+        for name, v in accepted.items():
+            self.set(name, v, save=False, notify=False)
+        self._unknown = unknown
+        if unknown:
+            names = ", ".join(sorted(unknown))
+            self.load_warnings.append(
+                f"{path}: {len(unknown)} unknown entr{'y' if len(unknown) == 1 else 'ies'} "
+                f"kept as they are but not used (a plug-in's parameters?): {names}")
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that a crash leaves the old or the new file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+def _float32(v: float) -> float:
+    """``v`` rounded to the nearest float32 (±inf beyond its range)."""
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    try:
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
+        return struct.unpack("<f", struct.pack("<f", v))[0]
+    except OverflowError:
+        return math.copysign(math.inf, v)

@@ -42,6 +42,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flightcore.storage import StoreWriter
 from mavlink_bridge import frames
 from mavlink_bridge.commands import CommandHandler
 from mavlink_bridge.links import Addr, Link, Source, open_link
@@ -254,9 +255,20 @@ class Bridge:
             raise
         self.ctx = TelemetryContext(fc, self.origin, self.boot_epoch_us, now)
         self.tlog = TlogWriter(Path(tlog), self.boot_epoch_us) if tlog is not None else None
-        self.params = ParamService(fc.params, self.send, self.statustext, self.log)
-        self.missions = MissionService(fc, self.origin, self.send, self.statustext, self.log,
-                                       mission_file)
+        self.store = StoreWriter()
+        """Writes the stored files off the flight loop (flightcore.storage); answers
+        that wait for a write are sent from the top of :meth:`poll`."""
+        self.store_wait = False
+        """Lockstep: :meth:`poll` first waits for the writes under way, so an answer
+        always comes in the tick after its request (the Simulation sets this)."""
+        self.params = ParamService(fc.params, self.send, self.statustext, self.log,
+                                   self.store)
+        try:
+            self.missions = MissionService(fc, self.origin, self.send, self.statustext,
+                                           self.log, mission_file, self.store)
+        except BaseException:  # a mission file that stops the start: free the links
+            self.close()
+            raise
         self.ctx.mission_count = len(self.missions.items)
         self.setpoints = Setpoints(fc, self.origin)
         self.commands = CommandHandler(self)
@@ -362,7 +374,14 @@ class Bridge:
     # ================================================================== input
     def poll(self) -> int:
         """Handle all pending input on every link; returns the number of messages
-        handled. Never blocks; costs one epoll call when there is nothing to read."""
+        handled. Never blocks (but in lockstep waits for the store's writes under way);
+        costs one epoll call when there is nothing to read."""
+        store = self.store
+        if store.outstanding:  # answers for writes that finished (see flightcore.storage)
+            if self.store_wait:
+                store.wait()
+            if store.run_callbacks():
+                self._next_due = -math.inf
         ready = self._poll_fds()
         if not ready and not self._unwatched:
             return 0
@@ -789,7 +808,10 @@ class Bridge:
 
     # ================================================================== teardown
     def close(self) -> None:
-        """Close every link and the tlog."""
+        """Finish the stored files' writes; close every link and the tlog."""
+        store = getattr(self, "store", None)
+        if store is not None:
+            store.close()
         for st in getattr(self, "_states", []):
             try:
                 st.link.close()

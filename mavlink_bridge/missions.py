@@ -27,8 +27,14 @@ Upload timing (simulated clock, like ArduPilot): the next item is asked for agai
 FENCE and RALLY: no such items exist here (and AUTOPILOT_VERSION claims neither): lists
 are empty, clearing and uploading 0 items succeed, anything else is MAV_MISSION_UNSUPPORTED.
 
-The mission file (JSON) keeps the items as uploaded, written atomically
-(:func:`flightcore.params.write_atomic`) after every change and loaded at start.
+The mission file (JSON) keeps the items as uploaded, written crash-safely
+(:mod:`flightcore.storage`: the old or the new file survives a kill) by the bridge's
+:class:`~flightcore.storage.StoreWriter`, off the flight loop, and loaded at start. An
+upload (or a clear) takes effect and is ACKed MAV_MISSION_ACCEPTED only once the file
+holding it is durable; one that cannot be stored is answered MAV_MISSION_ERROR with a
+STATUSTEXT, and the old mission stays in force. A mission file that cannot be read, is not
+a mission or holds items the vehicle refuses stops the start (:class:`MissionFileError`,
+one line naming the file); it is never written over.
 """
 
 from __future__ import annotations
@@ -42,8 +48,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightcore.mission import MissionCmd, MissionItem
-from flightcore.params import write_atomic
+from flightcore.mission import MissionCmd, MissionItem, validate_mission
+from flightcore.storage import StoredFileError, read_stored, write_atomic
 from mavlink_bridge import frames
 from mavlink_bridge.links import Source
 
@@ -119,6 +125,10 @@ class RawItem:
             return math.nan if v is None else float(v)
         return cls(int(d["frame"]), int(d["command"]), f("param1"), f("param2"), f("param3"),
                    f("param4"), f("x"), f("y"), f("z"), int(d.get("autocontinue", 1)))
+
+
+class MissionFileError(StoredFileError):
+    """A mission file that cannot be used (one line naming the file and the problem)."""
 
 
 class ItemError(ValueError):
@@ -269,8 +279,13 @@ class MissionService:
         statustext: Callable[[int, str], None],
         log: Callable[[str], None],
         mission_file: Path | None = None,
+        storage: Any = None,
     ) -> None:
         self.fc = fc
+        self.storage = storage
+        """The bridge's StoreWriter (None: the file is written at once, in the loop)."""
+        self._saving: list[tuple[tuple, int]] = []
+        """(source key, count) of finished uploads waiting for their file write."""
         self.origin = origin
         self._send = send
         self._statustext = statustext
@@ -286,37 +301,40 @@ class MissionService:
 
     # ------------------------------------------------------------------ persistence
     def load(self) -> None:
-        """Load the mission file (a missing file is an empty mission)."""
+        """Load the mission file (a missing file is an empty mission). Raises
+        :class:`MissionFileError` for a file that cannot be used."""
         path = self.mission_file
-        if path is None or not path.exists():
+        if path is None:
             return
         try:
-            data = json.loads(path.read_text())
-            raws = [RawItem.from_json(d) for d in data["items"]]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            self._log(f"mission file {path}: unreadable ({exc}); starting without a mission")
+            text = read_stored(path, "mission file")
+        except StoredFileError as exc:
+            raise MissionFileError(str(exc)) from None
+        if text is None:
             return
+        try:
+            data = json.loads(text)
+            raws = [RawItem.from_json(d) for d in data["items"]]
+        except ValueError as exc:
+            raise MissionFileError(f"mission file {path}: not valid JSON: {exc}") from None
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise MissionFileError(f"mission file {path}: not a mission file (bad or "
+                                   f"missing {exc})") from None
         try:
             fitems = flight_items(raws, self.origin)
         except ItemError as exc:
-            self._log(f"mission file {path}: {exc.reason}; starting without a mission")
-            return
+            raise MissionFileError(f"mission file {path}: {exc.reason}") from None
         r = self.fc.set_mission(fitems)
         if not r.ok:
-            self._log(f"mission file {path}: refused ({r.reason}); starting without a mission")
-            return
+            raise MissionFileError(f"mission file {path}: refused ({r.reason})")
         self.items = raws
         self._log(f"mission: {len(raws)} items loaded from {path}")
 
-    def save(self) -> None:
-        if self.mission_file is None:
-            return
-        text = json.dumps({"version": FILE_VERSION, "home_item": "not stored (item 0 is home)",
-                           "items": [r.to_json() for r in self.items]}, indent=1) + "\n"
-        try:
-            write_atomic(self.mission_file, text)
-        except OSError as exc:
-            self._log(f"mission file {self.mission_file}: cannot write ({exc})")
+    @staticmethod
+    def file_text(items: tuple[RawItem, ...] | list[RawItem]) -> str:
+        """The mission file's content for ``items`` (JSON)."""
+        return json.dumps({"version": FILE_VERSION, "home_item": "not stored (item 0 is home)",
+                           "items": [r.to_json() for r in items]}, indent=1) + "\n"
 
     # ------------------------------------------------------------------ helpers
     def _ack(self, src: Source, result: int, mission_type: int = M.MAV_MISSION_TYPE_MISSION
@@ -332,26 +350,66 @@ class MissionService:
         self.next_service_s = now_s + REQUEST_RETRY_S
 
     def _finish(self, up: _Upload, result: int, reason: str = "") -> None:
-        self.upload = None
-        self.next_service_s = math.inf
+        if self.upload is up:  # (not a later upload begun while this one was stored)
+            self.upload = None
+            self.next_service_s = math.inf
         self._last_done = (up.source.key(), up.count, result)
         self._ack(up.source, result)
         if reason:
             self._statustext(4, f"Mission upload: {reason}")
             self._log(f"mission upload refused: {reason}")
 
-    def _install(self, raws: list[RawItem]) -> tuple[int, str]:
-        """Give a mission to the flight core; (MAV_MISSION_RESULT, reason)."""
+    def _install(self, raws: list[RawItem], done: Callable[[int, str], None],
+                 key: tuple = (), count: int = 0) -> None:
+        """Give a mission to the flight core once it is stored; then
+        ``done(MAV_MISSION_RESULT, reason)``. The old mission stays in force until the
+        file holding the new one is durable, and for good if it cannot be written."""
         try:
             fitems = flight_items(raws, self.origin)
         except ItemError as exc:
-            return exc.result, exc.reason
+            done(exc.result, exc.reason)
+            return
+        reason = validate_mission(fitems)
+        if reason:
+            done(_result_for_reason(reason), reason)
+            return
+        path = self.mission_file
+        if path is None:
+            self._installed(raws, fitems, done, None)
+            return
+        snapshot = tuple(raws)
+        if self.storage is None:
+            try:
+                write_atomic(path, self.file_text(snapshot))
+            except OSError as exc:
+                self._installed(raws, fitems, done, exc)
+                return
+            self._installed(raws, fitems, done, None)
+            return
+        entry = (key, count)
+        self._saving.append(entry)
+
+        def saved(error: OSError | None) -> None:
+            if entry in self._saving:
+                self._saving.remove(entry)
+            self._installed(raws, fitems, done, error)
+        self.storage.submit(path, lambda: self.file_text(snapshot), saved)
+
+    def _installed(self, raws: list[RawItem], fitems: list[MissionItem],
+                   done: Callable[[int, str], None], error: OSError | None) -> None:
+        if error is not None:
+            why = getattr(error, "strerror", None) or str(error)
+            self._log(f"mission file {self.mission_file}: cannot write ({error}); "
+                      f"the old mission stays")
+            self._statustext(3, f"Mission not saved: {why}"[:50])
+            done(M.MAV_MISSION_ERROR, "")
+            return
         r = self.fc.set_mission(fitems)
         if not r.ok:
-            return _result_for_reason(r.reason), r.reason
+            done(_result_for_reason(r.reason), r.reason)
+            return
         self.items = list(raws)
-        self.save()
-        return M.MAV_MISSION_ACCEPTED, ""
+        done(M.MAV_MISSION_ACCEPTED, "")
 
     def home_item(self) -> RawItem:
         lat, lon, alt = self.origin.global_from_nwu(self.fc.telemetry().home_nwu_m)
@@ -376,13 +434,15 @@ class MissionService:
             self._ack(src, M.MAV_MISSION_NO_SPACE)
             return
         if count <= 1:
-            result, reason = self._install([])
-            self._last_done = (src.key(), count, result)
-            self._ack(src, result)
             self.upload = None
             self.next_service_s = math.inf
-            if result == M.MAV_MISSION_ACCEPTED:
-                self._log("mission cleared")
+
+            def cleared(result: int, reason: str) -> None:
+                self._last_done = (src.key(), count, result)
+                self._ack(src, result)
+                if result == M.MAV_MISSION_ACCEPTED:
+                    self._log("mission cleared")
+            self._install([], cleared)
             return
         up = _Upload(src, count, [None] * count, 0, now_s, now_s)
         self.upload = up
@@ -398,6 +458,8 @@ class MissionService:
         up = self.upload
         if up is None or up.source.key() != src.key():
             done = self._last_done
+            if (src.key(), seq + 1) in self._saving:
+                return  # a resent last item: the ACK comes once the mission is stored
             if done is not None and done[0] == src.key() and seq == done[1] - 1:
                 self._ack(src, done[2])  # our final ACK was lost: say it again
             elif up is None:
@@ -424,11 +486,15 @@ class MissionService:
             self._request(up, now_s)
             return
         raws = [r for r in up.items[1:] if r is not None]
-        result, reason = self._install(raws)
-        self._finish(up, result, reason)
-        if result == M.MAV_MISSION_ACCEPTED:
-            self._log(f"mission: {len(raws)} items uploaded")
-            self._send(None, self.mission_current_message())
+        self.upload = None  # the next upload may start while this one is stored
+        self.next_service_s = math.inf
+
+        def stored(result: int, reason: str) -> None:
+            self._finish(up, result, reason)
+            if result == M.MAV_MISSION_ACCEPTED:
+                self._log(f"mission: {len(raws)} items uploaded")
+                self._send(None, self.mission_current_message())
+        self._install(raws, stored, up.source.key(), up.count)
 
     def service(self, now_s: float) -> None:
         """Re-ask for the next item after REQUEST_RETRY_S; give up after UPLOAD_TIMEOUT_S."""
@@ -474,11 +540,12 @@ class MissionService:
     def on_clear_all(self, m: Any, src: Source) -> None:
         mtype = int(getattr(m, "mission_type", 0))
         if mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
-            result, reason = self._install([])
-            if reason:
-                self._statustext(4, f"Mission clear: {reason}")
-            self._ack(src, result, mtype)
-            self._send(None, self.mission_current_message())
+            def cleared(result: int, reason: str) -> None:
+                if reason:
+                    self._statustext(4, f"Mission clear: {reason}")
+                self._ack(src, result, mtype)
+                self._send(None, self.mission_current_message())
+            self._install([], cleared)
             return
         self._ack(src, M.MAV_MISSION_ACCEPTED, mtype)
 

@@ -7,10 +7,17 @@
 - PARAM_REQUEST_READ: by index (``param_index`` ≥ 0) or by name (−1); unknown ones are
   not answered and not announced (as ArduPilot; clients probe names), only logged.
 - PARAM_SET: validated by ``ParamStore.set`` (range, whole numbers for integer
-  parameters, finite) and ALWAYS echoed with PARAM_VALUE to every link: the new value, or
-  the old one when refused, plus a STATUSTEXT with the reason (once for a run of
-  identical retries). Changes made any other way
-  (a preset writing all gains) are broadcast too.
+  parameters, finite; compared as float32, so a range end such as ANGLE_MAX 1.2 can be
+  set) and ALWAYS echoed with PARAM_VALUE to every link: the new value, or the old one
+  when refused, plus a STATUSTEXT with the reason (once for a run of identical retries).
+  Names are NUL-padded: only trailing NULs are stripped (" WPNAV_SPEED" is unknown).
+  Changes made any other way (a preset writing all gains) are broadcast too.
+- Storing: with a parameter file, the new value is in force at once but echoed only once
+  the file holding it is durable (written by the bridge's
+  :class:`~flightcore.storage.StoreWriter` off the flight loop; a burst of sets is one
+  write). A value that cannot be stored is set back (with whatever a preset changed with
+  it) and refused: the old value is echoed with a STATUSTEXT "Param NAME: not saved
+  (reason)".
 
 Types and encoding: a parameter keeps its declared type whatever type the client sends:
 ``ParamDef.is_int`` → MAV_PARAM_TYPE_INT32, else MAV_PARAM_TYPE_REAL32. Values are
@@ -24,6 +31,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -42,8 +50,10 @@ class ParamService:
     """Serves a ParamStore over MAVLink."""
 
     def __init__(self, store: Any, send: Send, statustext: Callable[[int, str], None],
-                 log: Callable[[str], None]) -> None:
+                 log: Callable[[str], None], storage: Any = None) -> None:
         self.store = store
+        self.storage = storage
+        """The bridge's StoreWriter (None: the file is written at once, in the loop)."""
         self._send = send
         self._statustext = statustext
         self._log = log
@@ -101,25 +111,71 @@ class ParamService:
         st = self.store
         name = _name(m.param_id)
         if name not in st:
-            self._refused(f"Param set: unknown {name}", (name, None))
+            self._refused(f"Param set: unknown {name!r}", (name, None))
             self._log(f"PARAM_SET of unknown parameter {name!r} refused")
             return
         value = float(m.param_value)
+        before = st.values()
         self._setting = name
         try:
-            r = st.set(name, value)
+            with st.deferring_saves():
+                r = st.set(name, value, as_float32=True)
+            dirty = st.take_dirty()
         except Exception as exc:  # noqa: BLE001  (a listener's bug must not kill the link)
             self._log(f"PARAM_SET {name}: {exc!r}")
             self._statustext(3, f"Param {name}: internal error"[:50])
+            self._send(None, self.value_message(name))  # what is in force now
             return
         finally:
             self._setting = ""
         self._changed.pop(name, None)
-        self._send(None, self.value_message(name))
         if not r.ok:
+            self._send(None, self.value_message(name))
             reason = r.reason if math.isfinite(value) else f"{name}: value must be finite"
             self._refused(reason, (name, value))
             self._log(f"PARAM_SET refused: {reason}")
+            return
+        path = st.path
+        if not dirty or path is None:
+            self._send(None, self.value_message(name))
+            return
+        after = st.values()
+        undo = {n: v for n, v in before.items() if after.get(n) != v}
+        if self.storage is None:
+            try:
+                st.save(path)
+            except OSError as exc:
+                self._saved(name, undo, after, exc)
+                return
+            self._saved(name, undo, after, None)
+            return
+        self.storage.submit(path, st.file_text(), partial(self._saved, name, undo, after))
+
+    def _saved(self, name: str, undo: dict[str, float], after: dict[str, float],
+               error: OSError | None) -> None:
+        """The write holding a PARAM_SET finished: echo the value, or set back what the
+        set changed (what nobody changed since) and refuse it."""
+        st = self.store
+        if error is None:
+            self._send(None, self.value_message(name))
+            return
+        why = getattr(error, "strerror", None) or str(error)
+        self._setting = name
+        try:
+            for n, v in undo.items():
+                if st.get(n) == after[n]:
+                    st.set(n, v, save=False)
+        finally:
+            self._setting = ""
+        if self.storage is not None and st.path is not None and self.storage.pending(st.path):
+            # a later write holds the values just set back: write them as they are now
+            self.storage.submit(st.path, st.file_text())
+        self._changed.pop(name, None)
+        self._send(None, self.value_message(name))
+        self._last_refusal = ()
+        self._refused(f"Param {name}: not saved ({why})", (name, "save"))
+        self._log(f"PARAM_SET {name}: not saved to {st.path}: {error}; set back to "
+                  f"{st.get(name):g}")
 
     def _refused(self, text: str, key: tuple) -> None:
         """Tell the pilot once: clients retry a refused set several times with the same
@@ -148,4 +204,4 @@ class ParamService:
 def _name(raw: Any) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", "replace")
-    return str(raw).split("\x00", 1)[0].strip()
+    return str(raw).rstrip("\x00")

@@ -52,11 +52,21 @@ def test_thesis_gains_and_bad_options() -> None:
 def test_params_file_is_loaded_and_errors_reported(tmp_path) -> None:
     p = tmp_path / "params.json"
     p.write_text(json.dumps({"CTRL_TYPE": 2, "PID_RLL_P": -5}))
+    before = p.read_bytes()
+    r = _mavquad("run", "--duration", "1", "--speedup", "max", "--no-mavlink",
+                 "--params", str(p))
+    # an out-of-range entry stops the start: one line naming the file, entry and range
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(p) in lines[0], r.stderr
+    assert "PID_RLL_P" in lines[0] and "outside [0, 1000]" in lines[0]
+    assert p.read_bytes() == before
+    p.write_text(json.dumps({"CTRL_TYPE": 2, "PID_RLL_P": 5, "PLUGIN_GAIN": 3}))
     r = _mavquad("run", "--duration", "1", "--speedup", "max", "--no-mavlink",
                  "--params", str(p))
     assert r.returncode == 0, r.stderr
-    assert "PID_RLL_P" in r.stderr  # the refused entry is reported, the rest loaded
     assert "controller smc" in r.stderr
+    assert r.stderr.count("PLUGIN_GAIN") == 1  # the unknown entry is named once
 
 
 def test_bench_prints_its_figures() -> None:

@@ -47,7 +47,7 @@ def test_saved_file_round_trips(tmp_path) -> None:
     assert not list(tmp_path.glob(".*tmp"))
 
 
-def test_corrupt_file_is_refused_and_bad_entries_are_skipped(tmp_path) -> None:
+def test_corrupt_file_and_bad_entries_are_refused_unknown_ones_kept(tmp_path) -> None:
     path = tmp_path / "p.json"
     path.write_text('{"PID_RLL_P": 4.5, "PID_RLL_I": ')
     with pytest.raises(ParamFileError, match="not valid JSON"):
@@ -58,8 +58,14 @@ def test_corrupt_file_is_refused_and_bad_entries_are_skipped(tmp_path) -> None:
     with pytest.raises(ParamFileError, match="directory"):
         ParamStore(all_param_defs(), path=tmp_path)
     path.write_text(json.dumps({"PID_RLL_P": 1e9, "BOGUS": 1}))
+    with pytest.raises(ParamFileError, match=r"PID_RLL_P: 1e\+09 outside \[0, 1000\]"):
+        ParamStore(all_param_defs(), path=path)
+    path.write_text(json.dumps({"PID_RLL_P": 4.5, "BOGUS": 1}))
     s = ParamStore(all_param_defs(), path=path)
-    assert len(s.load_errors) == 2
+    assert s["PID_RLL_P"] == 4.5
+    assert len(s.load_warnings) == 1 and "BOGUS" in s.load_warnings[0]
+    assert s.set("PID_RLL_I", 0.5).ok
+    assert json.loads(path.read_text())["BOGUS"] == 1  # kept on save
 
 
 def test_a_crash_while_saving_leaves_the_old_or_the_new_file(tmp_path) -> None:

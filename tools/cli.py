@@ -26,6 +26,7 @@ from typing import Any, NoReturn
 
 from flightcore.controllers.base import PluginError
 from flightcore.params import ParamFileError, ParamValueError
+from flightcore.storage import StoredFileError
 from mavlink_bridge.links import LinkError, check_link_url
 from sim_plant.vehicle import VehicleFileError
 
@@ -626,7 +627,7 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         return _dispatch(args)
     except (UsageError, VehicleFileError, ParamFileError, ParamValueError, LinkError,
-            PluginError) as exc:
+            PluginError, StoredFileError) as exc:
         print(f"mavquad: error: {exc}", file=sys.stderr)
         return 2
     except OutputError as exc:

@@ -151,6 +151,7 @@ class Simulation:
         event as STATUSTEXT (first among the subscribers), and its own requests for
         pending events (after a COMMAND_ACK) come here, so every subscriber sees them."""
         self.bridge = bridge
+        bridge.store_wait = True  # lockstep unless a paced Runner says otherwise
         self.event_sinks.insert(0, bridge.on_event)
         bridge.take_events_from(self.publish_events)
 
@@ -344,6 +345,10 @@ class Runner:
         # everything built so far lives for the whole run: move it out of the cyclic
         # collector's reach, or a full collection over numpy/scipy/pymavlink's objects
         # stalls a tick by milliseconds (measured: max lateness 5-6 ms without this)
+        if sim.bridge is not None:
+            # lockstep waits for the stored files' writes (the same seed, the same
+            # flight); paced runs answer whenever a write is durable
+            sim.bridge.store_wait = self.speedup is None
         if not self._frozen:
             gc.collect()
             gc.freeze()
