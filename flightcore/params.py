@@ -244,11 +244,22 @@ class ParamStore:
         return dirty
 
     # -- persistence
+    def file_entries(self) -> dict[str, Any]:
+        """A snapshot of what the file holds: the stored values (overridden parameters
+        with their stored value) and the file's unknown entries."""
+        return {**self._unknown, **self.stored_values()}
+
+    @staticmethod
+    def render(entries: dict[str, Any]) -> str:
+        """The file's JSON for ``entries``: one entry a line, sorted, as ``indent=1``
+        would write it but with json's C encoder (``indent`` selects the pure-Python one:
+        ~1 ms for this file, all of it holding the GIL against the flight loop)."""
+        lines = [f" {json.dumps(k)}: {json.dumps(entries[k])}" for k in sorted(entries)]
+        return "{\n" + ",\n".join(lines) + "\n}\n" if lines else "{}\n"
+
     def file_text(self) -> str:
-        """What :meth:`save` writes: the stored values (overridden parameters with
-        their stored value) and the file's unknown entries, as JSON."""
-        return json.dumps({**self._unknown, **self.stored_values()}, indent=1,
-                          sort_keys=True) + "\n"
+        """What :meth:`save` writes (:meth:`render` of :meth:`file_entries`)."""
+        return self.render(self.file_entries())
 
     def save(self, path: Path) -> None:
         """Write :meth:`file_text` atomically (temp file + fsync + rename, mode kept).

@@ -42,7 +42,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -266,6 +266,8 @@ class _Upload:
     expected: int = 0
     last_rx_s: float = 0.0
     last_request_s: float = 0.0
+    flight: list[MissionItem] = field(default_factory=list)
+    """The flight core's items, converted as they arrived (not again at the end)."""
 
 
 class MissionService:
@@ -333,8 +335,14 @@ class MissionService:
     @staticmethod
     def file_text(items: tuple[RawItem, ...] | list[RawItem]) -> str:
         """The mission file's content for ``items`` (JSON)."""
-        return json.dumps({"version": FILE_VERSION, "home_item": "not stored (item 0 is home)",
-                           "items": [r.to_json() for r in items]}, indent=1) + "\n"
+        # one item a line, each by json's C encoder (indent= would use the pure-Python
+        # one, holding the GIL for milliseconds against the flight loop)
+        head = json.dumps({"version": FILE_VERSION,
+                           "home_item": "not stored (item 0 is home)"})[:-1]
+        body = ",\n  ".join(json.dumps(r.to_json()) for r in items)
+        return f'{head},\n "items": [\n  {body}\n ]\n}}\n' if items else \
+            f'{head}, "items": []}}\n'
+
 
     # ------------------------------------------------------------------ helpers
     def _ack(self, src: Source, result: int, mission_type: int = M.MAV_MISSION_TYPE_MISSION
@@ -360,15 +368,20 @@ class MissionService:
             self._log(f"mission upload refused: {reason}")
 
     def _install(self, raws: list[RawItem], done: Callable[[int, str], None],
-                 key: tuple = (), count: int = 0) -> None:
+                 key: tuple = (), count: int = 0,
+                 converted: list[MissionItem] | None = None) -> None:
         """Give a mission to the flight core once it is stored; then
         ``done(MAV_MISSION_RESULT, reason)``. The old mission stays in force until the
-        file holding the new one is durable, and for good if it cannot be written."""
-        try:
-            fitems = flight_items(raws, self.origin)
-        except ItemError as exc:
-            done(exc.result, exc.reason)
-            return
+        file holding the new one is durable, and for good if it cannot be written.
+        ``converted``: the flight core's items for ``raws`` if already made."""
+        if converted is not None and len(converted) == len(raws):
+            fitems = converted
+        else:
+            try:
+                fitems = flight_items(raws, self.origin)
+            except ItemError as exc:
+                done(exc.result, exc.reason)
+                return
         reason = validate_mission(fitems)
         if reason:
             done(_result_for_reason(reason), reason)
@@ -476,7 +489,7 @@ class MissionService:
         raw = RawItem.from_message(m)
         if seq > 0:
             try:
-                flight_item(seq - 1, raw, self.origin)
+                up.flight.append(flight_item(seq - 1, raw, self.origin))
             except ItemError as exc:
                 self._finish(up, exc.result, exc.reason)
                 return
@@ -494,7 +507,7 @@ class MissionService:
             if result == M.MAV_MISSION_ACCEPTED:
                 self._log(f"mission: {len(raws)} items uploaded")
                 self._send(None, self.mission_current_message())
-        self._install(raws, stored, up.source.key(), up.count)
+        self._install(raws, stored, up.source.key(), up.count, up.flight)
 
     def service(self, now_s: float) -> None:
         """Re-ask for the next item after REQUEST_RETRY_S; give up after UPLOAD_TIMEOUT_S."""

@@ -149,7 +149,9 @@ class ParamService:
                 return
             self._saved(name, undo, after, None)
             return
-        self.storage.submit(path, st.file_text(), partial(self._saved, name, undo, after))
+        entries = st.file_entries()  # rendered in the writer's thread
+        self.storage.submit(path, partial(st.render, entries),
+                            partial(self._saved, name, undo, after))
 
     def _saved(self, name: str, undo: dict[str, float], after: dict[str, float],
                error: OSError | None) -> None:
@@ -169,7 +171,7 @@ class ParamService:
             self._setting = ""
         if self.storage is not None and st.path is not None and self.storage.pending(st.path):
             # a later write holds the values just set back: write them as they are now
-            self.storage.submit(st.path, st.file_text())
+            self.storage.submit(st.path, partial(st.render, st.file_entries()))
         self._changed.pop(name, None)
         self._send(None, self.value_message(name))
         self._last_refusal = ()
