@@ -13,6 +13,9 @@
   flood against an emulator process (``tools/bench_mavlink.py``).
 - ``memory``: resident memory after the first simulated minute and at the end of a long
   lockstep flight (``--memory-seconds``, e.g. 3600 for the one-hour check).
+- ``fuzz``: inputs per second of the MAVLink fuzzer (10,000 random and mutated packets of
+  every handled message type, in-process over loopback UDP, lockstep;
+  ``tools/bench_mavlink.py`` ``fuzz_figures``), the slowest tick and handler errors.
 """
 
 from __future__ import annotations
@@ -272,6 +275,12 @@ def main(args) -> int:
             return mavlink_figures(args.flood_seconds, args.flood_rate)
 
         phases.append(("mavlink", f"mavlink {args.flood_seconds:g} s", flood))
+    def fuzz() -> dict[str, Any]:
+        from tools.bench_mavlink import fuzz_figures
+
+        return fuzz_figures(int(getattr(args, "fuzz_inputs", 10_000)))
+
+    phases.append(("fuzz", "fuzz", fuzz))
     # one tick per phase (stderr, terminals only); the bar is idle while a phase runs, so
     # it does not disturb the pacing figures
     with progress_bar(len(phases), "bench", "phase") as bar:

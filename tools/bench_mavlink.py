@@ -182,3 +182,24 @@ def mavlink_figures(flood_seconds: float = 30.0, flood_rate_hz: float = 20000.0,
             proc.wait()
         gcs.close()
     return out_figures
+
+
+def fuzz_figures(inputs: int = 10_000, seed: int = 0) -> dict[str, Any]:
+    """The fuzz rate: ``inputs`` random and mutated packets of every message type the
+    bridge handles (tools/fuzz_mavlink.py) sent over loopback UDP to an in-process
+    vehicle ticked in lockstep, 50 per tick. ``inputs_per_s`` counts sending, parsing,
+    handling and the flight loop's ticks (building the inputs excluded)."""
+    from mavlink_bridge.bridge import Bridge
+    from tools.fuzz_mavlink import free_udp_port, run_fuzz
+    from tools.simulation import SimConfig, Simulation
+
+    sim = Simulation(SimConfig(sensors="perfect"))
+    port = free_udp_port()
+    sim.attach_bridge(Bridge(sim.fc, sim.clock, [f"udpin:127.0.0.1:{port}"]))
+    try:
+        r = run_fuzz(sim, port, inputs, seed=seed)
+    finally:
+        sim.bridge.close()
+    return {"inputs": r.inputs, "inputs_per_s": round(r.rate_per_s),
+            "parsed_messages": r.rx_messages, "slowest_tick_ms": round(r.max_tick_s * 1e3, 2),
+            "handler_errors": sum(r.handler_errors.values())}
