@@ -89,7 +89,7 @@ def _fuzz(inputs: int, seed: int) -> None:
               f"parsed, {r.garbage_bursts} garbage bursts, slowest tick "
               f"{r.max_tick_s * 1e3:.1f} ms, mutations {r.mutations}")
         assert r.handler_errors == {}, (r.handler_errors, [x for x in logs if "error" in x])
-        assert r.max_tick_s < MAX_TICK_S
+        assert r.max_tick_s < MAX_TICK_S, r.slow_ticks
         assert r.rx_messages > inputs // 3  # most mutated packets got past the parser
         assert all(r.mutations.get(k, 0) > 0 for k in ("valid", "bits", "length", "msgid"))
         _check_after_fuzz(sim, port)

@@ -215,12 +215,28 @@ class FuzzResult:
     rx_messages: int
     garbage_bursts: int
     mutations: dict[str, int]
+    slow_ticks: list[tuple[int, float, list[str]]] = field(default_factory=list)
+    """The slowest ticks over SLOW_TICK_S: (tick, seconds, the batch's message types)."""
 
     @property
     def rate_per_s(self) -> float:
         """Fuzz inputs handled per wall-clock second (sent, parsed, handled, and the
         flight loop ticked)."""
         return self.inputs / self.wall_s if self.wall_s > 0 else math.inf
+
+
+SLOW_TICK_S = 0.25
+"""A tick slower than this is recorded with the types of the inputs it handled [s]."""
+
+
+def _types(batch: list[bytes]) -> list[str]:
+    """The message types named in a batch's packets (as their headers say)."""
+    out = []
+    for b in batch:
+        if len(b) >= 10 and b[0] == 0xFD:
+            cls = M.mavlink_map.get(b[7] | b[8] << 8 | b[9] << 16)
+            out.append(cls.msgname if cls is not None else "?")
+    return sorted(set(out))
 
 
 def run_fuzz(sim: Any, port: int, inputs: int, per_tick: int = 50, seed: int = 0,
@@ -237,6 +253,7 @@ def run_fuzz(sim: Any, port: int, inputs: int, per_tick: int = 50, seed: int = 0
     max_tick = 0.0
     wall = time.perf_counter
     busy = 0.0
+    slow: list[tuple[int, float, list[str]]] = []
     try:
         while sent < inputs:
             k = min(per_tick, inputs - sent)
@@ -250,6 +267,10 @@ def run_fuzz(sim: Any, port: int, inputs: int, per_tick: int = 50, seed: int = 0
             t1 = wall()
             busy += t1 - t0
             max_tick = max(max_tick, t1 - t)
+            if t1 - t > SLOW_TICK_S:
+                slow.append((ticks, t1 - t, _types(batch)))
+                slow.sort(key=lambda x: -x[1])
+                del slow[5:]
             ticks += 1
             if every is not None:
                 every(sim)
@@ -263,4 +284,4 @@ def run_fuzz(sim: Any, port: int, inputs: int, per_tick: int = 50, seed: int = 0
     finally:
         client.close()
     return FuzzResult(sent, busy, ticks, max_tick, dict(bridge._handler_errors),
-                      bridge.rx_messages, bridge.garbage_bursts, dict(fz.counts))
+                      bridge.rx_messages, bridge.garbage_bursts, dict(fz.counts), slow)
