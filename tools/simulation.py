@@ -345,10 +345,11 @@ class Runner:
         # everything built so far lives for the whole run: move it out of the cyclic
         # collector's reach, or a full collection over numpy/scipy/pymavlink's objects
         # stalls a tick by milliseconds (measured: max lateness 5-6 ms without this)
-        if sim.bridge is not None:
+        bridge = getattr(sim, "bridge", None)
+        if bridge is not None:
             # lockstep waits for the stored files' writes (the same seed, the same
             # flight); paced runs answer whenever a write is durable
-            sim.bridge.store_wait = self.speedup is None
+            bridge.store_wait = self.speedup is None
         if not self._frozen:
             gc.collect()
             gc.freeze()
