@@ -29,9 +29,15 @@ upload, download and clear, with the items and refusals of
 :mod:`mavlink_bridge.fence_rally`; a refused upload keeps the old list. One upload at a
 time, of whichever type.
 
-The mission file (JSON) keeps the items as uploaded, written atomically
-(:func:`flightcore.params.write_atomic`) after every change and loaded at start; the
-fence and rally files lie beside it (:func:`mavlink_bridge.fence_rally.store_path`).
+The mission file (JSON) keeps the items as uploaded, written crash-safely
+(:mod:`flightcore.storage`: the old or the new file survives a kill) by the bridge's
+:class:`~flightcore.storage.StoreWriter`, off the flight loop, and loaded at start. An
+upload (or a clear) takes effect and is ACKed MAV_MISSION_ACCEPTED only once the file
+holding it is durable; one that cannot be stored is answered MAV_MISSION_ERROR with a
+STATUSTEXT, and the old mission stays in force. A mission file that cannot be read, is not
+a mission or holds items the vehicle refuses stops the start (:class:`MissionFileError`,
+one line naming the file); it is never written over.
+The fence and rally files lie beside it (:func:`mavlink_bridge.fence_rally.store_path`).
 """
 
 from __future__ import annotations
@@ -39,15 +45,15 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightcore.failsafe import envelope_violation
-from flightcore.mission import MissionCmd, MissionItem, envelope_field
-from flightcore.params import write_atomic
+from flightcore.mission import MissionCmd, MissionItem, envelope_field, validate_mission
+from flightcore.storage import StoredFileError, read_stored, write_atomic
 from mavlink_bridge import fence_rally, frames
 from mavlink_bridge.links import Source
 
@@ -123,6 +129,10 @@ class RawItem:
             return math.nan if v is None else float(v)
         return cls(int(d["frame"]), int(d["command"]), f("param1"), f("param2"), f("param3"),
                    f("param4"), f("x"), f("y"), f("z"), int(d.get("autocontinue", 1)))
+
+
+class MissionFileError(StoredFileError):
+    """A mission file that cannot be used (one line naming the file and the problem)."""
 
 
 class ItemError(ValueError):
@@ -263,6 +273,8 @@ class _Upload:
     last_rx_s: float = 0.0
     last_request_s: float = 0.0
     mtype: int = M.MAV_MISSION_TYPE_MISSION
+    flight: list[MissionItem] = field(default_factory=list)
+    """The flight core's items, converted as they arrived (not again at the end)."""
 
 
 _TYPE_NAMES = {M.MAV_MISSION_TYPE_MISSION: "Mission", M.MAV_MISSION_TYPE_FENCE: "Fence",
@@ -281,8 +293,13 @@ class MissionService:
         statustext: Callable[[int, str], None],
         log: Callable[[str], None],
         mission_file: Path | None = None,
+        storage: Any = None,
     ) -> None:
         self.fc = fc
+        self.storage = storage
+        """The bridge's StoreWriter (None: the file is written at once, in the loop)."""
+        self._saving: list[tuple[tuple, int]] = []
+        """(source key, count) of finished uploads waiting for their file write."""
         self.origin = origin
         self._send = send
         self._statustext = statustext
@@ -306,30 +323,38 @@ class MissionService:
 
     # ------------------------------------------------------------------ persistence
     def load(self) -> None:
-        """Load the mission file (a missing file is an empty mission)."""
+        """Load the mission file (a missing file is an empty mission). Raises
+        :class:`MissionFileError` for a file that cannot be used."""
         path = self.mission_file
-        if path is None or not path.exists():
+        if path is None:
             return
         try:
-            data = json.loads(path.read_text())
-            raws = [RawItem.from_json(d) for d in data["items"]]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            self._log(f"mission file {path}: unreadable ({exc}); starting without a mission")
+            text = read_stored(path, "mission file")
+        except StoredFileError as exc:
+            raise MissionFileError(str(exc)) from None
+        if text is None:
             return
+        try:
+            data = json.loads(text)
+            raws = [RawItem.from_json(d) for d in data["items"]]
+        except ValueError as exc:
+            raise MissionFileError(f"mission file {path}: not valid JSON: {exc}") from None
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise MissionFileError(f"mission file {path}: not a mission file (bad or "
+                                   f"missing {exc})") from None
         try:
             fitems = flight_items(raws, self.origin)
         except ItemError as exc:
-            self._log(f"mission file {path}: {exc.reason}; starting without a mission")
-            return
+            raise MissionFileError(f"mission file {path}: {exc.reason}") from None
         r = self.fc.set_mission(fitems)
         if not r.ok:
-            self._log(f"mission file {path}: refused ({r.reason}); starting without a mission")
-            return
+            raise MissionFileError(f"mission file {path}: refused ({r.reason})")
         self.items = raws
         self._log(f"mission: {len(raws)} items loaded from {path}")
 
     def _load_zone(self, mtype: int) -> None:
-        """Load the fence or rally file (missing = empty)."""
+        """Load the fence or rally file (missing = empty); like the mission file, one that
+        cannot be used stops the start (:class:`MissionFileError`)."""
         path = self.zone_files[mtype]
         name = _TYPE_NAMES[mtype].lower()
         if path is None or not path.exists():
@@ -337,12 +362,10 @@ class MissionService:
         try:
             raws = fence_rally.load_items(path)
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            self._log(f"{name} file {path}: unreadable ({exc}); starting without it")
-            return
+            raise MissionFileError(f"{name} file {path}: unreadable ({exc})") from None
         result, reason = self._install_zone(mtype, raws, save=False)
         if result != M.MAV_MISSION_ACCEPTED:
-            self._log(f"{name} file {path}: {reason}; starting without it")
-            return
+            raise MissionFileError(f"{name} file {path}: refused ({reason})")
         self._log(f"{name}: {len(raws)} items loaded from {path}")
 
     def _install_zone(self, mtype: int, raws: list[RawItem], save: bool = True
@@ -383,15 +406,16 @@ class MissionService:
             return self.rally_items
         return None
 
-    def save(self) -> None:
-        if self.mission_file is None:
-            return
-        text = json.dumps({"version": FILE_VERSION, "home_item": "not stored (item 0 is home)",
-                           "items": [r.to_json() for r in self.items]}, indent=1) + "\n"
-        try:
-            write_atomic(self.mission_file, text)
-        except OSError as exc:
-            self._log(f"mission file {self.mission_file}: cannot write ({exc})")
+    @staticmethod
+    def file_text(items: tuple[RawItem, ...] | list[RawItem]) -> str:
+        """The mission file's content for ``items`` (JSON)."""
+        # one item a line, each by json's C encoder (indent= would use the pure-Python
+        # one, holding the GIL for milliseconds against the flight loop)
+        head = json.dumps({"version": FILE_VERSION,
+                           "home_item": "not stored (item 0 is home)"})[:-1]
+        body = ",\n  ".join(json.dumps(r.to_json()) for r in items)
+        return f'{head},\n "items": [\n  {body}\n ]\n}}\n' if items else \
+            f'{head}, "items": []}}\n'
 
     # ------------------------------------------------------------------ helpers
     def _ack(self, src: Source, result: int, mission_type: int = M.MAV_MISSION_TYPE_MISSION
@@ -407,8 +431,9 @@ class MissionService:
         self.next_service_s = now_s + REQUEST_RETRY_S
 
     def _finish(self, up: _Upload, result: int, reason: str = "") -> None:
-        self.upload = None
-        self.next_service_s = math.inf
+        if self.upload is up:  # (not a later upload begun while this one was stored)
+            self.upload = None
+            self.next_service_s = math.inf
         self._last_done = (up.source.key(), up.count, result)
         self._ack(up.source, result, up.mtype)
         if reason:
@@ -416,18 +441,62 @@ class MissionService:
             self._statustext(4, f"{name} upload: {reason}")
             self._log(f"{name.lower()} upload refused: {reason}")
 
-    def _install(self, raws: list[RawItem]) -> tuple[int, str]:
-        """Give a mission to the flight core; (MAV_MISSION_RESULT, reason)."""
-        try:
-            fitems = flight_items(raws, self.origin)
-        except ItemError as exc:
-            return exc.result, exc.reason
+    def _install(self, raws: list[RawItem], done: Callable[[int, str], None],
+                 key: tuple = (), count: int = 0,
+                 converted: list[MissionItem] | None = None) -> None:
+        """Give a mission to the flight core once it is stored; then
+        ``done(MAV_MISSION_RESULT, reason)``. The old mission stays in force until the
+        file holding the new one is durable, and for good if it cannot be written.
+        ``converted``: the flight core's items for ``raws`` if already made."""
+        if converted is not None and len(converted) == len(raws):
+            fitems = converted
+        else:
+            try:
+                fitems = flight_items(raws, self.origin)
+            except ItemError as exc:
+                done(exc.result, exc.reason)
+                return
+        reason = validate_mission(fitems)
+        if reason:
+            done(_result_for_reason(reason), reason)
+            return
+        path = self.mission_file
+        if path is None:
+            self._installed(raws, fitems, done, None)
+            return
+        snapshot = tuple(raws)
+        if self.storage is None:
+            try:
+                write_atomic(path, self.file_text(snapshot))
+            except OSError as exc:
+                self._installed(raws, fitems, done, exc)
+                return
+            self._installed(raws, fitems, done, None)
+            return
+        entry = (key, count)
+        self._saving.append(entry)
+
+        def saved(error: OSError | None) -> None:
+            if entry in self._saving:
+                self._saving.remove(entry)
+            self._installed(raws, fitems, done, error)
+        self.storage.submit(path, lambda: self.file_text(snapshot), saved)
+
+    def _installed(self, raws: list[RawItem], fitems: list[MissionItem],
+                   done: Callable[[int, str], None], error: OSError | None) -> None:
+        if error is not None:
+            why = getattr(error, "strerror", None) or str(error)
+            self._log(f"mission file {self.mission_file}: cannot write ({error}); "
+                      f"the old mission stays")
+            self._statustext(3, f"Mission not saved: {why}"[:50])
+            done(M.MAV_MISSION_ERROR, "")
+            return
         r = self.fc.set_mission(fitems)
         if not r.ok:
-            return _result_for_reason(r.reason), r.reason
+            done(_result_for_reason(r.reason), r.reason)
+            return
         self.items = list(raws)
-        self.save()
-        return M.MAV_MISSION_ACCEPTED, ""
+        done(M.MAV_MISSION_ACCEPTED, "")
 
     def home_item(self) -> RawItem:
         lat, lon, alt = self.origin.global_from_nwu(self.fc.telemetry().home_nwu_m)
@@ -455,13 +524,15 @@ class MissionService:
             self._ack(src, M.MAV_MISSION_NO_SPACE)
             return
         if count <= 1:
-            result, reason = self._install([])
-            self._last_done = (src.key(), count, result)
-            self._ack(src, result)
             self.upload = None
             self.next_service_s = math.inf
-            if result == M.MAV_MISSION_ACCEPTED:
-                self._log("mission cleared")
+
+            def cleared(result: int, reason: str) -> None:
+                self._last_done = (src.key(), count, result)
+                self._ack(src, result)
+                if result == M.MAV_MISSION_ACCEPTED:
+                    self._log("mission cleared")
+            self._install([], cleared)
             return
         up = _Upload(src, count, [None] * count, 0, now_s, now_s)
         self.upload = up
@@ -493,8 +564,7 @@ class MissionService:
             fence_rally.check_fence_item(seq, raw, self.origin)
         elif mtype == M.MAV_MISSION_TYPE_RALLY:
             fence_rally.check_rally_item(seq, raw, self.origin)
-        elif seq > 0:
-            flight_item(seq - 1, raw, self.origin)
+        # mission items are converted (and so checked) once, where the upload keeps them
 
     def on_item(self, m: Any, src: Source, now_s: float) -> None:
         """MISSION_ITEM_INT or MISSION_ITEM during an upload."""
@@ -508,6 +578,8 @@ class MissionService:
             done = self._last_done
             if up is not None and up.source.key() == src.key():
                 self._ack(src, M.MAV_MISSION_ERROR, mtype)  # another type is uploading
+            elif (src.key(), seq + 1) in self._saving:
+                return  # a resent last item: the ACK comes once the mission is stored
             elif done is not None and done[0] == src.key() and seq == done[1] - 1:
                 self._ack(src, done[2], mtype)  # our final ACK was lost: say it again
             elif up is None:
@@ -528,7 +600,11 @@ class MissionService:
             self._finish(up, exc.result, exc.reason)
             return
         if mtype == M.MAV_MISSION_TYPE_MISSION and seq > 0:
-            item = flight_item(seq - 1, raw, self.origin)
+            try:
+                item = flight_item(seq - 1, raw, self.origin)
+            except ItemError as exc:
+                self._finish(up, exc.result, exc.reason)
+                return
             # the flight envelope (flightcore/failsafe.py), refused at the item that leaves it
             out = envelope_field(item, self.fc.home_nwu_m) if item.is_nav else ""
             if out:
@@ -537,6 +613,7 @@ class MissionService:
                              else M.MAV_MISSION_INVALID_PARAM7,
                              f"item {seq}: outside the envelope: {reason}")
                 return
+            up.flight.append(item)
         up.items[seq] = raw
         up.expected += 1
         if up.expected < up.count:
@@ -550,11 +627,15 @@ class MissionService:
                 self._log(f"{_TYPE_NAMES[mtype].lower()}: {len(zraws)} items uploaded")
             return
         raws = [r for r in up.items[1:] if r is not None]
-        result, reason = self._install(raws)
-        self._finish(up, result, reason)
-        if result == M.MAV_MISSION_ACCEPTED:
-            self._log(f"mission: {len(raws)} items uploaded")
-            self._send(None, self.mission_current_message())
+        self.upload = None  # the next upload may start while this one is stored
+        self.next_service_s = math.inf
+
+        def stored(result: int, reason: str) -> None:
+            self._finish(up, result, reason)
+            if result == M.MAV_MISSION_ACCEPTED:
+                self._log(f"mission: {len(raws)} items uploaded")
+                self._send(None, self.mission_current_message())
+        self._install(raws, stored, up.source.key(), up.count, up.flight)
 
     def service(self, now_s: float) -> None:
         """Re-ask for the next item after REQUEST_RETRY_S; give up after UPLOAD_TIMEOUT_S."""
@@ -615,11 +696,12 @@ class MissionService:
                 self._ack(src, result, mtype)
                 return
         if mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
-            result, reason = self._install([])
-            if reason:
-                self._statustext(4, f"Mission clear: {reason}")
-            self._ack(src, result, mtype)
-            self._send(None, self.mission_current_message())
+            def cleared(result: int, reason: str) -> None:
+                if reason:
+                    self._statustext(4, f"Mission clear: {reason}")
+                self._ack(src, result, mtype)
+                self._send(None, self.mission_current_message())
+            self._install([], cleared)
             return
         self._ack(src, M.MAV_MISSION_ACCEPTED, mtype)
 
