@@ -28,8 +28,9 @@ wind    SIM_WIND_SPD 8 m/s for 100 s of simulated time               GUIDED held
 A reaction time is measured from the fault (the ACK or PARAM_VALUE echo that set it; for
 the fence, the position target that flies out of it, so it includes the flight; for gcs,
 the last heartbeat) to the expected mode change (motor: the STATUSTEXT), in wall time and
-in simulated time (SYSTEM_TIME.time_boot_ms). The emulator's resident memory (VmRSS) is
-sampled every 10 s and ATTITUDE per wall second is counted at each ground station.
+in simulated time (time_boot_ms of ATTITUDE, sent at 10 Hz of simulated time: ±0.1 s).
+The emulator's resident memory (VmRSS) is sampled every 10 s and ATTITUDE per wall second
+is counted at each ground station; the report gives the speed-up achieved.
 
 stdout: one JSON report; stderr: progress lines. Exit status 1 if the emulator crashed
 (exited early or non-zero) or a failsafe was not taken, 2 on bad arguments.
@@ -482,6 +483,8 @@ class Soak:
         return {
             "duration_s": round(time.monotonic() - self.t_start, 1),
             "speedup": self.args.speedup,
+            "speedup_achieved": round(summary["sim_s"] / summary["wall_s"], 2)
+            if summary.get("sim_s") and summary.get("wall_s") else None,
             "faults": self.results,
             "all_failsafes_taken": all_taken,
             "gcs_failsafes_outside_the_gcs_fault": max(0, false_gcs),
