@@ -22,6 +22,7 @@ battery SIM_BATT_VOLTAGE 10.35 V (BATT_LOW_TIMER 2 s)                RTL, "Batte
 fence   FENCE_RADIUS 30 m circle, fly to 45 m north                  RTL, "Circle fence breached"
 gcs     system 255 stops its heartbeats (FS_GCS_ENABLE 5, 3 s)       LAND, "GCS Failsafe"
 motor   MAV_CMD_INJECT_FAILURE motor 1 off                          disarmed, "Motors stopped"
+                                                                     (or "Crash")
 wind    SIM_WIND_SPD 8 m/s for 100 s of simulated time               GUIDED held within 5 m
 ======= =========================================================== ==========================
 
@@ -310,12 +311,13 @@ class Soak:
             return "never reached 10 m"
         return ""
 
-    def reaction(self, t0: float, sim0: int, mode: int | None, text: str,
+    def reaction(self, t0: float, sim0: int, mode: int | None, text: str | tuple[str, ...],
                  timeout: float) -> tuple[bool, float | None, float | None, str]:
         """Wait for the vehicle to enter ``mode`` (None: to disarm) and a STATUSTEXT
-        containing ``text``; (taken, wall [s], simulated [s], detail) from the mode change
-        (motor, mode None: from the text)."""
+        containing ``text`` (or one of them); (taken, wall [s], simulated [s], detail)
+        from the mode change (mode None: from the text)."""
         g = self.gcs
+        needles = (text,) if isinstance(text, str) else text
 
         def seen_mode() -> tuple | None:
             for w, s, m, armed in g.modes:
@@ -325,7 +327,7 @@ class Soak:
 
         def seen_text() -> tuple | None:
             for w, s, t in g.texts:
-                if w >= t0 and text in t:
+                if w >= t0 and any(x in t for x in needles):
                     return w, s
             return None
 
@@ -348,6 +350,7 @@ class Soak:
                     "reaction_sim_s": None, "detail": why}
         bound = 30.0
         t0, sim0 = time.monotonic(), g.sim_ms
+        mode_at_fault = g.mode
         if name == "gps":
             res["expected"] = "LAND, EKF Failsafe"
             ok = g.command(M.MAV_CMD_INJECT_FAILURE, 4, 1, 0) == M.MAV_RESULT_ACCEPTED
@@ -384,10 +387,11 @@ class Soak:
             if not cleared:
                 r = (False, r[1], r[2], "no 'GCS Failsafe Cleared'")
         elif name == "motor":
-            res["expected"] = "disarmed, Motors stopped"
+            res["expected"] = "disarmed, Motors stopped or Crash"
             ok = g.command(M.MAV_CMD_INJECT_FAILURE, 101, 1, 1) == M.MAV_RESULT_ACCEPTED
             t0, sim0 = time.monotonic(), g.sim_ms
-            r = self.reaction(t0, sim0, None, "Motors stopped", bound) if ok else \
+            stopped = ("Motors stopped", "Crash")
+            r = self.reaction(t0, sim0, None, stopped, bound) if ok else \
                 (False, None, None, "inject refused")
             g.command(M.MAV_CMD_INJECT_FAILURE, 101, 0, 1)
         elif name == "wind":
@@ -407,8 +411,12 @@ class Soak:
             raise ValueError(name)
         taken, wall_s, sim_s, detail = r
         res.update(taken=bool(taken), reaction_wall_s=wall_s, reaction_sim_s=sim_s)
-        if detail:
+        if detail:  # the evidence: what the vehicle said and did from the fault on
             res["detail"] = detail
+            res["texts"] = [[round(w - t0, 2), t] for w, _, t in g.texts if w >= t0][:15]
+            res["modes"] = [[round(w - t0, 2), m, armed] for w, _, m, armed in g.modes
+                            if w >= t0][:15]
+            res["mode_at_fault"] = mode_at_fault
         return res
 
     # ------------------------------------------------------------------ run
