@@ -2,7 +2,7 @@
 random and mutated packets of every handled type over real loopback UDP to an in-process
 vehicle ticked in lockstep. No handler may raise, no tick may stall, and afterwards every
 parameter is still within its range and the vehicle still arms, takes off and flies a
-setpoint over MAVLink. ``pytest -m slow tests/test_fuzz.py`` runs 1,000,000 inputs."""
+setpoint over MAVLink. ``pytest -m long tests/test_fuzz.py`` runs 1,000,000 inputs."""
 
 from __future__ import annotations
 
@@ -101,6 +101,6 @@ def test_fuzz_10000_inputs_leave_the_vehicle_flyable() -> None:
     _fuzz(10_000, seed=1)
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_fuzz_a_million_inputs() -> None:
     _fuzz(1_000_000, seed=2)

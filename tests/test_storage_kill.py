@@ -3,7 +3,7 @@ storms it with PARAM_SETs and mission uploads over UDP; after every kill each st
 parses and holds one of the states the client sent (never a mix that was never sent), no
 older than what the vehicle had acknowledged (an echo or an ACK goes out only after the
 write is durable), and the emulator starts again with exactly those values (and without the
-orphaned temporary files). 5 kills in the default suite, 100 with ``pytest -m slow``."""
+orphaned temporary files). 5 kills in the default suite, 100 with ``pytest -m long``."""
 
 from __future__ import annotations
 
@@ -182,6 +182,6 @@ def test_kill_9_during_storms_leaves_old_or_new_files(tmp_path) -> None:
     _kill_rounds(tmp_path, 5, seed=5)
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_a_hundred_kills_during_storms(tmp_path) -> None:
     _kill_rounds(tmp_path, 100, seed=100)
