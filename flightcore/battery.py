@@ -46,8 +46,6 @@ def battery_param_defs() -> list[ParamDef]:
         ParamDef("BATT_LOW_TIMER", 10, 0, 120, "s",
                  "Voltage must stay low this long to trigger (0 = no voltage failsafe)",
                  is_int=True),
-        ParamDef("SIM_BATT_VOLTAGE", 0.0, 0.0, 100.0, "V",
-                 "Simulator: set the pack's open-circuit voltage now (0 = leave the pack)"),
     ]
 
 

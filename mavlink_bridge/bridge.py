@@ -312,6 +312,8 @@ class Bridge:
         self._next_events_s = now
         self._next_due = now
         self._publish_events: Callable[[], int] = self._drain_own_events
+        self._requester: Source | None = None
+        """The sender of the message being handled (it hears what is broadcast)."""
         self.rx_messages = 0
         self.unknown_messages = 0
         self.garbage_bursts = 0
@@ -591,10 +593,13 @@ class Bridge:
         if sysid == self.sysid and compid == self.compid:
             return  # our own packet looped back
         src = Source(st.link, addr, sysid, compid)
+        self._requester = src
         try:
             handler(msg, src)
         except Exception as exc:  # noqa: BLE001  (bad input must never stop the vehicle)
             self._note_error(f"handling {msg.get_type()}", exc)
+        finally:
+            self._requester = None
 
     def _note_error(self, what: str, exc: BaseException) -> None:
         n = self._handler_errors.get(what, 0) + 1
@@ -631,6 +636,13 @@ class Bridge:
             st.link.broadcast(buf)
             if tl is not None and i == 0:  # the tlog records each message once
                 tl.write(self.clock(), buf)
+        req = self._requester
+        if req is not None and req.addr not in req.link.peers:
+            # what a message makes every peer hear (a PARAM_SET's echo, a refusal's
+            # STATUSTEXT) its sender hears too, while it is not a peer yet (links.py)
+            st = self._by_link.get(id(req.link))
+            if st is not None:
+                req.link.write(self._pack(st, msg), req.addr)
 
     def statustext(self, severity: int, text: str, dest: Source | None = None) -> None:
         """STATUSTEXT (≤ 50 bytes of UTF-8, cut at a character boundary)."""

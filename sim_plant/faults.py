@@ -96,6 +96,8 @@ def sim_param_defs() -> list[ParamDef]:
         ParamDef("SIM_GPS1_GLTCH_Y", 0.0, -1.0, 1.0, "deg", "GPS glitch: longitude offset"),
         ParamDef("SIM_GPS1_GLTCH_Z", 0.0, -1000.0, 1000.0, "m", "GPS glitch: altitude offset"),
         ParamDef("SIM_BARO_DRIFT", 0.0, -10.0, 10.0, "m/s", "Barometer altitude drift rate"),
+        ParamDef("SIM_BATT_VOLTAGE", 0.0, 0.0, 100.0, "V",
+                 "Set the pack's open-circuit voltage now (0 = leave the pack)"),
     ]
 
 

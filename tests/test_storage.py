@@ -185,6 +185,9 @@ def _texts(msgs: list) -> list[str]:
 
 def test_param_set_is_echoed_after_the_write_in_the_next_tick(rig) -> None:
     rig.ticks(5)
+    rig.param_set("SUP_TILT_MAX", 3.2)  # a range end too; lets ANGLE_MAX reach its own
+    rig.ticks(2)
+    assert rig.sim.params["SUP_TILT_MAX"] == 3.2
     rig.param_set("ANGLE_MAX", 1.2)  # the range end, as float32
     first = rig.ticks(1)
     assert not _values(first, "ANGLE_MAX")  # handled, being written: no echo yet

@@ -172,14 +172,14 @@ def _home(text: str) -> tuple[float, float, float]:
 
 def _param_assignment(text: str) -> tuple[str, float]:
     """``--param NAME=VALUE``, checked against the parameter declarations."""
-    from flightcore.flight_controller import all_param_defs
     from flightcore.params import ParamStore
+    from tools.simulation import simulation_param_defs
 
     name, sep, value_s = text.partition("=")
     name = name.strip().upper()
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"must be NAME=VALUE, got {text!r}")
-    store = ParamStore(all_param_defs())
+    store = ParamStore(simulation_param_defs())
     if name not in store:
         close = difflib.get_close_matches(name, store.names(), n=1)
         hint = f" (did you mean {close[0]}?)" if close else " (see docs/parameters.md)"

@@ -38,7 +38,7 @@ from typing import Any, Protocol
 from flightcore.controllers.base import REGISTRY, PlantModel
 from flightcore.estimator import ComplementaryEstimator, EstimatorGains, TruthEstimator
 from flightcore.flight_controller import PRESETS, FlightController, all_param_defs
-from flightcore.params import ParamStore, ParamValueError
+from flightcore.params import ParamDef, ParamStore, ParamValueError
 from flightcore.types import SensorFrame, StateEstimate, StatusEvent, Telemetry, TruthSample
 from sim_plant.environment import Environment
 from sim_plant.faults import SimFaults, sim_param_defs
@@ -82,6 +82,12 @@ class SimConfig:
     benchmark runs fly on it, so that their figures do not depend on the pack)."""
 
 
+def simulation_param_defs() -> list[ParamDef]:
+    """Every parameter a simulated vehicle has: the flight core's (with the registered
+    controllers') and the simulator's own (SIM_*, SYS_FAILURE_EN)."""
+    return all_param_defs() + sim_param_defs()
+
+
 def plant_model_of(vehicle: Vehicle) -> PlantModel:
     """The flight controller's nominal airframe model, from the vehicle description."""
     a = vehicle.airframe
@@ -107,7 +113,7 @@ class Simulation:
         self.plant = Plant(self.vehicle, cfg.environment or Environment(seed=cfg.seed),
                            substeps=cfg.physics_substeps)
         self.plant.reset(pos_nwu_m=(0.0, 0.0, cfg.initial_alt_m))
-        self.params = ParamStore(all_param_defs() + sim_param_defs(), path=cfg.params_file)
+        self.params = ParamStore(simulation_param_defs(), path=cfg.params_file)
         # the simulator's own parameters (SIM_*, SYS_FAILURE_EN): faults of the world
         self.faults = SimFaults(self.plant.environment, seed=cfg.seed)
         self.faults.load(self.params.values())
