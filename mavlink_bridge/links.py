@@ -39,8 +39,8 @@ a real two-way peer (:meth:`Link.heard` is called for every accepted message):
   ``PEER_TIMEOUT_S`` of silence, so a forged source must keep sending to keep a stream.
 
 Until then it is *pending*: it gets the answers to what it asks and one HEARTBEAT, within
-a byte budget (``PENDING_BURST_BYTES``, refilled at ``PENDING_RATE_BPS``), never the
-streams; at most ``MAX_PENDING`` pending addresses are kept (the oldest go), and a pending
+a byte budget (``PENDING_BURST_BYTES``, refilled at ``PENDING_RATE_BPS``; none on loopback,
+whose source addresses cannot come from the network), never the streams; at most ``MAX_PENDING`` pending addresses are kept (the oldest go), and a pending
 address never pushes a peer off. A link keeps the ``MAX_PEERS`` most recently heard peers.
 Peers on loopback are kept without a time limit (pymavlink scripts send nothing
 periodically, so a script that only listens keeps its telemetry) until packets to them
@@ -251,6 +251,10 @@ class Link:
         now = time.monotonic()
         if p.first_write is None:
             p.first_write = now
+        if is_loopback(addr):
+            # a loopback source cannot be forged from the network: its answers (a whole
+            # parameter list) go out in full; only the streams wait for CONFIRM_S
+            return True
         p.tokens = min(float(PENDING_BURST_BYTES),
                        p.tokens + (now - p.refill_t) * PENDING_RATE_BPS)
         p.refill_t = now

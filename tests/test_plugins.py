@@ -117,7 +117,8 @@ def test_switched_to_in_flight_and_presets_it_lacks(pd: type) -> None:
     # CTRL_PRESET=thesis: built-ins get the thesis's gains, the plug-in keeps its own
     params.set("PD_ATT_P", 80.0)
     assert fc.controller.law_roll.kp == 80.0  # a gain change reaches the law at once
-    assert params.set("CTRL_PRESET", 1).ok
+    assert not params.set("CTRL_PRESET", 1).ok  # the thesis gains: refused in flight...
+    fc.apply_preset("thesis")  # ...what CTRL_PRESET 1 does on the ground
     assert params["PID_RLL_P"] == REGISTRY["pid"].PRESETS["thesis"]["PID_RLL_P"]
     assert params["PD_ATT_P"] == 80.0
     assert params.set("CTRL_PRESET", 0).ok  # tuned: the plug-in's declared defaults
