@@ -40,8 +40,9 @@ a real two-way peer (:meth:`Link.heard` is called for every accepted message):
 
 Until then it is *pending*: it gets the answers to what it asks and one HEARTBEAT, within
 a byte budget (``PENDING_BURST_BYTES``, refilled at ``PENDING_RATE_BPS``; none on loopback,
-whose source addresses cannot come from the network), never the streams; at most ``MAX_PENDING`` pending addresses are kept (the oldest go), and a pending
-address never pushes a peer off. A link keeps the ``MAX_PEERS`` most recently heard peers.
+whose source addresses cannot come from the network), never the streams; at most
+``MAX_PENDING`` pending addresses are kept (the oldest go), and a pending address never
+pushes a peer off. A link keeps the ``MAX_PEERS`` most recently heard peers.
 Peers on loopback are kept without a time limit (pymavlink scripts send nothing
 periodically, so a script that only listens keeps its telemetry) until packets to them
 bounce (the script has exited); peers elsewhere are forgotten after ``PEER_TIMEOUT_S``
