@@ -223,11 +223,17 @@ def build_heartbeat(ctx: TelemetryContext, tel: Telemetry) -> Message:
     status = mavlink.MAV_STATE_ACTIVE if tel.armed else mavlink.MAV_STATE_STANDBY
     fs = getattr(ctx.fc, "failsafes", None)
     if (tel.armed and fence_breached(ctx) or fs is not None and fs.active
-            or tel.battery is not None and tel.battery.failsafe):
+            or tel.battery is not None and tel.battery.failsafe or _ekf_failsafe(ctx)):
         status = mavlink.MAV_STATE_CRITICAL  # ArduCopter: any failsafe triggered
     return mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base_mode(tel),
         int(tel.mode_number) & 0xFFFFFFFF, status, 3)
+
+
+def _ekf_failsafe(ctx: TelemetryContext) -> bool:
+    """The EKF failsafe (flightcore/ekf_check.py) is in force."""
+    ekf = getattr(ctx.fc, "ekf_check", None)
+    return bool(ekf is not None and ekf.failsafe)
 
 
 def build_sys_status(ctx: TelemetryContext, tel: Telemetry) -> Message:
@@ -244,8 +250,8 @@ def build_sys_status(ctx: TelemetryContext, tel: Telemetry) -> Message:
         health |= mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
     if h.get("gps", est.position_ok):
         health |= mavlink.MAV_SYS_STATUS_SENSOR_GPS
-    if est.attitude_ok:
-        health |= mavlink.MAV_SYS_STATUS_AHRS
+    if est.attitude_ok and not _ekf_failsafe(ctx):  # ArduPilot: AHRS unhealthy in the
+        health |= mavlink.MAV_SYS_STATUS_AHRS       # EKF failsafe
     if prearm_ok(ctx, tel):
         health |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
     present, enabled = SENSORS_PRESENT, SENSORS_PRESENT

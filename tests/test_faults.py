@@ -97,6 +97,10 @@ def test_inject_refused_then_gps_off_failsafe_and_recovery() -> None:
         assert mode_is(c, 9, 10.0)
         # about 2 s of simulated time (1 s to lose the position, 1 s of checks)
         assert time.monotonic() - t0 < 15.0
+        hb = wait_for(c, "HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1)
+        assert hb is not None and hb.system_status == M.MAV_STATE_CRITICAL
+        st = wait_for(c, "SYS_STATUS", 5.0)
+        assert st is not None and not st.onboard_control_sensors_health & M.MAV_SYS_STATUS_AHRS
         ack = set_mode(c, "GUIDED")
         assert ack is not None and ack.result != M.MAV_RESULT_ACCEPTED, ack
         ack = command(c, INJECT, 4, 0, 0)  # GPS ok again
