@@ -234,6 +234,33 @@ class _Poller:
             self._sel.close()
 
 
+class _RequesterStore:
+    """The bridge's StoreWriter as the services see it: an answer sent when a write is
+    done (a PARAM_SET's echo, a refusal) reaches the message's sender as it would have
+    in the tick of the message (see :meth:`Bridge.send`), even if it is no peer yet."""
+
+    def __init__(self, bridge: Bridge) -> None:
+        self._bridge = bridge
+
+    def submit(self, path: Path, data: Any, on_done: Callable[[Any], None] | None = None
+               ) -> None:
+        bridge = self._bridge
+        requester = bridge._requester
+        if on_done is not None and requester is not None:
+            inner = on_done
+
+            def on_done(error: Any) -> None:
+                bridge._requester = requester
+                try:
+                    inner(error)
+                finally:
+                    bridge._requester = None
+        bridge.store.submit(path, data, on_done)
+
+    def pending(self, path: Path) -> bool:
+        return self._bridge.store.pending(path)
+
+
 class Bridge:
     """MAVLink for one FlightController over any number of links (module docstring)."""
 
@@ -294,11 +321,11 @@ class Bridge:
         self.store_wait = False
         """Lockstep: :meth:`poll` first waits for the writes under way, so an answer
         always comes in the tick after its request (the Simulation sets this)."""
-        self.params = ParamService(fc.params, self.send, self.statustext, self.log,
-                                   self.store)
+        store = _RequesterStore(self)
+        self.params = ParamService(fc.params, self.send, self.statustext, self.log, store)
         try:
             self.missions = MissionService(fc, self.origin, self.send, self.statustext,
-                                           self.log, mission_file, self.store)
+                                           self.log, mission_file, store)
         except BaseException:  # a mission file that stops the start: free the links
             self.close()
             raise
@@ -521,6 +548,9 @@ class Bridge:
         while True:
             if budget[1] <= 0 or (not first and time.perf_counter() > budget[2]):
                 budget[1] = 0
+                if first and data:  # keep the datagram's bytes for the next poll
+                    parser.buf.extend(data)
+                    parser.total_bytes_received += len(data)
                 self._backlog.append((st, addr, peer))
                 break
             try:

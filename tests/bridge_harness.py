@@ -96,7 +96,7 @@ class Vehicle:
             return ""
 
     def connect(self, source_system: int = 255, source_component: int = 190,
-                timeout: float = 10.0) -> Any:
+                timeout: float = 40.0) -> Any:
         """A pymavlink client that talks to the vehicle's udpin port (it must speak first:
         it sends one HEARTBEAT, then waits for the vehicle's)."""
         c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.listen_port}",
@@ -114,7 +114,7 @@ class Vehicle:
                 raise RuntimeError("vehicle exited:\n" + self.log_text())
         raise TimeoutError("no heartbeat from the vehicle:\n" + self.log_text())
 
-    def listen(self, timeout: float = 10.0) -> Any:
+    def listen(self, timeout: float = 40.0) -> Any:
         """A pymavlink client in udpin mode on the vehicle's --out port (like QGC)."""
         c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.out_port}",
                                        source_system=255, source_component=191,

@@ -91,7 +91,7 @@ def test_example_takeoff() -> None:
     r, log, _ = _run_example("takeoff.py")
     *_, m = _check(r, log, r"^connected to system 1, mode STABILIZE$", r"^armed$",
                    r"^reached (-?[\d.]+) m$")
-    assert abs(float(m.group(1)) - 10.0) < 0.3
+    assert abs(float(m.group(1)) - 10.0) <= 0.305  # the script waits for ±0.3 m (printed to cm)
 
 
 def test_example_hover() -> None:

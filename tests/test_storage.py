@@ -197,7 +197,7 @@ def test_param_set_is_echoed_after_the_write_in_the_next_tick(rig) -> None:
     for i in range(30):  # a burst: few writes, each set echoed with the newest value
         rig.param_set("WPNAV_SPEED", 1.0 + i * 0.1)
     writes = rig.bridge.store.writes
-    msgs = rig.ticks(3)
+    msgs = rig.ticks(20)  # (the bridge reads input within a per-tick budget)
     assert rig.bridge.store.writes - writes < 30
     assert _values(msgs, "WPNAV_SPEED")
     assert json.loads(rig.params_file.read_text())["WPNAV_SPEED"] == pytest.approx(3.9)

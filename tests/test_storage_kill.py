@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from bridge_harness import M, Vehicle, drain, wait_for
 
+from flightcore.failsafe import SUP_TILT_MARGIN_RAD
 from flightcore.flight_controller import all_param_defs
 
 STORM = ("WPNAV_SPEED", "LAND_SPEED", "PID_RLL_P", "PID_PIT_D", "SMC_X_ETA", "ANGLE_MAX")
@@ -46,9 +47,12 @@ class _Storm:
 
     def value(self, name: str) -> float:
         d = DEFS[name]
+        hi = d.max
+        if name == "ANGLE_MAX":  # what the default SUP_TILT_MAX lets through (failsafe.py)
+            hi = DEFAULTS["SUP_TILT_MAX"] - SUP_TILT_MARGIN_RAD
         while True:
-            v = _f32(self.rng.uniform(d.min + 0.01 * (d.max - d.min),
-                                      d.max - 0.01 * (d.max - d.min)))
+            v = _f32(self.rng.uniform(d.min + 0.01 * (hi - d.min),
+                                      hi - 0.01 * (hi - d.min)))
             if (name, v) not in self.set_index:
                 return v
 

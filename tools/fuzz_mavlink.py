@@ -239,13 +239,21 @@ def _types(batch: list[bytes]) -> list[str]:
     return sorted(set(out))
 
 
+def _input_waiting(bridge: Any) -> bool:
+    """Datagrams still in the sockets or parsed messages held back by the input budget."""
+    return bool(bridge._backlog or bridge._poll_fds())
+
+
 def run_fuzz(sim: Any, port: int, inputs: int, per_tick: int = 50, seed: int = 0,
              every: Callable[[Any], None] | None = None) -> FuzzResult:
     """Send ``inputs`` fuzz inputs to the bridge of ``sim`` (listening on udpin
     127.0.0.1:``port``), ``per_tick`` datagrams before each lockstep tick; ``every(sim)``
     runs after each tick (a test's invariant check). Ticks on until the input is read."""
     bridge = sim.bridge
-    ids = sorted(bridge._handlers)
+    # SETUP_SIGNING from loopback is obeyed by design (a valid one turns signing on, and
+    # every unsigned input after it is refused, which would end the fuzzing): left out;
+    # tests/test_signing.py covers it
+    ids = sorted(i for i in bridge._handlers if i != M.MAVLINK_MSG_ID_SETUP_SIGNING)
     fz = Fuzzer(ids, sim.params.names(), seed)
     client = LoopbackClient(port)
     sent = 0
@@ -262,18 +270,23 @@ def run_fuzz(sim: Any, port: int, inputs: int, per_tick: int = 50, seed: int = 0
             for data in batch:
                 client.send_raw(data)
             sent += k
-            t = wall()
-            sim.tick()
-            t1 = wall()
-            busy += t1 - t0
-            max_tick = max(max_tick, t1 - t)
-            if t1 - t > SLOW_TICK_S:
-                slow.append((ticks, t1 - t, _types(batch)))
-                slow.sort(key=lambda x: -x[1])
-                del slow[5:]
-            ticks += 1
-            if every is not None:
-                every(sim)
+            # tick until the batch is read: the bridge reads at most its per-tick input
+            # budget (mavlink_bridge/bridge.py), the rest waits in the socket
+            first = True
+            while first or (_input_waiting(bridge) and ticks < 100 * (sent // per_tick + 1)):
+                t = wall()
+                sim.tick()
+                t1 = wall()
+                busy += t1 - (t0 if first else t)
+                first = False
+                max_tick = max(max_tick, t1 - t)
+                if t1 - t > SLOW_TICK_S:
+                    slow.append((ticks, t1 - t, _types(batch)))
+                    slow.sort(key=lambda x: -x[1])
+                    del slow[5:]
+                ticks += 1
+                if every is not None:
+                    every(sim)
         for _ in range(200):  # what is still queued in the socket
             t = wall()
             sim.tick()
