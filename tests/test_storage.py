@@ -52,10 +52,14 @@ def test_writer_coalesces_a_burst_and_reports_failures(tmp_path) -> None:
     gate = threading.Event()
     results: list[tuple[int, object]] = []
 
+    started = threading.Event()
+
     def slow() -> str:
+        started.set()
         gate.wait(10)
         return "first\n"
     w.submit(p, slow, lambda e: results.append((0, e)))
+    assert started.wait(10)  # the first write is under way in the writer's thread
     for i in range(1, 20):  # while the first write is held up: one write, newest wins
         w.submit(p, f"v{i}\n", lambda e, i=i: results.append((i, e)))
     gate.set()

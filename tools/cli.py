@@ -646,7 +646,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mavquad: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("mavquad: interrupted; no files written", file=sys.stderr)
+        # a second Ctrl-C while the interpreter shuts down would end it by the signal
+        # (exit −2) instead of 130: this one was answered
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        print("mavquad: interrupted; no files written", file=sys.stderr, flush=True)
         return 130
     except OSError as exc:
         # a file the user named that cannot be read or written (permissions, a full
