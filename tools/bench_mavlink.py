@@ -213,7 +213,7 @@ def _command_flood(port: int, rate_hz: float, seconds: float, go: Any) -> None:
 
 def command_flood_figures(rates_hz: tuple[float, ...] = (2500.0, 10000.0),
                           seconds: float = 10.0) -> dict[str, Any]:
-    """The COMMAND_LONG flood of issue 6: for each rate, an emulator (real time, 400 Hz)
+    """A COMMAND_LONG flood: for each rate, an emulator (real time, 400 Hz)
     is flooded for ``seconds`` while a ground station on its --out port counts ATTITUDE
     per wall second (10 Hz by default); the emulator's pacing (lateness, resyncs) and
     simulated vs wall time come from its exit summary."""
