@@ -56,11 +56,15 @@ def _check_after_fuzz(sim: Simulation, port: int) -> None:
         d = store.definition(name)
         v = store[name]
         assert math.isfinite(v) and d.min <= v <= d.max, (name, v)
+    # valid fuzzed commands may legitimately have armed, flown, crashed it or tripped a
+    # latched failsafe: defaults and a reboot, as a ground station would after such a storm
     sim.fc.disarm(force=True)
     for name in store.names():
         store.set(name, store.definition(name).default, save=False)
-    sim.plant.reset()
+    sim.reset()
     sim.run_for(2.0)
+    assert sim.fc.prearm_failure() in ("", "Mode STABILIZE not armable"), \
+        sim.fc.prearm_failure()
     c = LoopbackClient(port)
     try:
         guided = 4  # ArduCopter's GUIDED
