@@ -61,6 +61,7 @@ def _check_after_fuzz(sim: Simulation, port: int) -> None:
     sim.fc.disarm(force=True)
     for name in store.names():
         store.set(name, store.definition(name).default, save=False)
+    store.set("SIM_BATT_VOLTAGE", 12.6, save=False)  # a fresh pack (fuzzing may drain it)
     sim.reset()
     sim.run_for(2.0)
     assert sim.fc.prearm_failure() in ("", "Mode STABILIZE not armable"), \
