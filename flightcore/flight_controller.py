@@ -976,6 +976,11 @@ class FlightController:
     def note_overrun(self) -> None:
         self.stats.overruns += 1
 
+    @property
+    def tilt_limit_rad(self) -> float:
+        """The tilt limit every mode and controller obeys now [rad] (``ANGLE_MAX``)."""
+        return self._param_cache["ANGLE_MAX"]
+
     def telemetry(self) -> Telemetry:
         st = self.stats
         e = self.est

@@ -138,6 +138,7 @@ from flightcore.controllers.base import REGISTRY
 from flightcore.flight_controller import PRESETS
 from flightcore.types import Reference, XyMode, ZMode
 from sim_plant.environment import Impulse
+from tools.bounds import settling_bound_s
 from tools.progress import progress_bar
 from tools.simulation import SimConfig, Simulation
 
@@ -335,6 +336,9 @@ class RunResult:
     chatter_rads: float = 0.0
     diverged: dict[str, Any] | None = None
     overrides: dict[str, float] = field(default_factory=dict)
+    bound_s: float | None = None
+    """Time-optimal lower bound on the settling time for the same limits [s]
+    (``tools.bounds``)."""
     t: np.ndarray | None = None
     y: np.ndarray | None = None
     """Response (stepped axis, relative to its pre-step value) at the times ``t``."""
@@ -389,6 +393,7 @@ def run_scenario(
             raise ValueError(r.reason)
     res = RunResult(controller, gains, scn.name, sensors, seed, overrides=dict(overrides or {}))
     plant, fc, dt = sim.plant, sim.fc, sim.dt_s
+    res.bound_s = settling_bound_s(sim.vehicle, scn.axis, scn.step, fc.tilt_limit_rad)
     plant.reset(pos_nwu_m=(0.0, 0.0, START_ALT_M))
     s0 = plant.state.copy()
     w0 = sim.vehicle.airframe.hover_omega_rads
@@ -636,12 +641,14 @@ def _f(v: float | None, fmt: str = "{:.2f}") -> str:
 
 def format_table(results: list[RunResult]) -> str:
     """A text table of the runs, with the thesis's Table 4.3 settling / rise beside them
-    (tilt: max tilt [rad]; chat: rotor chatter [rad/s]; dist pk/rec: largest error after
-    the pulse / recovery time [s])."""
+    (bound: the time-optimal lower bound on settling for the same limits, ``tools.bounds``,
+    and ×bnd the settling time over it; tilt: max tilt [rad]; chat: rotor chatter [rad/s];
+    dist pk/rec: largest error after the pulse / recovery time [s]). A thesis settling time
+    under the bound is marked: for x/y with the tilt it would need."""
     with_thesis = any(has_thesis_figures(r.controller) for r in results)
     head = (f"{'scenario':<11} {'controller':<12} {'gains':<6} {'rise s':>7} {'settle s':>8} "
-            f"{'OS %':>6} {'ss err':>9} {'RMS err':>8} {'unit':>4} {'sat s':>6} "
-            f"{'tilt':>5} {'chat':>5} {'dist pk/rec':>12}"
+            f"{'bound':>6} {'×bnd':>5} {'OS %':>6} {'ss err':>9} {'RMS err':>8} {'unit':>4} "
+            f"{'sat s':>6} {'tilt':>5} {'chat':>5} {'dist pk/rec':>12}"
             + ("  thesis settle/rise" if with_thesis else ""))
     lines = [head, "-" * len(head)]
     prev = None
@@ -655,6 +662,8 @@ def format_table(results: list[RunResult]) -> str:
             thesis = ""  # (plug-ins: not in the thesis)
         else:
             thesis = "–" if th is None else f"{th[0]:g} / {th[1]:g}"
+            if th is not None and r.bound_s is not None and th[0] < r.bound_s:
+                thesis += f" ({_under_bound(scn, th[0])})"
         lead = f"{r.scenario:<11} {r.controller:<12} {r.gains:<6}"
         if r.diverged is not None:
             lines.append(f"{lead} DIVERGED at t = {r.diverged['t_s']:.2f} s: "
@@ -665,13 +674,26 @@ def format_table(results: list[RunResult]) -> str:
         dist = ""
         if scn.disturbed:
             dist = f"{_f(m.get('dist_peak_error'), '{:.3g}')}/{_f(m.get('dist_recovery_s'))}"
+        ratio = (None if m["settling_s"] is None or not r.bound_s
+                 else m["settling_s"] / r.bound_s)
         lines.append(
             f"{lead} {_f(m['rise_s']):>7} {_f(m['settling_s']):>8} "
+            f"{_f(r.bound_s):>6} {_f(ratio):>5} "
             f"{_f(m['overshoot_pct'], '{:.1f}'):>6} {_f(m['ss_error'], '{:+.1e}'):>9} "
             f"{_f(m['rms_error'], '{:.3f}'):>8} {scn.unit:>4} {r.saturation_s:>6.2f} "
             f"{r.max_tilt_rad:>5.2f} {r.chatter_rads:>5.2f} {dist:>12}"
             + (f"  {thesis}" if thesis else ""))
     return "\n".join(lines)
+
+
+def _under_bound(scn: Scenario, settle_s: float) -> str:
+    """Why a thesis settling time under the bound is not reachable here: for x/y the tilt
+    it needs (bang-bang at g·tan θ over the step), otherwise "under the bound"."""
+    if scn.axis in ("x", "y"):
+        g = 9.81
+        tilt = math.atan(4.0 * abs(scn.step) / (settle_s * settle_s) / g)
+        return f"needs tilt {tilt:.2f} rad"
+    return "under the bound"
 
 
 def format_margins(margins: dict[str, dict[str, dict[str, dict[str, Any]]]]) -> str:
