@@ -26,6 +26,7 @@ from flightcore.controllers.base import (
     PluginError,
     reserve_param_names,
 )
+from flightcore.controllers.rate import RateLoop, rate_param_defs
 from flightcore.ekf_check import EkfCheck, ekf_param_defs
 from flightcore.estimator import Estimator
 from flightcore.failsafe import (
@@ -55,6 +56,7 @@ from flightcore.types import (
     Telemetry,
     Vec3,
     Vec4,
+    XyMode,
     ZMode,
 )
 
@@ -98,6 +100,7 @@ def flight_param_defs() -> list[ParamDef]:
                  "Disarm after this long landed with throttle low (0 = never)"),
         ParamDef("GUID_TIMEOUT", 3.0, 0.1, 30.0, "s",
                  "Velocity/attitude setpoint stream timeout: then hold position"),
+        *guided_acro_param_defs(),
         ParamDef("ARMING_CHECK", 1, 0, 1048575, "",
                  "Pre-arm checks: 0 skips them, any other value runs them all", is_int=True),
         ParamDef("SUP_TILT_MAX", 1.4, 0.5, 3.2, "rad",
@@ -125,6 +128,29 @@ def flight_param_defs() -> list[ParamDef]:
         *ekf_param_defs(),
         *failsafe_param_defs(),
         *battery_param_defs(),
+        *rate_param_defs(),
+    ]
+
+
+GUID_OPTION_THRUST = 8
+"""GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not a climb rate."""
+
+
+def guided_acro_param_defs() -> list[ParamDef]:
+    """GUID_OPTIONS and the ACRO parameters: ArduCopter 4.7's names, units, ranges and
+    defaults (ArduCopter/Parameters.cpp, config.h)."""
+    return [
+        ParamDef("GUID_OPTIONS", 0, 0, 255, "",
+                 "Guided options bitmask; used here: 8 SetAttitudeTarget interprets thrust "
+                 "as thrust (else as climb rate: 0.5 holds altitude)", is_int=True),
+        ParamDef("ACRO_RP_RATE", 360.0, 1.0, 1080.0, "deg/s",
+                 "Acro roll and pitch rate at full stick"),
+        ParamDef("ACRO_RP_EXPO", 0.3, -0.5, 0.95, "",
+                 "Acro roll/pitch expo (faster rotation at the stick's edges)"),
+        ParamDef("ACRO_Y_RATE", 202.5, 1.0, 360.0, "deg/s", "Acro yaw rate at full stick"),
+        ParamDef("ACRO_Y_EXPO", 0.0, -1.0, 0.95, "", "Acro yaw expo"),
+        ParamDef("ACRO_THR_MID", 0.0, 0.0, 1.0, "",
+                 "Acro mid-stick throttle output (0: the hover throttle)"),
     ]
 
 
@@ -181,7 +207,7 @@ class Sticks:
 @dataclass(slots=True)
 class GuidedState:
     kind: str = "position"
-    """"position", "velocity" or "attitude"."""
+    """"position", "velocity", "attitude" or "rate"."""
     pos_nwu_m: Vec3 = (0.0, 0.0, 0.0)
     vel_nwu_ms: Vec3 = (0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
@@ -190,6 +216,8 @@ class GuidedState:
     pitch_rad: float = 0.0
     thrust_frac: float | None = None
     climb_rate_ms: float = 0.0
+    rate_flu_rads: Vec3 = (0.0, 0.0, 0.0)
+    """Body-rate target (p, q, r) FLU [rad/s] when ``kind`` is "rate"."""
     taking_off: bool = False
     stamp_s: float = 0.0
     yaw_target_rad: float | None = None
@@ -224,9 +252,12 @@ class FlightController:
         self.controllers: dict[int, Controller] = {
             cls.number: cls(model, params) for cls in REGISTRY.values()
         }
+        self.rate_loop = RateLoop(model.l, params)
+        """The body-rate loop (GUIDED rate targets, ACRO): flightcore/controllers/rate.py."""
+        self._rate_active = False
         # which controllers read each gain (configured again when it changes)
-        self._gain_owners: dict[str, list[Controller]] = {}
-        for c in self.controllers.values():
+        self._gain_owners: dict[str, list[Controller | RateLoop]] = {}
+        for c in (*self.controllers.values(), self.rate_loop):
             for d in c.param_defs():
                 self._gain_owners.setdefault(d.name, []).append(c)
         self.stats = _Stats()
@@ -297,11 +328,17 @@ class FlightController:
         inputs.max_tilt_rad = self._param_cache["ANGLE_MAX"]
         inputs.limited = self.mix.saturated and not self.landed
         effort = self.controller.update(est, ref, inputs)                  # 3 controller
+        if ref.xy_mode == XyMode.RATE:
+            effort = self._rate_effort(est, ref, effort.u1_n)
+        elif self._rate_active:
+            self._rate_active = False
+            self.controller.reset()  # (its attitude loops idled meanwhile)
         if self.landed and ref.z_mode == ZMode.THRUST and ref.thrust_n <= self.idle_thrust_n:
             # on the ground at idle: no attitude authority and no integrator wind-up, as
             # ArduCopter's ground idle (tilting against the ground would only wind up)
             effort = ControlEffort(ref.thrust_n, 0.0, 0.0, 0.0, 0.0, 0.0, ref.yaw_rad)
             self.controller.reset()
+            self.rate_loop.reset()
         mix = self.mixer.mix(effort)                                       # 4 mixer
         self.omega_cmd = self._supervise(est, effort, mix)                 # 5 supervisor
         self.reference, self.effort, self.mix = ref, effort, mix
@@ -314,6 +351,16 @@ class FlightController:
             self._fs_countdown = self._fs_every
             self.failsafes.check(self, self._fs_every * self.dt_s)
         return self.omega_cmd
+
+    def _rate_effort(self, est: StateEstimate, ref: Reference, u1_n: float) -> ControlEffort:
+        """Body-rate control (XyMode.RATE): U1 from the active controller (its z loop, or
+        the reference's thrust), U2..U4 from the rate loop."""
+        if not self._rate_active:
+            self._rate_active = True
+            self.rate_loop.reset()
+        u2, u3, u4 = self.rate_loop.update(est.body_rate_flu_rads, ref.body_rate_flu_rads,
+                                           self.dt_s, self._inputs.limited)
+        return ControlEffort(u1_n, u2, u3, u4, ref.roll_rad, ref.pitch_rad, ref.yaw_rad)
 
     def _keep_samples(self, frame: SensorFrame) -> None:
         """Remember the latest sample of each sensor (they run at their own rates)."""
@@ -443,7 +490,7 @@ class FlightController:
             action = int(self._param_cache["FENCE_ACTION"])
             if action == _fence.ACTION_REPORT_ONLY:
                 return
-            manual_zero = (self.mode.name == "STABILIZE" and self.sticks.present
+            manual_zero = (self.mode.manual_throttle and self.sticks.present
                            and self.sticks.throttle < 0.05
                            and not f.breaches & _fence.TYPE_ALT_MAX)
             if self.landed or manual_zero:
@@ -569,7 +616,7 @@ class FlightController:
     def apply_preset(self, preset: str) -> None:
         """Write a gain preset ("tuned" or "thesis") into every controller's gains; a
         controller without that preset (a plug-in may have no "thesis") keeps its gains."""
-        for c in self.controllers.values():
+        for c in (*self.controllers.values(), self.rate_loop):
             for n, v in (c.preset(preset) or {}).items():
                 self.params.set(n, v, save=False)
         if self.params.path is not None:
@@ -582,6 +629,7 @@ class FlightController:
         for c in self.controllers.values():
             c.configure()
         self.controller = self._controller_of(self.p("CTRL_TYPE"))
+        self.rate_loop.configure()
         self.speed_xy = self.p("WPNAV_SPEED")
 
     # ================================================================== commands
@@ -606,6 +654,7 @@ class FlightController:
         self.failsafe_reason = ""
         self.stats.ticks_airborne = self.stats.ticks_saturated = 0
         self.controller.reset()
+        self.rate_loop.reset()
         self.home_nwu_m = (self.est.pos_nwu_m[0], self.est.pos_nwu_m[1], 0.0)
         self.shaper.reset(self.est.pos_nwu_m)
         self.pilot_yaw_rad = self.est.euler_rad[2]
@@ -630,8 +679,7 @@ class FlightController:
                                             self._home_if_armed_now())
             if why:
                 return why
-        if self.sticks.present and self.mode.name in ("STABILIZE", "ALT_HOLD", "LOITER") \
-                and self.sticks.throttle > 0.1 and self.mode.name == "STABILIZE":
+        if self.sticks.present and self.mode.manual_throttle and self.sticks.throttle > 0.1:
             return "Throttle too high"
         phi, th, _ = e.euler_rad
         if math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th)))) > 0.43:
@@ -734,7 +782,7 @@ class FlightController:
             if out:
                 return CommandResult(False, f"target outside the envelope: {out}")
         g = self.guided
-        if g.kind == "attitude":
+        if g.kind in ("attitude", "rate"):
             self.hold_here()
             g = self.guided
         if pos_nwu_m is not None:
@@ -791,18 +839,62 @@ class FlightController:
                 self.pilot_yaw_rad = yaw_rad
             return OK
         g = self.guided
-        if g.kind != "attitude":
+        if g.kind not in ("attitude", "rate"):
             self.shaper.reset(self.est.pos_nwu_m, self.est.vel_nwu_ms)
         g.kind = "attitude"
         g.roll_rad, g.pitch_rad = roll_rad, pitch_rad
         g.yaw_rad = yaw_rad if yaw_rad is not None else self.est.euler_rad[2]
         g.yaw_rate_rads = yaw_rate_rads or 0.0
-        g.thrust_frac = thrust_frac
+        self._guided_thrust(g, thrust_frac, climb_rate_ms)
+        return OK
+
+    def set_rate_target(self, rate_flu_rads: Vec3, thrust: float | None = None
+                        ) -> CommandResult:
+        """Body rates (p, q, r) FLU [rad/s] in GUIDED, flown by the body-rate loop, with
+        SET_ATTITUDE_TARGET's ``thrust`` in [0, 1]: a climb rate (0.5 holds altitude, 1
+        climbs at WPNAV_SPEED_UP, 0 sinks at WPNAV_SPEED_DN) unless GUID_OPTIONS bit 3 (8)
+        makes it thrust, as ArduCopter (GCS_MAVLink_Copter.cpp,
+        handle_message_set_attitude_target); None holds altitude. Until GUID_TIMEOUT passes
+        without a new one; then level, altitude held (ModeGuided::angle_control_run)."""
+        vals = [*rate_flu_rads] + ([] if thrust is None else [thrust])
+        if not all(math.isfinite(v) for v in vals):
+            return CommandResult(False, "non-finite setpoint")
+        if thrust is not None and not 0.0 <= thrust <= 1.0:
+            return CommandResult(False, "thrust outside [0, 1]")
+        lim = self.p("SUP_RATE_MAX")
+        if max(abs(v) for v in rate_flu_rads) > lim:
+            return CommandResult(False, f"body rate beyond SUP_RATE_MAX {lim:g} rad/s")
+        if "rate" not in self.mode.accepts:
+            return CommandResult(False, f"{self.mode.name} takes no body-rate targets")
+        g = self.guided
+        if g.kind not in ("attitude", "rate"):
+            self.shaper.reset(self.est.pos_nwu_m, self.est.vel_nwu_ms)
+        g.kind = "rate"
+        g.rate_flu_rads = (float(rate_flu_rads[0]), float(rate_flu_rads[1]),
+                           float(rate_flu_rads[2]))
+        g.yaw_rate_rads = 0.0
+        g.yaw_target_rad = None
+        self._guided_thrust(g, thrust, 0.0)
+        return OK
+
+    def _guided_thrust(self, g: GuidedState, thrust: float | None, climb_rate_ms: float
+                       ) -> None:
+        """SET_ATTITUDE_TARGET's thrust for GUIDED: thrust with GUID_OPTIONS bit 3, else
+        ArduCopter's climb rate from it (None: ``climb_rate_ms``); stamps the target and
+        leaves the ground on a climb or thrust (ModeGuided::angle_control_run)."""
+        if thrust is not None and not int(self.p("GUID_OPTIONS")) & GUID_OPTION_THRUST:
+            if thrust > 0.5:
+                climb_rate_ms = (thrust - 0.5) * 2.0 * self.p("WPNAV_SPEED_UP")
+            elif thrust < 0.5:
+                climb_rate_ms = (thrust - 0.5) * 2.0 * self.p("WPNAV_SPEED_DN")
+            else:
+                climb_rate_ms = 0.0
+            thrust = None
+        g.thrust_frac = thrust
         g.climb_rate_ms = climb_rate_ms
         g.stamp_s = self.t_s
-        if thrust_frac is not None and thrust_frac > 0.3:
+        if (thrust is not None and thrust > 0.3) or (thrust is None and climb_rate_ms > 0.0):
             self.mark_flying()
-        return OK
 
     def set_manual(self, roll: float, pitch: float, yaw: float, throttle: float) -> CommandResult:
         """Pilot sticks (MANUAL_CONTROL, RC override): roll/pitch/yaw in [−1, 1], throttle

@@ -114,6 +114,9 @@ class Mode:
     needs_pilot: ClassVar[bool] = False
     """Flown from the sticks: without a pilot it takes the radio failsafe's action
     (flightcore/failsafe.py)."""
+    manual_throttle: ClassVar[bool] = False
+    """The throttle stick is the thrust (ArduCopter's has_manual_throttle: STABILIZE,
+    ACRO): arming wants it low, a fence breach at zero throttle disarms."""
 
     def enter(self, fc: FlightController) -> str:
         """Prepare; return "" or why the mode cannot be entered now."""
@@ -149,6 +152,7 @@ class StabilizeMode(Mode):
     name = "STABILIZE"
     number = 0
     needs_pilot = True
+    manual_throttle = True
     accepts = frozenset({"manual", "attitude"})
 
     def enter(self, fc: FlightController) -> str:
@@ -190,13 +194,77 @@ class AltHoldMode(Mode):
         return r
 
 
+def rate_reference(r: Reference, est: StateEstimate, rate_flu_rads: Vec3) -> Reference:
+    """Make ``r`` a body-rate reference: XyMode.RATE with the rates, and the present
+    attitude as the attitude setpoint (so the active controller's attitude loops, whose U1
+    is still used, see no error)."""
+    r.xy_mode = XyMode.RATE
+    r.body_rate_flu_rads = rate_flu_rads
+    r.roll_rad, r.pitch_rad, r.yaw_rad = est.euler_rad
+    r.yaw_rate_rads = 0.0
+    return r
+
+
+def input_expo(v: float, expo: float) -> float:
+    """ArduPilot's input_expo (AP_Math): stick ``v`` in [−1, 1] shaped by ``expo`` < 0.95,
+    (1 − expo)·v / (1 − expo·|v|)."""
+    v = max(-1.0, min(1.0, v))
+    if expo < 0.95:
+        return (1.0 - expo) * v / (1.0 - expo * abs(v))
+    return v
+
+
+class AcroMode(Mode):
+    """The sticks as body rates, manual throttle (ArduCopter's ACRO, mode_acro.cpp:
+    ModeAcro::run and get_pilot_desired_rates_rads with ACRO_TRAINER 0 and
+    ACRO_OPTIONS "rate loop only": no self-levelling, no attitude hold overlay)."""
+
+    name = "ACRO"
+    number = 1
+    needs_pilot = True
+    manual_throttle = True
+    accepts = frozenset({"manual"})
+
+    def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
+        s = fc.sticks
+        roll, pitch = s.roll, s.pitch
+        n = math.hypot(roll, pitch)
+        if n > 1.0:  # circular limit of the roll/pitch stick
+            roll, pitch = roll / n, pitch / n
+        rp = math.radians(fc.p("ACRO_RP_RATE"))
+        rp_expo = fc.p("ACRO_RP_EXPO")
+        # stick right → +p (right side down), forward → +q (nose down, FLU), yaw stick
+        # right (clockwise) → −r (r is counter-clockwise positive in FLU)
+        rates = (rp * input_expo(roll, rp_expo), rp * input_expo(pitch, rp_expo),
+                 -math.radians(fc.p("ACRO_Y_RATE")) * input_expo(s.yaw, fc.p("ACRO_Y_EXPO")))
+        thrust = fc.throttle_to_thrust(acro_throttle(fc))
+        if fc.landed:
+            if thrust > 0.75 * fc.model.hover_thrust_n:  # (the land detector's threshold)
+                fc.mark_flying()
+            elif thrust < fc.idle_thrust_n:
+                thrust = fc.idle_thrust_n
+        return rate_reference(Reference(thrust_n=thrust), est, rates)
+
+
+def acro_throttle(fc: FlightController) -> float:
+    """Mode::get_pilot_desired_throttle with ModeAcro::throttle_hover: the stick (0 without
+    a pilot) through the expo that puts ACRO_THR_MID (when > 0) at mid stick. Here the
+    hover throttle is 0.5 (``throttle_to_thrust``), so ACRO_THR_MID 0 is the identity."""
+    t = fc.sticks.throttle if fc.sticks.present else 0.0
+    mid = fc.p("ACRO_THR_MID")
+    if mid <= 0.0:
+        mid = 0.5
+    expo = max(-0.5, min(1.0, -(mid - 0.5) / 0.375))
+    return t * (1.0 - expo) + expo * t * t * t
+
+
 class GuidedMode(Mode):
     """Position/velocity/attitude targets from a ground station or script (GUIDED)."""
 
     name = "GUIDED"
     number = 4
     needs_position = True
-    accepts = frozenset({"position", "velocity", "attitude"})
+    accepts = frozenset({"position", "velocity", "attitude", "rate"})
 
     def enter(self, fc: FlightController) -> str:
         fc.hold_here()
@@ -208,10 +276,28 @@ class GuidedMode(Mode):
             fc.shaper.reset(est.pos_nwu_m)
             return self.idle(fc, est)
         now = fc.t_s
+        if g.kind == "rate" and now - g.stamp_s > fc.p("GUID_TIMEOUT"):
+            # ArduCopter (ModeGuided::angle_control_run): level, present heading, climb
+            # rate zero; here that is an attitude target, which in its turn times out
+            # into a position hold
+            fc.event(4, "Guided rate setpoints timed out: levelling")
+            g.kind = "attitude"
+            g.roll_rad = g.pitch_rad = g.yaw_rate_rads = 0.0
+            g.yaw_rad = est.euler_rad[2]
+            g.thrust_frac = None
+            g.climb_rate_ms = 0.0
+            g.stamp_s = now
         if g.kind in ("velocity", "attitude") and now - g.stamp_s > fc.p("GUID_TIMEOUT"):
             # a setpoint stream that stops: hold position, as ArduCopter does
             fc.event(4, f"Guided {g.kind} setpoints timed out: holding position")
             fc.hold_here()
+        if g.kind == "rate":
+            r = fc.shaper_hold_alt(dt, g.climb_rate_ms)
+            rate_reference(r, est, g.rate_flu_rads)
+            if g.thrust_frac is not None:
+                r.z_mode = ZMode.THRUST
+                r.thrust_n = fc.throttle_to_thrust(g.thrust_frac)
+            return r
         if g.kind == "attitude":
             r = fc.shaper_hold_alt(dt, g.climb_rate_ms)
             r.xy_mode = XyMode.ATTITUDE
@@ -520,8 +606,8 @@ class ScriptMode(Mode):
 
 MODES: dict[str, type[Mode]] = {
     m.name: m
-    for m in (StabilizeMode, AltHoldMode, AutoMode, GuidedMode, LoiterMode, RtlMode,
-              LandMode, BrakeMode)
+    for m in (StabilizeMode, AcroMode, AltHoldMode, AutoMode, GuidedMode, LoiterMode,
+              RtlMode, LandMode, BrakeMode)
 }
 MODE_BY_NUMBER: dict[int, type[Mode]] = {m.number: m for m in MODES.values()}
 

@@ -137,6 +137,10 @@ class XyMode(IntEnum):
     """φd, ϑd given directly (STABILIZE, ALT_HOLD, attitude targets)."""
     POSITION = 1
     """x, y position (+ velocity/acceleration feed-forward) → ux, uy → φd, ϑd."""
+    RATE = 2
+    """Body rates given directly (``Reference.body_rate_flu_rads``: GUIDED rate targets,
+    ACRO), flown by the body-rate loop (flightcore/controllers/rate.py); roll_rad,
+    pitch_rad and yaw_rad then carry the present attitude."""
 
 
 class ZMode(IntEnum):
@@ -163,6 +167,8 @@ class Reference:
     yaw_rate_rads: float = 0.0
     thrust_n: float = 0.0
     """U1 when z_mode is THRUST."""
+    body_rate_flu_rads: Vec3 = ZERO3
+    """Desired body rates (p, q, r) FLU when xy_mode is RATE [rad/s]."""
 
 
 @dataclass(slots=True)
