@@ -3,11 +3,14 @@ returned as a reason, which the bridge reports in a rate-limited STATUSTEXT and 
 
 SET_ATTITUDE_TARGET
     Quaternion NED→FRD → thesis (φ, ϑ, ψ); body yaw rate r → thesis −r (a yaw rate given
-    overrides the quaternion's yaw, as in ArduCopter); thrust 0..1; type_mask bits:
-    1/2/4 body roll/pitch/yaw rate ignored, 64 throttle ignored (→ altitude held),
-    128 attitude ignored (then roll and pitch rates must be ignored or zero: the flight
-    core has no body-rate mode, so the vehicle is held level and only yaw rate is flown).
-    Bit 32 (thrust_body) is refused.
+    overrides the quaternion's yaw, as in ArduCopter); thrust 0..1, in GUIDED a climb rate
+    (0.5 holds altitude) unless GUID_OPTIONS bit 3 makes it thrust, as ArduCopter;
+    type_mask bits: 1/2/4 body roll/pitch/yaw rate ignored, 64 throttle ignored
+    (→ altitude held), 128 attitude ignored. With the attitude ignored and all three body
+    rates given (FRD, rad/s: what MAVSDK's offboard ``set_attitude_rate`` sends) the
+    body-rate loop flies them (GUIDED); with the attitude ignored and roll and pitch rates
+    ignored (or zero) the vehicle is held level and only the yaw rate is flown. Bit 32
+    (thrust_body) is refused.
 SET_POSITION_TARGET_LOCAL_NED
     Frames LOCAL_NED (from the local origin), LOCAL_OFFSET_NED (from the present
     position), BODY_NED / BODY_OFFSET_NED / BODY_FRD (from the present position, x forward
@@ -66,6 +69,9 @@ MAX_LOCAL_M = 1.0e6
 """Largest local coordinate accepted [m]."""
 MAX_SPEED_MS = 100.0
 MAX_YAW_RATE_RADS = 20.0
+MAX_BODY_RATE_RADS = 100.0
+"""Largest body rate accepted from the wire [rad/s] (the flight core refuses what is
+beyond its SUP_RATE_MAX, with the reason)."""
 QUAT_NORM_TOL = 0.1
 
 
@@ -104,6 +110,8 @@ class Setpoints:
         ign_yawrate = bool(mask & M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
         ign_thrust = bool(mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
         ign_att = bool(mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+        if ign_att and not (ign_roll or ign_pitch or ign_yawrate):
+            return self._body_rates(rates, None if ign_thrust else thrust)
         yaw_rate: float | None = None
         if not ign_yawrate:
             if not math.isfinite(rates[2]) or abs(rates[2]) > MAX_YAW_RATE_RADS:
@@ -132,6 +140,15 @@ class Setpoints:
                 return "SET_ATTITUDE_TARGET: thrust outside [0, 1]"
             thrust_frac = thrust
         r = self.fc.set_attitude_target(phi, theta, psi, yaw_rate, thrust_frac)
+        return self._result(r)
+
+    def _body_rates(self, rates_frd: tuple[float, float, float], thrust: float | None) -> str:
+        """SET_ATTITUDE_TARGET body rates (attitude ignored) → fc.set_rate_target."""
+        if not _finite(*rates_frd) or max(abs(v) for v in rates_frd) > MAX_BODY_RATE_RADS:
+            return "SET_ATTITUDE_TARGET: bad body rates"
+        if thrust is not None and (not math.isfinite(thrust) or not 0.0 <= thrust <= 1.0):
+            return "SET_ATTITUDE_TARGET: thrust outside [0, 1]"
+        r = self.fc.set_rate_target(frames.flu_from_frd(rates_frd), thrust)
         return self._result(r)
 
     # ------------------------------------------------------------------ position

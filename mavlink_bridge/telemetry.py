@@ -69,6 +69,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightcore.fence import TYPE_ALT_MAX, TYPE_CIRCLE, TYPE_POLYGON
+from flightcore.types import XyMode
 from mavlink_bridge import frames
 
 if TYPE_CHECKING:
@@ -438,9 +439,15 @@ def build_attitude_target(ctx: TelemetryContext, tel: Telemetry) -> Message:
     e = tel.effort
     w, x, y, z = frames.mav_quat_from_thesis((e.roll_sp_rad, e.pitch_sp_rad, e.yaw_sp_rad))
     thrust = max(0.0, min(1.0, e.u1_n / max_thrust_n(ctx)))
+    ref = tel.reference
+    if ref.xy_mode == XyMode.RATE:  # the body-rate loop's target (FRD), no attitude
+        p, q, r = frames.frd_from_flu(ref.body_rate_flu_rads)
+        return mavlink.MAVLink_attitude_target_message(
+            ctx.time_boot_ms, mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, (w, x, y, z),
+            p, q, r, thrust)
     mask = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
             | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
-    yaw_rate = -tel.reference.yaw_rate_rads
+    yaw_rate = -ref.yaw_rate_rads
     return mavlink.MAVLink_attitude_target_message(ctx.time_boot_ms, mask, (w, x, y, z),
                                                    0.0, 0.0, yaw_rate, thrust)
 

@@ -16,7 +16,7 @@ from flightcore.params import ParamStore
 from flightcore.types import Reference, StateEstimate, XyMode, ZMode
 from sim_plant.vehicle import load_vehicle
 from tools.simulation import plant_model_of
-from tools.step import SCENARIOS, loop_margins, run_scenario
+from tools.step import SCENARIOS, loop_margins, rate_loop_margins, run_scenario
 
 VEHICLE = load_vehicle()
 MODEL = plant_model_of(VEHICLE)
@@ -43,6 +43,28 @@ def test_tuned_loops_have_the_claimed_margins(controller: str) -> None:
         assert m["gain_margin_up_db"] >= gm, (axis, m)
         if m["gain_margin_down_db"] is not None:  # PID: an integrator on a double integrator
             assert m["gain_margin_down_db"] >= 30.0, (axis, m)
+
+
+# the body-rate loop (flightcore/controllers/rate.py): (phase margin [deg], gain margin up
+# [dB], crossover [rad/s]) as its docstring claims
+RATE_CLAIMS = {"roll": (59, 23.5, 23.0), "pitch": (59, 23.5, 23.0), "yaw": (76, 34, 7.6)}
+
+
+def test_rate_loop_has_the_claimed_margins() -> None:
+    margins = rate_loop_margins()
+    assert set(margins) == set(RATE_CLAIMS)
+    for axis, (pm, gm, wc) in RATE_CLAIMS.items():
+        m = margins[axis]
+        assert m["stable"], (axis, m)
+        assert m["phase_margin_deg"] >= pm, (axis, m)
+        assert m["gain_margin_up_db"] >= gm, (axis, m)
+        assert m["crossover_rads"] == pytest.approx(wc, rel=0.03), (axis, m)
+    # without the rotor lag and delay there is more phase: the analysis sees the lag
+    assert rate_loop_margins(tau_s=0.0)["roll"]["phase_margin_deg"] > 80.0
+    # twenty times the tuned roll gains (26 dB) are unstable: the 24 dB margin is real
+    from flightcore.controllers.rate import RATE_TUNED
+    hot = {k: 20 * v for k, v in RATE_TUNED.items() if k.startswith("RATE_RLL_")}
+    assert not rate_loop_margins(hot)["roll"]["stable"]
 
 
 def test_every_registered_controller_has_claims() -> None:

@@ -602,29 +602,64 @@ def loop_margins(controller: str, gains: str | dict[str, float] = "tuned",
     (lowest) gain crossover, gain margin up [dB] (how much more gain until instability)
     and, for loops with an integrator on a double integrator, gain margin down [dB] (how
     much less), and the crossover frequency [rad/s]."""
-    out: dict[str, dict[str, float | bool | None]] = {}
-    for axis, loop in open_loops(controller, gains, tau_s).items():
-        # closed-loop poles: roots of den + num of L (no cancellations to trip over)
-        num, den = loop.num[0][0], loop.den[0][0]
-        n = max(len(num), len(den))
-        char = np.pad(den, (n - len(den), 0)) + np.pad(num, (n - len(num), 0))
-        stable = bool(np.all(np.real(np.roots(char)) < 0.0))
-        with warnings.catch_warnings():  # NaNs in python-control's crossover search
-            warnings.simplefilter("ignore", RuntimeWarning)
-            gm, pm, _sm, _wpc, wgc, _wms = control.stability_margins(loop, returnall=True)
-        gm, pm, wgc = np.atleast_1d(gm), np.atleast_1d(pm), np.atleast_1d(wgc)
-        ups = [g for g in gm if np.isfinite(g) and g > 1.0]
-        downs = [g for g in gm if np.isfinite(g) and 0.0 < g < 1.0]
-        pms = [(w, p) for w, p in zip(wgc, pm, strict=False) if np.isfinite(p)]
-        w_c, p_m = min(pms) if pms else (None, None)
-        out[axis] = {
-            "stable": stable,
-            "phase_margin_deg": None if p_m is None else float(p_m),
-            "gain_margin_up_db": float(20 * np.log10(min(ups))) if ups else None,
-            "gain_margin_down_db": float(-20 * np.log10(max(downs))) if downs else None,
-            "crossover_rads": None if w_c is None else float(w_c),
-        }
+    return {axis: _margins_of(loop)
+            for axis, loop in open_loops(controller, gains, tau_s).items()}
+
+
+def rate_open_loops(gains: dict[str, float] | None = None, tau_s: float | None = None,
+                    loop_rate_hz: float = 400.0) -> dict[str, Any]:
+    """Open loop L(s) of the body-rate loop (flightcore/controllers/rate.py) per axis,
+    broken at the plant input, linearised at hover: the PI law kp + ki/s [N m per rad/s]
+    × first-order rotor lag × a one-sample delay (3rd-order Padé) × 1/(J s), J the axis
+    inertia. ``gains``: RATE_* values over the tuned defaults."""
+    from flightcore.controllers.rate import RATE_TUNED
+    from sim_plant.vehicle import load_vehicle
+
+    v = load_vehicle()
+    if tau_s is None:
+        tau_s = v.motors.time_constant_s
+    a = v.airframe
+    k = dict(RATE_TUNED) | (gains or {})
+    tf = control.tf
+    lag = tf([1.0], [tau_s, 1.0]) if tau_s > 0 else tf([1.0], [1.0])
+    num, den = control.pade(1.0 / loop_rate_hz, 3)
+    act = lag * tf(num, den)
+    out: dict[str, Any] = {}
+    for axis, name, inertia in (("roll", "RLL", a.ixx_kgm2), ("pitch", "PIT", a.iyy_kgm2),
+                                ("yaw", "YAW", a.izz_kgm2)):
+        c, _ = _pi_tf(k[f"RATE_{name}_P"], 0.0, k[f"RATE_{name}_I"])
+        out[axis] = c * act * tf([1.0], [inertia, 0.0])
     return out
+
+
+def rate_loop_margins(gains: dict[str, float] | None = None, tau_s: float | None = None
+                      ) -> dict[str, dict[str, float | bool | None]]:
+    """``loop_margins`` of the body-rate loop (``rate_open_loops``), per axis."""
+    return {axis: _margins_of(loop) for axis, loop in rate_open_loops(gains, tau_s).items()}
+
+
+def _margins_of(loop: Any) -> dict[str, float | bool | None]:
+    """Stability, phase margin, gain margins up/down and crossover of open loop ``loop``."""
+    # closed-loop poles: roots of den + num of L (no cancellations to trip over)
+    num, den = loop.num[0][0], loop.den[0][0]
+    n = max(len(num), len(den))
+    char = np.pad(den, (n - len(den), 0)) + np.pad(num, (n - len(num), 0))
+    stable = bool(np.all(np.real(np.roots(char)) < 0.0))
+    with warnings.catch_warnings():  # NaNs in python-control's crossover search
+        warnings.simplefilter("ignore", RuntimeWarning)
+        gm, pm, _sm, _wpc, wgc, _wms = control.stability_margins(loop, returnall=True)
+    gm, pm, wgc = np.atleast_1d(gm), np.atleast_1d(pm), np.atleast_1d(wgc)
+    ups = [g for g in gm if np.isfinite(g) and g > 1.0]
+    downs = [g for g in gm if np.isfinite(g) and 0.0 < g < 1.0]
+    pms = [(w, p) for w, p in zip(wgc, pm, strict=False) if np.isfinite(p)]
+    w_c, p_m = min(pms) if pms else (None, None)
+    return {
+        "stable": stable,
+        "phase_margin_deg": None if p_m is None else float(p_m),
+        "gain_margin_up_db": float(20 * np.log10(min(ups))) if ups else None,
+        "gain_margin_down_db": float(-20 * np.log10(max(downs))) if downs else None,
+        "crossover_rads": None if w_c is None else float(w_c),
+    }
 
 
 # --------------------------------------------------------------------------- report
@@ -975,6 +1010,11 @@ def main(args: argparse.Namespace) -> int:
     if margins:
         print()
         print(format_margins(margins))
+    rate_margins = rate_loop_margins()
+    print("body-rate loop (GUIDED rate targets, ACRO), tuned: "
+          + ", ".join(f"{a} {_f(m['phase_margin_deg'], '{:.0f}')} / "
+                      f"{_f(m['gain_margin_up_db'], '{:.0f}')}"
+                      for a, m in rate_margins.items()))
     no_model = [c for c in controllers if not has_linear_model(c)]
     if no_model:
         print(f"\nlinearised loops: not available for {', '.join(no_model)} (defined for the "
@@ -994,6 +1034,7 @@ def main(args: argparse.Namespace) -> int:
             "runs": [r.summary() | ({"series": series_of(r)} if series else {})
                      for r in results],
             "loop_margins": _finite(margins),
+            "rate_loop_margins": _finite(rate_margins),
         }
     # outputs are written last and all at once (figures drawn into a temporary folder,
     # then moved), so Ctrl-C at any earlier moment leaves no partial file behind

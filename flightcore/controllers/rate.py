@@ -28,7 +28,7 @@ linearised at hover is kp·(s + ki/kp)/s × 1/(τs + 1) (20 ms rotor lag) × a o
 integrator corner ki/kp = 1 rad/s; yaw: ω_c = 8 rad/s (the rotor drag torque is small:
 a faster yaw loop only saturates) → kp = Izz·ω_c ≈ 0.10, corner 0.5 rad/s. Margins
 (``tools.step.rate_loop_margins``, checked in ``tests/test_tuning.py``): roll/pitch phase
-margin 60°, gain margin 24 dB, crossover 23 rad/s; yaw 76°, 34 dB, 8 rad/s. Linear step
+margin 59°, gain margin 24 dB, crossover 23 rad/s; yaw 76°, 34 dB, 7.6 rad/s. Linear step
 response: roll/pitch rise 0.05 s, overshoot 10 %, within 5 % after 0.19 s.
 """
 
