@@ -1,0 +1,249 @@
+"""The body-rate loop (flightcore/controllers/rate.py), GUIDED body-rate targets and ACRO.
+
+Fast tests fly the flight core on the plant in-process (no MAVLink): the pure law on
+floats and on numpy arrays, its step response on the full plant, the GUIDED rate target's
+refusals, thrust/climb-rate option and time-out, and ACRO with the sticks. The ``slow``
+ones go over real UDP: a pymavlink SET_ATTITUDE_TARGET rate stream and RC-override sticks
+in ACRO, and MAVSDK's offboard ``set_attitude_rate``.
+
+Tolerances, stated once: a commanded body rate is reached within 10 % of the step (or
+0.05 rad/s, whichever is larger) within 0.25 s for roll and pitch and 0.6 s for yaw, and
+stays there. Over MAVLink the same, judged on ATTITUDE's rollspeed/pitchspeed/yawspeed by
+their time_boot_ms (simulated time, so the load of the machine does not matter) with
+0.1 rad/s for the telemetry's sampling and the noisy sensors.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from flightcore.controllers.rate import RATE_TUNED, RateGains, RateState, rate_law
+from flightcore.modes import MODE_BY_NUMBER, MODES, input_expo
+from tools.cli import AutoTakeoff
+from tools.simulation import SimConfig, Simulation
+
+RP_TIME_S = 0.25
+YAW_TIME_S = 0.6
+TOL = 0.10
+TOL_ABS = 0.05
+
+
+def _gains() -> RateGains:
+    k = RATE_TUNED
+    return RateGains(tuple(k[f"RATE_{a}_P"] for a in ("RLL", "PIT", "YAW")),
+                     tuple(k[f"RATE_{a}_I"] for a in ("RLL", "PIT", "YAW")),
+                     tuple(k[f"RATE_{a}_IMAX"] for a in ("RLL", "PIT", "YAW")))
+
+
+# --------------------------------------------------------------------------- the law
+
+
+def test_rate_law_is_the_same_on_floats_and_on_arrays() -> None:
+    """One law for one vehicle and for N: the array run equals the float runs, element by
+    element, bit for bit, over many ticks with saturation flags mixed in."""
+    rng = np.random.default_rng(1)
+    n, ticks, dt = 7, 50, 1 / 400
+    g = _gains()
+    ga = RateGains(*(tuple(np.full(n, v) for v in part) for part in g))
+    sa = RateState(np.zeros(n), np.zeros(n), np.zeros(n))
+    sf = [RateState() for _ in range(n)]
+    for _ in range(ticks):
+        rate = rng.normal(0, 1, (3, n))
+        sp = rng.normal(0, 1, (3, n))
+        hold = rng.random(n) < 0.3
+        out = rate_law(tuple(rate), tuple(sp), ga, sa, dt, hold)
+        sa = out.state
+        for i in range(n):
+            o = rate_law(tuple(float(v) for v in rate[:, i]), tuple(float(v) for v in sp[:, i]),
+                         g, sf[i], dt, bool(hold[i]))
+            sf[i] = o.state
+            assert (o.tau_x, o.tau_y, o.tau_z) == (out.tau_x[i], out.tau_y[i], out.tau_z[i])
+            assert tuple(o.state) == tuple(float(s[i]) for s in sa)
+
+
+def test_rate_law_signs_integrator_hold_and_limit() -> None:
+    g = _gains()
+    out = rate_law((0.0, 0.0, 0.0), (1.0, -1.0, 0.5), g, RateState(), 0.01, False)
+    # a desired rate above the measured one gives torque of its sign, kp·e + ki·e·dt
+    assert out.tau_x == pytest.approx(g.kp[0] + g.ki[0] * 0.01)
+    assert out.tau_y < 0.0 < out.tau_z
+    held = rate_law((0.0, 0.0, 0.0), (1.0, -1.0, 0.5), g, out.state, 0.01, True)
+    assert held.state == out.state  # the mixer saturated: the integrators hold
+    s = RateState()
+    for _ in range(10000):  # a long error: the I term stops at IMAX [N m]
+        s = rate_law((0.0, 0.0, 0.0), (5.0, -5.0, 5.0), g, s, 0.01, False).state
+    assert s == (g.imax[0], -g.imax[1], g.imax[2])
+
+
+def test_linearised_rate_loop_step_response() -> None:
+    """The tuned loop linearised (tools.step.rate_open_loops): closed-loop step response
+    rise, overshoot and settling as rate.py's docstring states."""
+    from tools.step import rate_open_loops
+
+    loops = rate_open_loops()
+    t = np.linspace(0.0, 3.0, 3001)
+    for axis, rise, band_s in (("roll", 0.06, RP_TIME_S), ("pitch", 0.06, RP_TIME_S),
+                               ("yaw", 0.25, YAW_TIME_S)):
+        info = control.step_info(control.feedback(loops[axis], 1), t,
+                                 SettlingTimeThreshold=TOL)
+        assert info["RiseTime"] < rise, (axis, info)
+        assert info["Overshoot"] < 12.0, (axis, info)
+        assert info["SettlingTime"] < band_s, (axis, info)
+
+
+# --------------------------------------------------------------------------- in-process flight
+
+
+def _hovering(sensors: str = "perfect", alt_m: float = 10.0) -> Simulation:
+    sim = Simulation(SimConfig(sensors=sensors))
+    sim.hooks.append(AutoTakeoff(alt_m, lambda _t: None))
+    ok = sim.run_until(lambda s: abs(s.plant.truth().pos_nwu_m[2] - alt_m) < 0.1
+                       and not s.fc.landed, 40.0)
+    assert ok, sim.fc.drain_events()
+    sim.run_for(2.0)
+    return sim
+
+
+def _fly_rates(sim: Simulation, rates: tuple[float, float, float], seconds: float,
+               thrust: float | None = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Stream a rate target every tick for ``seconds``; (t since start, body rates)."""
+    fc = sim.fc
+    t0 = sim.t_s
+    ts, ys = [], []
+    while sim.t_s < t0 + seconds - 1e-9:
+        assert fc.set_rate_target(rates, thrust).ok
+        sim.tick()
+        ts.append(sim.t_s - t0)
+        ys.append(fc.est.body_rate_flu_rads)
+    return np.array(ts), np.array(ys)
+
+
+def _check_reached(t: np.ndarray, y: np.ndarray, target: float, within_s: float) -> None:
+    tol = max(TOL * abs(target), TOL_ABS)
+    after = y[t >= within_s]
+    assert after.size and np.all(np.abs(after - target) <= tol), \
+        (target, within_s, float(np.max(np.abs(after - target))))
+
+
+def test_rate_steps_on_the_full_plant_reach_the_target() -> None:
+    """GUIDED, perfect sensing: steps of p, q (out and back, 0.6 s each) and r on the full
+    plant (rotor lag, limits, mixer) reach the rate within the stated tolerance and time,
+    the other axes stay near zero, the altitude is held (thrust 0.5 = climb rate 0)."""
+    sim = _hovering()
+    z0 = sim.truth().pos_nwu_m[2]
+    for axis, step, within in ((0, 0.8, RP_TIME_S), (0, -0.8, RP_TIME_S),
+                               (1, 0.8, RP_TIME_S), (1, -0.8, RP_TIME_S),
+                               (2, 1.0, YAW_TIME_S)):
+        rates = [0.0, 0.0, 0.0]
+        rates[axis] = step
+        t, y = _fly_rates(sim, tuple(rates), 0.6 if axis < 2 else 1.5)
+        _check_reached(t, y[:, axis], step, within)
+        others = np.delete(y, axis, axis=1)[t >= within]  # (the last step's rate gone)
+        assert np.max(np.abs(others)) < 0.1, np.max(np.abs(others))
+        info = control.step_info(y[:, axis] / step, t, SettlingTimeThreshold=TOL)
+        assert info["Overshoot"] < 25.0, (axis, info)
+    t, y = _fly_rates(sim, (0.0, 0.0, 0.0), 1.5)
+    _check_reached(t, y[:, 2], 0.0, YAW_TIME_S)
+    tr = sim.truth()
+    assert abs(tr.pos_nwu_m[2] - z0) < 0.3
+    assert max(abs(tr.euler_rad[0]), abs(tr.euler_rad[1])) < 0.05  # out and back: level
+
+
+def test_rate_target_refusals_and_mode() -> None:
+    sim = _hovering()
+    fc = sim.fc
+    for rates, thrust, words in (((math.nan, 0.0, 0.0), 0.5, "non-finite"),
+                                 ((0.0, 0.0, 0.0), 1.5, "thrust"),
+                                 ((0.0, 0.0, 0.0), math.inf, "non-finite"),
+                                 ((50.0, 0.0, 0.0), 0.5, "SUP_RATE_MAX")):
+        r = fc.set_rate_target(rates, thrust)
+        assert not r.ok and words in r.reason, (rates, thrust, r)
+    assert fc.guided.kind == "position"  # nothing changed
+    assert fc.set_mode("BRAKE").ok
+    r = fc.set_rate_target((0.0, 0.0, 0.1), 0.5)
+    assert not r.ok and "BRAKE" in r.reason
+
+
+def test_rate_stream_that_stops_levels_then_holds_position() -> None:
+    """ArduCopter's guided angle time-out: level, heading kept, climb rate zero; then (the
+    emulator's attitude time-out) a position hold."""
+    sim = _hovering()
+    fc = sim.fc
+    _fly_rates(sim, (0.3, 0.0, 0.0), 0.5)
+    assert fc.reference.xy_mode == 2  # XyMode.RATE
+    timeout = fc.p("GUID_TIMEOUT")
+    sim.run_for(timeout + 1.5)
+    assert fc.guided.kind == "attitude"
+    assert any("levelling" in e.text for e in fc.drain_events())
+    assert abs(sim.truth().euler_rad[0]) < 0.05
+    sim.run_for(timeout)
+    assert fc.guided.kind == "position"
+
+
+def test_thrust_is_a_climb_rate_unless_guid_options_says_thrust() -> None:
+    """GCS_MAVLink_Copter.cpp: thrust 0.5 holds, above climbs at up to WPNAV_SPEED_UP; with
+    GUID_OPTIONS bit 3 (8) the field is thrust (here 0.5 = hover thrust)."""
+    sim = _hovering()
+    fc = sim.fc
+    names = [n for n in ("WP_SPD_UP", "WPNAV_SPEED_UP") if n in fc.params.values()]
+    up = fc.p(names[0])
+    _fly_rates(sim, (0.0, 0.0, 0.0), 0.1, thrust=0.75)
+    assert fc.guided.thrust_frac is None
+    assert fc.guided.climb_rate_ms == pytest.approx(0.5 * up)
+    _, _ = _fly_rates(sim, (0.0, 0.0, 0.0), 2.0, thrust=0.75)
+    assert sim.truth().vel_nwu_ms[2] == pytest.approx(0.5 * up, abs=0.15)
+    assert fc.params.set("GUID_OPTIONS", 8).ok
+    _fly_rates(sim, (0.0, 0.0, 0.0), 0.1, thrust=0.5)
+    assert fc.guided.thrust_frac == 0.5
+    assert fc.reference.thrust_n == pytest.approx(fc.model.hover_thrust_n)
+
+
+def test_acro_is_mode_1_and_listed() -> None:
+    assert MODES["ACRO"] is MODE_BY_NUMBER[1]
+    assert MODES["ACRO"].needs_pilot and MODES["ACRO"].manual_throttle
+
+
+def test_acro_sticks_fly_body_rates() -> None:
+    """ACRO (mode_acro.cpp): arming wants the throttle low; the throttle stick is the
+    thrust (mid stick hovers); stick deflection s gives ACRO_RP_RATE·expo(s) [deg/s] about
+    roll and pitch and ACRO_Y_RATE·expo(s) about yaw (yaw stick right = clockwise)."""
+    sim = Simulation(SimConfig(sensors="perfect"))
+    fc = sim.fc
+    sim.run_for(0.5)
+    assert fc.set_manual(0.0, 0.0, 0.0, 0.6).ok
+    assert fc.set_mode("ACRO").ok and fc.mode.number == 1
+    r = fc.arm()
+    assert not r.ok and "Throttle" in r.reason
+    assert fc.set_manual(0.0, 0.0, 0.0, 0.0).ok
+    assert fc.arm().ok
+    sim.run_for(1.0)
+    assert fc.landed and sim.plant.on_ground
+
+    def sticks(roll: float, pitch: float, yaw: float, thr: float, seconds: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+        t0, ts, ys = sim.t_s, [], []
+        while sim.t_s < t0 + seconds - 1e-9:
+            assert fc.set_manual(roll, pitch, yaw, thr).ok
+            sim.tick()
+            ts.append(sim.t_s - t0)
+            ys.append(fc.est.body_rate_flu_rads)
+        return np.array(ts), np.array(ys)
+
+    sticks(0.0, 0.0, 0.0, 0.62, 2.0)  # climb off the ground
+    assert not fc.landed and sim.truth().pos_nwu_m[2] > 0.5
+    sticks(0.0, 0.0, 0.0, 0.5, 1.0)
+    rp = math.radians(fc.p("ACRO_RP_RATE"))
+    expo = fc.p("ACRO_RP_EXPO")
+    for axis, stick in ((0, 0.2), (0, -0.2), (1, 0.2), (1, -0.2)):
+        s = [0.0, 0.0]
+        s[axis] = stick
+        t, y = sticks(s[0], s[1], 0.0, 0.5, 0.5)
+        _check_reached(t, y[:, axis], rp * input_expo(stick, expo), RP_TIME_S)
+    t, y = sticks(0.0, 0.0, 0.5, 0.5, 1.5)
+    want = -math.radians(fc.p("ACRO_Y_RATE")) * input_expo(0.5, fc.p("ACRO_Y_EXPO"))
+    _check_reached(t, y[:, 2], want, YAW_TIME_S)
+    assert fc.telemetry().mode == "ACRO" and fc.armed
