@@ -247,3 +247,203 @@ def test_acro_sticks_fly_body_rates() -> None:
     want = -math.radians(fc.p("ACRO_Y_RATE")) * input_expo(0.5, fc.p("ACRO_Y_EXPO"))
     _check_reached(t, y[:, 2], want, YAW_TIME_S)
     assert fc.telemetry().mode == "ACRO" and fc.armed
+
+
+# --------------------------------------------------------------------------- over MAVLink
+
+SPEEDUP = 2
+RATE_MASK = 128  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE: body rates + thrust given
+
+
+def _rates_between(monitor, t0_ms: int, t1_ms: int) -> np.ndarray:
+    """(rollspeed, pitchspeed, yawspeed) FRD [rad/s] of every ATTITUDE (10 Hz of simulated
+    time) the monitor kept with t0_ms <= time_boot_ms < t1_ms."""
+    with monitor._cv:
+        rows = [(m.rollspeed, m.pitchspeed, m.yawspeed) for _, m in monitor.history
+                if m.get_type() == "ATTITUDE" and t0_ms <= m.time_boot_ms < t1_ms]
+    return np.array(rows).reshape(-1, 3)
+
+
+def _phase(emu, monitor, send, sim_s: float, hz: float = 25.0) -> int:
+    """Call ``send`` at ``hz`` wall until ``sim_s`` simulated seconds have passed (by
+    ATTITUDE.time_boot_ms); returns the phase's start [ms of simulated time]."""
+    import time as _time
+
+    first = monitor.wait("ATTITUDE", None, 10.0)
+    assert first is not None, "no ATTITUDE:\n" + emu.log_tail()
+    t0 = first.time_boot_ms
+    while True:
+        send()
+        _time.sleep(1.0 / hz)
+        last = monitor.latest["ATTITUDE"]
+        if last.time_boot_ms >= t0 + sim_s * 1000.0:
+            return t0
+        assert emu.alive(), emu.log_tail()
+
+
+def _reached(monitor, t0_ms: int, sim_s: float, within_s: float, axis: int,
+             target_frd: float) -> np.ndarray:
+    got = _rates_between(monitor, int(t0_ms + within_s * 1000), int(t0_ms + sim_s * 1000))
+    assert len(got) >= 3, got
+    tol = max(TOL * abs(target_frd), 0.1)
+    err = np.abs(got[:, axis] - target_frd)
+    assert np.all(err <= tol), (axis, target_frd, got[:, axis])
+    return got
+
+
+@pytest.mark.slow
+def test_pymavlink_rate_stream_and_acro_rc_override() -> None:
+    """A pymavlink script in GUIDED streams SET_ATTITUDE_TARGET with the attitude ignored
+    (body rates FRD + thrust 0.5 = hold altitude): roll out and back, pitch out and back,
+    a yaw turn; ATTITUDE shows each rate within the tolerance (the MAVLink sampling adds
+    0.1 s to the times). Bad rates are refused with a STATUSTEXT and it keeps flying.
+    Then ACRO (custom_mode 1) with RC_CHANNELS_OVERRIDE sticks: mid throttle hovers, roll
+    stick 0.2 gives ACRO_RP_RATE·expo(0.2)."""
+    from interop_util import Emulator, M, Monitor, command, guided_takeoff, wait_for
+
+    with Emulator(speedup=SPEEDUP, n_out=1) as emu:
+        c = emu.script_client()
+        mon = Monitor(emu.out_port, keep=("ATTITUDE", "ATTITUDE_TARGET"))
+        try:
+            assert guided_takeoff(c, 5.0) is not None, emu.log_tail()
+
+            def rates(p: float, q: float, r: float, thrust: float = 0.5):
+                return lambda: c.mav.set_attitude_target_send(
+                    0, c.target_system, c.target_component, RATE_MASK, (1.0, 0.0, 0.0, 0.0),
+                    p, q, r, thrust)
+
+            within = RP_TIME_S + 0.1
+            for axis, v in ((0, 0.6), (0, -0.6), (1, 0.6), (1, -0.6)):
+                cmd = [0.0, 0.0, 0.0]
+                cmd[axis] = v
+                t0 = _phase(emu, mon, rates(*cmd), 0.7)
+                _reached(mon, t0, 0.7, within, axis, v)
+            tgt = mon.wait("ATTITUDE_TARGET", lambda m: m.type_mask == RATE_MASK, 5.0)
+            assert tgt is not None and tgt.body_pitch_rate == pytest.approx(-0.6)
+            t0 = _phase(emu, mon, rates(0.0, 0.0, 0.8), 1.5)
+            _reached(mon, t0, 1.5, YAW_TIME_S + 0.1, 2, 0.8)
+            t0 = _phase(emu, mon, rates(0.0, 0.0, 0.0), 1.0)
+            _reached(mon, t0, 1.0, YAW_TIME_S + 0.1, 2, 0.0)
+            lp = wait_for(c, "LOCAL_POSITION_NED", 5.0)
+            assert lp is not None and lp.z == pytest.approx(-5.0, abs=0.6), lp
+
+            c.mav.set_attitude_target_send(0, c.target_system, c.target_component, RATE_MASK,
+                                           (1.0, 0.0, 0.0, 0.0), math.nan, 0.0, 0.0, 0.5)
+            st = mon.wait("STATUSTEXT", lambda m: "body rates" in m.text, 5.0)
+            assert st is not None, mon.texts()[-5:]
+            _phase(emu, mon, rates(0.0, 0.0, 0.0), 0.5)
+
+            # ACRO with RC override (chan1 roll, chan2 pitch, chan3 throttle, chan4 yaw)
+            def sticks(roll_pwm: int):
+                return lambda: c.mav.rc_channels_override_send(
+                    c.target_system, c.target_component, roll_pwm, 1500, 1500, 1500,
+                    0, 0, 0, 0)
+            _phase(emu, mon, sticks(1500), 0.3)
+            ack = command(c, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1)
+            assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, ack
+            hb = mon.wait("HEARTBEAT", lambda m: m.custom_mode == 1, 5.0)
+            assert hb is not None, mon.custom_modes()
+            want = math.radians(360.0) * input_expo(0.2, 0.3)  # ACRO_RP_RATE, _EXPO defaults
+            t0 = _phase(emu, mon, sticks(1600), 0.7)
+            _reached(mon, t0, 0.7, within, 0, want)
+            t0 = _phase(emu, mon, sticks(1400), 0.7)
+            _reached(mon, t0, 0.7, within, 0, -want)
+            _phase(emu, mon, sticks(1500), 0.5)
+            hb = mon.wait("HEARTBEAT", None, 5.0)
+            assert hb.custom_mode == 1 and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        finally:
+            mon.close()
+
+
+@pytest.mark.slow
+def test_mavsdk_offboard_attitude_rate() -> None:
+    """MAVSDK 4.x offboard ``set_attitude_rate`` (SET_ATTITUDE_TARGET, type_mask 128,
+    rates in deg/s converted to rad/s, thrust 0.5): after take-off a yaw turn at 30 deg/s
+    and a roll out and back at ±30 deg/s, seen in ATTITUDE (passive monitor) and in
+    MAVSDK's own angular-velocity telemetry; then offboard stop and hold."""
+    import asyncio
+    import contextlib
+
+    pytest.importorskip("mavsdk", minversion="4.0")
+    from interop_util import Emulator, Monitor
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import AttitudeRate, OffboardAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    emu = Emulator(speedup=SPEEDUP, n_out=2)
+    emu.start()
+    mon = Monitor(emu.out_ports[1], keep=("ATTITUDE",))
+    loop = asyncio.new_event_loop()
+    plugins: list = []
+    sdk = None
+
+    async def wait_sim(seconds: float) -> int:
+        """Sleep until ``seconds`` of simulated time passed; the start [ms]."""
+        t0 = mon.wait("ATTITUDE", None, 10.0).time_boot_ms
+        while mon.latest["ATTITUDE"].time_boot_ms < t0 + seconds * 1000.0:
+            await asyncio.sleep(0.05)
+        return t0
+
+    async def go() -> None:
+        nonlocal sdk
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{emu.out_port}")
+        system = await sdk.first_autopilot(timeout_s=45.0)
+        assert system is not None, emu.log_tail()
+        tel, action, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+        plugins.extend((off, action, tel))
+
+        async def first(agen, cond, timeout: float):
+            async def scan():
+                async with contextlib.aclosing(agen):
+                    async for item in agen:
+                        if cond(item):
+                            return item
+            return await asyncio.wait_for(scan(), timeout)
+
+        await first(tel.subscribe_health_all_ok(), bool, 90.0)
+        await action.arm()
+        await action.set_takeoff_altitude(5.0)
+        await action.takeoff()
+        await first(tel.subscribe_position(), lambda p: p.relative_altitude_m > 4.7, 60.0)
+        await off.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.5))
+        await off.start()
+        assert await off.is_active()
+        yaw = math.radians(30.0)
+        await off.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, 0.5))
+        t0 = await wait_sim(2.0)
+        _reached(mon, t0, 2.0, YAW_TIME_S + 0.1, 2, yaw)
+        av = await first(tel.subscribe_attitude_angular_velocity_body(),
+                         lambda a: abs(a.yaw_rad_s - yaw) < 0.1, 10.0)
+        assert av.yaw_rad_s == pytest.approx(yaw, abs=0.1)
+        await off.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.5))
+        await wait_sim(1.0)
+        for v in (30.0, -30.0):
+            await off.set_attitude_rate(AttitudeRate(v, 0.0, 0.0, 0.5))
+            t0 = await wait_sim(0.7)
+            _reached(mon, t0, 0.7, RP_TIME_S + 0.1, 0, math.radians(v))
+        await off.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.5))
+        await wait_sim(0.5)
+        await off.stop()
+        assert not await off.is_active()
+        pos = await first(tel.subscribe_position(), lambda p: True, 10.0)
+        assert pos.relative_altitude_m == pytest.approx(5.0, abs=0.7)
+        await action.hold()
+        hb = mon.wait("HEARTBEAT", lambda m: m.custom_mode in (5, 17), 10.0)
+        assert hb is not None, mon.custom_modes()
+
+    try:
+        loop.run_until_complete(asyncio.wait_for(go(), 240.0))
+    finally:
+        for p in plugins:
+            with contextlib.suppress(Exception):
+                p.destroy()
+        if sdk is not None:
+            with contextlib.suppress(Exception):
+                sdk.destroy()
+        with contextlib.suppress(Exception):
+            loop.run_until_complete(loop.shutdown_asyncgens())
+        loop.close()
+        mon.close()
+        emu.cleanup()
