@@ -61,6 +61,7 @@ from flightcore.types import (
 )
 
 PRESETS = ("tuned", "thesis")
+_RATE = XyMode.RATE  # (a module constant: read every tick)
 
 
 def ctrl_type_def() -> ParamDef:
@@ -328,7 +329,7 @@ class FlightController:
         inputs.max_tilt_rad = self._param_cache["ANGLE_MAX"]
         inputs.limited = self.mix.saturated and not self.landed
         effort = self.controller.update(est, ref, inputs)                  # 3 controller
-        if ref.xy_mode == XyMode.RATE:
+        if ref.xy_mode == _RATE:
             effort = self._rate_effort(est, ref, effort.u1_n)
         elif self._rate_active:
             self._rate_active = False
