@@ -145,7 +145,7 @@ def test_rate_steps_on_the_full_plant_reach_the_target() -> None:
         others = np.delete(y, axis, axis=1)[t >= within]  # (the last step's rate gone)
         assert np.max(np.abs(others)) < 0.1, np.max(np.abs(others))
         info = control.step_info(y[:, axis] / step, t, SettlingTimeThreshold=TOL)
-        assert info["Overshoot"] < 25.0, (axis, info)
+        assert info["Overshoot"] < 15.0, (axis, info)  # (measured 7 %, yaw 2 %)
     t, y = _fly_rates(sim, (0.0, 0.0, 0.0), 1.5)
     _check_reached(t, y[:, 2], 0.0, YAW_TIME_S)
     tr = sim.truth()

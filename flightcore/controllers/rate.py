@@ -29,7 +29,10 @@ integrator corner ki/kp = 1 rad/s; yaw: ω_c = 8 rad/s (the rotor drag torque is
 a faster yaw loop only saturates) → kp = Izz·ω_c ≈ 0.10, corner 0.5 rad/s. Margins
 (``tools.step.rate_loop_margins``, checked in ``tests/test_tuning.py``): roll/pitch phase
 margin 59°, gain margin 24 dB, crossover 23 rad/s; yaw 76°, 34 dB, 7.6 rad/s. Linear step
-response: roll/pitch rise 0.05 s, overshoot 10 %, within 5 % after 0.19 s.
+response: roll/pitch rise 0.05 s, overshoot 10 %, within 5 % after 0.19 s. On the full
+plant in GUIDED (0.8 rad/s and 1 rad/s steps, perfect sensing or the estimator): p, q rise
+(10-90 %) 0.06 s, overshoot 7-8 %, within 10 % after 0.08 s; r rise 0.23 s, overshoot
+2-3 %, within 10 % after 0.26 s (``tests/test_rate_control.py``).
 """
 
 from __future__ import annotations
