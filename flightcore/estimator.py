@@ -207,6 +207,17 @@ class EstimatorGains:
     more than this is rejected as a glitch [m] (the default GPS's noise is 0.05 m; a
     persistent jump is taken as the new position once the position has been declared
     lost and the filter restarts on the next fix, as an EKF resets to GPS)."""
+    gps_vel_gate_ms: float = 1.5
+    """Reporting only (the ``vel_test_ratio``): the horizontal GPS velocity innovation
+    that counts as a test ratio of 1 [m/s] (ArduPilot EKF3's 5σ gate on its default
+    0.3 m/s GPS velocity noise, EK3_VEL_I_GATE / EK3_VELNE_M_NSE)."""
+    baro_gate_m: float = 10.0
+    """Reporting only (``hgt_test_ratio``): the baro altitude innovation that counts as a
+    test ratio of 1 [m] (EKF3's 5σ gate on its default 2 m baro noise)."""
+    mag_gate_rad: float = 1.5
+    """Reporting only (``mag_test_ratio``): the magnetometer heading innovation that
+    counts as a test ratio of 1 [rad] (EKF3's 3σ yaw gate on its default 0.5 rad yaw
+    noise, EK3_YAW_I_GATE / EK3_YAW_M_NSE)."""
     history_len: int = 128
     """Ticks of estimate history kept for the GPS latency (128 ticks = 0.32 s at 400 Hz;
     a fix older than that is compared with the oldest entry)."""
@@ -281,6 +292,7 @@ class ComplementaryEstimator:
         "_pos_init", "_t_gps0", "_t_gps", "_t_gps_meas", "_gps_aid", "_gcphi", "_gcth",
         "_base", "_rlx", "_rly", "_galign", "_elp", "_malign",
         "_att_ok", "_alt_ok", "_pos_ok", "_check_t", "_hist", "_hi", "_pos_ratio",
+        "_vel_ratio", "_hgt_ratio", "_mag_ratio",
     )
 
     def __init__(
@@ -319,7 +331,7 @@ class ComplementaryEstimator:
         self._imu_attn = True  # the next IMU sample initialises the attitude
         self._alt_init = self._pos_init = self._gps_aid = False
         self._att_ok = self._alt_ok = self._pos_ok = False
-        self._pos_ratio = 0.0
+        self._pos_ratio = self._vel_ratio = self._hgt_ratio = self._mag_ratio = 0.0
         self._t_imu0 = self._t_imu = self._t_mag0 = self._t_mag = 0.0
         self._n_imu = self._n_mag = 0
         self._t_baro0 = self._t_baro = self._t_gps0 = self._t_gps = self._t_gps_meas = 0.0
@@ -348,6 +360,22 @@ class ComplementaryEstimator:
         the fix was rejected (ArduPilot's EKF reports the same ratio as its position
         "variance"; FS_EKF_THRESH is compared with it)."""
         return self._pos_ratio
+
+    @property
+    def vel_test_ratio(self) -> float:
+        """The last fix's horizontal velocity innovation over ``gps_vel_gate_ms`` [-]
+        (reported in EKF_STATUS_REPORT.velocity_variance, as EKF3's √(test ratio))."""
+        return self._vel_ratio
+
+    @property
+    def hgt_test_ratio(self) -> float:
+        """The last baro sample's altitude innovation over ``baro_gate_m`` [-]."""
+        return self._hgt_ratio
+
+    @property
+    def mag_test_ratio(self) -> float:
+        """The last magnetometer sample's heading innovation over ``mag_gate_rad`` [-]."""
+        return self._mag_ratio
 
     @property
     def gps_aided(self) -> bool:
@@ -564,6 +592,7 @@ class ComplementaryEstimator:
             self._psi = _wrap(psi_m)
             return
         e = _wrap(psi_m - self._psi)
+        self._mag_ratio = abs(e) / gains.mag_gate_rad if gains.mag_gate_rad > 0.0 else 0.0
         T = min(t - self._t_mag, 1.0)
         self._t_mag = t
         self._n_mag += 1
@@ -595,6 +624,7 @@ class ComplementaryEstimator:
         T = t - self._t_baro
         self._t_baro = t
         e = alt_m - self._z
+        self._hgt_ratio = abs(e) / gains.baro_gate_m if gains.baro_gate_m > 0.0 else 0.0
         self._z += min(1.0, gains.baro_alt_gain * T) * e
         self._vz += gains.baro_vel_gain * T * e
         self._baz -= gains.baro_bias_gain * T * e
@@ -652,6 +682,10 @@ class ComplementaryEstimator:
         self._pos_ratio = ratio
         if not ratio <= 1.0:  # a glitch (NaN too): rejected, the position is not kept
             return
+        evx = vel[0] - vxm
+        evy = vel[1] - vym
+        if gains.gps_vel_gate_ms > 0.0:
+            self._vel_ratio = math.hypot(evx, evy) / gains.gps_vel_gate_ms
         self._t_gps = now
         self._t_gps_meas = t_m
         T = min(T, 1.0)
@@ -659,8 +693,7 @@ class ComplementaryEstimator:
         kv = min(1.0, gains.gps_vel_gain * T)
         kpv = gains.gps_pos_vel_gain * T
         self._apply_xy(
-            kp * nx, kp * ny, kv * (vel[0] - vxm) + kpv * nx, kv * (vel[1] - vym) + kpv * ny,
-            t_m, lag,
+            kp * nx, kp * ny, kv * evx + kpv * nx, kv * evy + kpv * ny, t_m, lag,
         )
         self._gps_tilt(t_m, vel, sxm, sym)
 
@@ -734,7 +767,7 @@ class ComplementaryEstimator:
 
     def _gps_lost(self) -> None:
         self._pos_ok = False
-        self._pos_ratio = 0.0
+        self._pos_ratio = self._vel_ratio = 0.0
         self._pos_init = False
         self._gps_aid = False
         self._gcphi = self._gcth = 0.0

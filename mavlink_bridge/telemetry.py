@@ -34,6 +34,7 @@ VFR_HUD                    4       EXTRA2
 SYSTEM_TIME                1       EXTRA3
 EXTENDED_SYS_STATE         1       EXTRA3
 BATTERY_STATUS             1       EXTRA3
+EKF_STATUS_REPORT          1       EXTRA3 (as ArduCopter; mavlink_bridge.ekf_status)
 HOME_POSITION              0 (off) (sent when home changes and on request)
 =========================  ======  =======================
 
@@ -70,6 +71,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightcore.fence import TYPE_ALT_MAX, TYPE_CIRCLE, TYPE_POLYGON
 from mavlink_bridge import frames
+from mavlink_bridge.ekf_status import build_ekf_status_report
 
 if TYPE_CHECKING:
     from flightcore.types import Telemetry
@@ -573,6 +575,8 @@ STREAMS: tuple[StreamDef, ...] = (
               _M.MAV_DATA_STREAM_EXTRA3, build_extended_sys_state),
     StreamDef(_M.MAVLINK_MSG_ID_BATTERY_STATUS, "BATTERY_STATUS", 1.0,
               _M.MAV_DATA_STREAM_EXTRA3, build_battery_status),
+    StreamDef(_M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, "EKF_STATUS_REPORT", 1.0,
+              _M.MAV_DATA_STREAM_EXTRA3, build_ekf_status_report),
     StreamDef(_M.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION", 0.0, None,
               build_home_position),
 )
