@@ -24,6 +24,19 @@ upload with the matching MAV_MISSION_INVALID_PARAMx / MAV_MISSION_INVALID.
 Upload timing (simulated clock, like ArduPilot): the next item is asked for again after
 1 s of silence and the upload is cancelled (MAV_MISSION_OPERATION_CANCELLED) after 8 s.
 
+Both generations of the protocol, as ArduCopter 4.7 (libraries/GCS_MAVLink/
+MissionItemProtocol.cpp, GCS_Common.cpp handle_mission_item): items are asked for with
+MISSION_REQUEST (ArduPilot's queued_request_send, for missions, fences and rally points
+alike), which every client answers: DroneKit and other pymavlink-era scripts with
+MISSION_ITEM, MAVSDK (which treats an ArduPilot's MISSION_REQUEST as _INT),
+QGroundControl and MAVProxy with MISSION_ITEM_INT; either answer is taken. Downloads
+answer MISSION_REQUEST_INT with MISSION_ITEM_INT and MISSION_REQUEST with MISSION_ITEM.
+The first MISSION_ITEM of an upload and the first MISSION_REQUEST of a download since
+boot are told in a STATUSTEXT (WARNING) with ArduPilot's words ("got MISSION_ITEM; GCS
+should send MISSION_ITEM_INT", "got MISSION_REQUEST; use MISSION_REQUEST_INT!").
+MISSION_ITEM / MISSION_ITEM_INT with current = 2 or 3 are guided requests, not upload
+items (:mod:`mavlink_bridge.guided_item`).
+
 FENCE and RALLY (MAV_MISSION_TYPE_FENCE / _RALLY, no home item at seq 0): the same
 upload, download and clear, with the items and refusals of
 :mod:`mavlink_bridge.fence_rally`; a refused upload keeps the old list. One upload at a
@@ -310,6 +323,8 @@ class MissionService:
         self._last_done: tuple[tuple, int, int] | None = None
         """(source key, count, result) of the last finished upload (to re-ACK)."""
         self.next_service_s = math.inf
+        self._legacy_warned: set[str] = set()
+        """The legacy-message warnings already given since boot (ArduPilot: once each)."""
         self.fence_items: list[RawItem] = []
         self.rally_items: list[RawItem] = []
         self.zone_files: dict[int, Path | None] = {t: None for t in _ZONE_TYPES}
@@ -423,9 +438,16 @@ class MissionService:
         self._send(src, M.MAVLink_mission_ack_message(src.sysid, src.compid, result,
                                                       mission_type))
 
+    def _legacy_warning(self, text: str) -> None:
+        """ArduPilot's one-time STATUSTEXT about a deprecated mission message."""
+        if text not in self._legacy_warned:
+            self._legacy_warned.add(text)
+            self._statustext(M.MAV_SEVERITY_WARNING, text)
+
     def _request(self, up: _Upload, now_s: float) -> None:
         src = up.source
-        self._send(src, M.MAVLink_mission_request_int_message(
+        # MISSION_REQUEST, not _INT, as ArduPilot (see the module docstring)
+        self._send(src, M.MAVLink_mission_request_message(
             src.sysid, src.compid, up.expected, up.mtype))
         up.last_request_s = now_s
         self.next_service_s = now_s + REQUEST_RETRY_S
@@ -567,8 +589,12 @@ class MissionService:
         # mission items are converted (and so checked) once, where the upload keeps them
 
     def on_item(self, m: Any, src: Source, now_s: float) -> None:
-        """MISSION_ITEM_INT or MISSION_ITEM during an upload."""
+        """MISSION_ITEM_INT or MISSION_ITEM during an upload (or, with current = 2 / 3, a
+        guided request: :mod:`mavlink_bridge.guided_item`)."""
         mtype = int(getattr(m, "mission_type", 0))
+        if mtype == M.MAV_MISSION_TYPE_MISSION and int(m.current) in (2, 3):
+            self._guided_request(m, src)  # before any upload check, as ArduPilot
+            return
         if mtype not in _TYPE_NAMES:
             self._ack(src, M.MAV_MISSION_UNSUPPORTED, mtype)
             return
@@ -586,6 +612,8 @@ class MissionService:
                 self._ack(src, M.MAV_MISSION_ERROR, mtype)
             return
         up.last_rx_s = now_s
+        if m.get_type() == "MISSION_ITEM":
+            self._legacy_warning("got MISSION_ITEM; GCS should send MISSION_ITEM_INT")
         if seq < up.expected:
             self._request(up, now_s)  # a resent item: ask for the one we need
             return
@@ -637,6 +665,20 @@ class MissionService:
                 self._send(None, self.mission_current_message())
         self._install(raws, stored, up.source.key(), up.count, up.flight)
 
+    def _guided_request(self, m: Any, src: Source) -> None:
+        """current = 2 (fly there in GUIDED) or 3 (change altitude): one MISSION_ACK."""
+        from mavlink_bridge.guided_item import CHANGE_ALTITUDE, guided_request
+
+        result, reason = guided_request(self.fc, self.origin, m)
+        self._ack(src, result)
+        kind = "change-altitude" if int(m.current) == CHANGE_ALTITUDE else "guided waypoint"
+        if reason:
+            self._statustext(4, f"Guided WP refused: {reason}"[:50])
+            self._log(f"{kind} request refused: {reason}")
+        elif int(m.current) == CHANGE_ALTITUDE:
+            self._log("change-altitude request (current = 3) accepted and ignored, "
+                      "as ArduCopter does")
+
     def service(self, now_s: float) -> None:
         """Re-ask for the next item after REQUEST_RETRY_S; give up after UPLOAD_TIMEOUT_S."""
         up = self.upload
@@ -673,6 +715,8 @@ class MissionService:
         else:
             self._ack(src, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
             return
+        if not as_int:
+            self._legacy_warning("got MISSION_REQUEST; use MISSION_REQUEST_INT!")
         if as_int:
             x, y = raw.int_xy()
             msg = M.MAVLink_mission_item_int_message(

@@ -157,7 +157,7 @@ def test_refusals_keep_the_old_mission(gcs):
     # an item out of sequence
     drain(gcs)
     gcs.mav.mission_count_send(1, 1, 3, M.MAV_MISSION_TYPE_MISSION)
-    assert wait_for(gcs, "MISSION_REQUEST_INT", 2.0, lambda m: m.seq == 0) is not None
+    assert wait_for(gcs, "MISSION_REQUEST", 2.0, lambda m: m.seq == 0) is not None
     gcs.mav.mission_item_int_send(1, 1, 2, 6, 16, 0, 1, 0, 0, 0, 0, 0, 0, 5.0, 0)
     ack = wait_for(gcs, "MISSION_ACK", 2.0)
     assert ack is not None and ack.type == M.MAV_MISSION_INVALID_SEQUENCE
@@ -165,7 +165,7 @@ def test_refusals_keep_the_old_mission(gcs):
     # a fence upload of a mission item is refused (fence uploads: tests/test_fence.py)
     drain(gcs)
     gcs.mav.mission_count_send(1, 1, 1, M.MAV_MISSION_TYPE_FENCE)
-    assert wait_for(gcs, "MISSION_REQUEST_INT", 2.0, lambda m: m.seq == 0) is not None
+    assert wait_for(gcs, "MISSION_REQUEST", 2.0, lambda m: m.seq == 0) is not None
     gcs.mav.mission_item_int_send(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0, 473977420, 85455940,
                                   5.0, M.MAV_MISSION_TYPE_FENCE)
     ack = wait_for(gcs, "MISSION_ACK", 2.0)

@@ -124,7 +124,7 @@ def upload(c, mtype: int, items: list[dict], timeout: float = 10.0):
     c.mav.mission_count_send(1, 1, len(items), mtype)
     end_seq = len(items)
     while True:
-        m = wait_for(c, ["MISSION_REQUEST_INT", "MISSION_ACK"], timeout)
+        m = wait_for(c, ["MISSION_REQUEST", "MISSION_ACK"], timeout)
         if m is None or m.get_type() == "MISSION_ACK":
             return m
         assert m.mission_type == mtype

@@ -132,7 +132,7 @@ WAYPOINTS = """QGC WPL 110
 
 
 def test_mavproxy_wp_load_and_list(session: Session) -> None:
-    """``wp load`` (MISSION_COUNT, the vehicle's MISSION_REQUEST_INTs, MISSION_ACK) and
+    """``wp load`` (MISSION_COUNT, the vehicle's MISSION_REQUESTs, MISSION_ACK) and
     ``wp list`` (the download) round-trip a QGC WPL file, home as item 0."""
     path = Path(session.tmp.name) / "mission.txt"
     path.write_text(WAYPOINTS)

@@ -156,7 +156,7 @@ class _Rig:
         for _ in range(4000):
             for m in self.ticks(1):
                 out.append(m)
-                if m.get_type() == "MISSION_REQUEST_INT":
+                if m.get_type() == "MISSION_REQUEST":
                     s = m.seq
                     c.send(M.MAVLink_mission_item_int_message(
                         1, 1, s, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT,

@@ -93,7 +93,7 @@ def _storm(c, storm: _Storm, until: float) -> None:
                 continue
             storm.note(m)
             t = m.get_type()
-            if t == "MISSION_REQUEST_INT" and m.seq < len(items):
+            if t == "MISSION_REQUEST" and m.seq < len(items):
                 s, lat, lon, z = items[m.seq]
                 c.mav.mission_item_int_send(1, 1, s, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                             M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
