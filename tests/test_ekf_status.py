@@ -111,3 +111,39 @@ def test_gps_glitch_raises_the_position_variance() -> None:
     m = _report(sim, ctx)
     assert m.pos_horiz_variance > 1.0
     assert m.flags & GPS_GLITCHING and m.flags & M.EKF_POS_HORIZ_ABS
+
+
+def test_requestable_on_the_wire() -> None:
+    """SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM (EXTRA3) set its rate, as for any
+    stream; a real UDP loopback client on an in-process vehicle in lockstep."""
+    from mavlink_bridge.bridge import Bridge
+    from tools.fuzz_mavlink import LoopbackClient, free_udp_port
+
+    sim = Simulation(SimConfig(sensors="perfect"))
+    port = free_udp_port()
+    bridge = Bridge(sim.fc, sim.clock, [f"udpin:127.0.0.1:{port}"], log=lambda s: None)
+    sim.attach_bridge(bridge)
+    c = LoopbackClient(port)
+    rate = int(sim.cfg.loop_rate_hz)
+
+    def count(seconds: float) -> list:
+        got = []
+        for _ in range(int(seconds * rate)):
+            sim.tick()
+            got += [m for m in c.receive() if m.get_type() == "EKF_STATUS_REPORT"]
+        return got
+    try:
+        c.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+        got = count(3.0)
+        assert 2 <= len(got) <= 4 and got[-1].flags == HEALTHY_GPS_FLAGS  # 1 Hz by default
+        c.send(M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+            100_000, 0, 0, 0, 0, 0))
+        count(0.1)
+        assert 18 <= len(count(2.0)) <= 22  # 10 Hz
+        c.send(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_EXTRA3, 4, 0))
+        count(0.1)
+        assert count(2.0) == []  # EXTRA3 stopped
+    finally:
+        c.close()
+        bridge.close()
