@@ -134,6 +134,7 @@ def test_requestable_on_the_wire() -> None:
         return got
     try:
         c.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+        count(3.0)  # (a new peer's streams may take a second or two to start)
         got = count(3.0)
         assert 2 <= len(got) <= 4 and got[-1].flags == HEALTHY_GPS_FLAGS  # 1 Hz by default
         c.send(M.MAVLink_command_long_message(
