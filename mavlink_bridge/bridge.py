@@ -22,9 +22,10 @@ Replies go to whoever asked (link and address); telemetry, STATUSTEXT and PARAM_
 go to every peer of every link. Garbage on a link is parsed past, counted
 (SYS_STATUS.errors_comm), logged once per burst, and never raises.
 
-MAVFTP is not implemented (and not claimed in AUTOPILOT_VERSION): FILE_TRANSFER_PROTOCOL
-requests get an immediate NAK (FileNotFound for opening or listing), so QGroundControl
-and MAVProxy fall back to PARAM_REQUEST_LIST at once.
+MAVFTP (FILE_TRANSFER_PROTOCOL, claimed in AUTOPILOT_VERSION) is served read-only by
+:class:`~mavlink_bridge.ftp.FtpServer`: ``@PARAM/param.pck`` (every parameter in
+ArduPilot's packed format, so QGroundControl and MAVProxy fetch them in one burst) and
+the log directory as ``/APM/LOGS``; bursts are paced per tick (mavlink_bridge/ftp.py).
 """
 
 from __future__ import annotations
@@ -33,7 +34,6 @@ import functools
 import math
 import select
 import selectors
-import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -45,6 +45,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from flightcore.storage import StoreWriter
 from mavlink_bridge import frames
 from mavlink_bridge.commands import CommandHandler
+from mavlink_bridge.ftp import FtpServer
 from mavlink_bridge.links import (
     Addr,
     Link,
@@ -102,20 +103,9 @@ CAPABILITIES = (
     | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
     | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+    | M.MAV_PROTOCOL_CAPABILITY_FTP
 )
-"""What AUTOPILOT_VERSION claims: only what is implemented (no FTP, fence, rally,
-terrain, signing)."""
-
-FTP_OP_ACK, FTP_OP_NAK = 128, 129
-FTP_ERR_FAIL, FTP_ERR_INVALID_SESSION = 1, 4
-FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 7, 10
-_FTP_NOT_FOUND_OPS = frozenset({3, 4, 8, 10, 13, 14})
-"""ListDirectory, OpenFileRO, RemoveFile, RemoveDirectory, Rename, CalcFileCRC32."""
-_FTP_SESSION_OPS = frozenset({5, 7, 12, 15})
-"""ReadFile, WriteFile, TruncateFile, BurstReadFile."""
-_FTP_FAIL_OPS = frozenset({6, 9, 11})
-"""CreateFile, CreateDirectory, OpenFileWO."""
-_FTP_HEADER = struct.Struct("<HBBBBBBI")
+"""What AUTOPILOT_VERSION claims: only what is implemented (no terrain, signing)."""
 
 
 TLOG_MOTORS_HZ = 50.0
@@ -278,6 +268,7 @@ class Bridge:
         boot_epoch_s: float | None = None,
         seed: int | None = None,
         signing: Signing | None = None,
+        log_dir: Path | None = None,
     ) -> None:
         if not 1 <= int(sysid) <= 255:
             raise ValueError(f"sysid {sysid} outside 1..255")
@@ -332,6 +323,10 @@ class Bridge:
         self.ctx.mission_count = len(self.missions.items)
         self.setpoints = Setpoints(fc, self.origin)
         self.commands = CommandHandler(self)
+        self.ftp = FtpServer(fc.params, self.send, self.log, log_dir=log_dir,
+                             banner=self._send_banner, wall_clock=lambda: self.wall_clock())
+        """MAVFTP (mavlink_bridge/ftp.py); ``ftp.log_dir`` is the log directory served as
+        /APM/LOGS (None: none)."""
         self._reject_last: dict[str, float] = {}
         self._reject_suppressed: dict[str, int] = {}
         self._handler_errors: dict[str, int] = {}
@@ -767,13 +762,15 @@ class Bridge:
                 st.link.maintain()
         if self.params.busy:
             self.params.pump()
+        if self.ftp.busy:
+            self.ftp.pump()
         if now + eps >= self.missions.next_service_s:
             self.missions.service(now)
         if now + eps >= self._next_motors_s:
             self._record_motors(now, tel)
         nxt = min(self._next_events_s, self.missions.next_service_s, self._next_motors_s,
                   next_stream)
-        if self.params.busy:
+        if self.params.busy or self.ftp.busy:
             nxt = now
         self._next_due = nxt
 
@@ -972,30 +969,13 @@ class Bridge:
         self.send(src, M.MAVLink_timesync_message(now_ns, int(m.ts1)))
 
     def _on_ftp(self, m: Any, src: Source) -> None:
-        """MAVFTP is not implemented: NAK at once so clients fall back."""
-        if not self._for_us(m.target_system, m.target_component):
-            return
-        payload = bytes(bytearray(m.payload))
-        if len(payload) < _FTP_HEADER.size:
-            return
-        seq, session, opcode, _size, _req, _burst, _pad, _offset = \
-            _FTP_HEADER.unpack_from(payload)
-        if opcode in (1, 2):  # TerminateSession, ResetSessions: nothing to end
-            reply_op, data = FTP_OP_ACK, b""
-        elif opcode in _FTP_NOT_FOUND_OPS:
-            reply_op, data = FTP_OP_NAK, bytes((FTP_ERR_FILE_NOT_FOUND,))
-        elif opcode in _FTP_SESSION_OPS:
-            reply_op, data = FTP_OP_NAK, bytes((FTP_ERR_INVALID_SESSION,))
-        elif opcode in _FTP_FAIL_OPS:
-            reply_op, data = FTP_OP_NAK, bytes((FTP_ERR_FAIL,))
-        else:
-            reply_op, data = FTP_OP_NAK, bytes((FTP_ERR_UNKNOWN_COMMAND,))
-        header = _FTP_HEADER.pack((seq + 1) & 0xFFFF, session, reply_op, len(data), opcode,
-                                  0, 0, 0)
-        body = header + data
-        body += bytes(251 - len(body))
-        self.send(src, M.MAVLink_file_transfer_protocol_message(
-            int(m.target_network), src.sysid, src.compid, list(body)))
+        if self._for_us(m.target_system, m.target_component):
+            self.ftp.handle(m, src)
+
+    def _send_banner(self, dest: Source) -> None:
+        """The version banner to ``dest`` (ArduPilot sends it to whoever downloads the
+        parameters, by PARAM_REQUEST_LIST or @PARAM/param.pck)."""
+        self.statustext(M.MAV_SEVERITY_INFO, banner_text(self.fc, self.seed), dest)
 
     def _on_setup_signing(self, m: Any, src: Source) -> None:
         """SETUP_SIGNING: allowed while disarmed, and then only from a packet signed with
@@ -1044,6 +1024,9 @@ class Bridge:
         store = getattr(self, "store", None)
         if store is not None:
             store.close()
+        ftp = getattr(self, "ftp", None)
+        if ftp is not None:
+            ftp.close()
         signing = getattr(self, "signing", None)
         if signing is not None:
             signing.close()

@@ -1,5 +1,5 @@
 """The bridge's protocol services against a real emulator process and pymavlink clients:
-heartbeat, identity, parameters, commands, streams, timesync, FTP NAK, garbage, two GCSs."""
+heartbeat, identity, parameters, commands, streams, timesync, an FTP NAK, garbage, two GCSs."""
 
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ def test_autopilot_version(gcs):
                 M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
                 M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT):
         assert caps & bit
-    assert not caps & M.MAV_PROTOCOL_CAPABILITY_FTP
+    assert caps & M.MAV_PROTOCOL_CAPABILITY_FTP  # tests/test_ftp.py
     assert caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
     assert caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
     assert av.flight_sw_version & 0xFF == M.FIRMWARE_VERSION_TYPE_OFFICIAL
@@ -281,8 +281,9 @@ def test_duplicate_command_not_executed_twice(gcs):
 def test_ftp_nak(gcs):
     drain(gcs)
     payload = bytearray(251)
-    # seq 7, session 0, opcode OpenFileRO (4), size, req_opcode, burst, pad, offset
-    path = b"@PARAM/param.pck"
+    # seq 7, session 0, opcode OpenFileRO (4), size, req_opcode, burst, pad, offset;
+    # a path that does not exist (the server itself: tests/test_ftp.py)
+    path = b"@PARAM/nothing.pck"
     payload[0:12] = bytes([7, 0, 0, 4, len(path), 0, 0, 0, 0, 0, 0, 0])
     payload[12:12 + len(path)] = path
     gcs.mav.file_transfer_protocol_send(0, 1, 1, list(payload))

@@ -1,0 +1,419 @@
+"""MAVFTP (mavlink_bridge/ftp.py): the protocol over real UDP with pymavlink's encoder and
+parser against an in-process vehicle in lockstep, the param.pck format, and (marked slow)
+MAVProxy's ``ftp`` and ``param ftp`` and MAVSDK's Ftp plugin against a running vehicle."""
+
+from __future__ import annotations
+
+import errno
+import math
+import os
+import struct
+import time
+import zlib
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from mavlink_bridge import ftp as F
+from mavlink_bridge.bridge import Bridge
+from tools.fuzz_mavlink import LoopbackClient, M, free_udp_port
+from tools.simulation import SimConfig, Simulation
+
+LOG1 = bytes((i * 7 + 3) & 0xFF for i in range(5000))
+LOG2 = bytes(range(256)) * 2 + bytes(F.DATA_MAX * 3 - 512)  # exactly three packets
+
+
+def _table_crc32(data: bytes, crc: int = 0) -> int:
+    """ArduPilot's crc_crc32 written out (reflected 0xEDB88320, no inversions)."""
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0xEDB88320 if crc & 1 else 0)
+    return crc
+
+
+class _Rig:
+    """A lockstep vehicle with a log directory and a loopback pymavlink client."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.log_dir = tmp / "logs"
+        self.log_dir.mkdir()
+        (self.log_dir / "00000001.BIN").write_bytes(LOG1)
+        (self.log_dir / "00000002.BIN").write_bytes(LOG2)
+        (self.log_dir / "LASTLOG.TXT").write_text("2\r\n")
+        (tmp / "secret.txt").write_text("outside the tree")
+        os.symlink(tmp / "secret.txt", self.log_dir / "escape.BIN")
+        self.sim = Simulation(SimConfig(sensors="perfect"))
+        self.port = free_udp_port()
+        self.logs: list[str] = []
+        self.bridge = Bridge(self.sim.fc, self.sim.clock, [f"udpin:127.0.0.1:{self.port}"],
+                             log=self.logs.append, log_dir=self.log_dir)
+        self.sim.attach_bridge(self.bridge)
+        self.c = LoopbackClient(self.port)
+        self.seq = 0
+        self.other: list[Any] = []
+
+    def send(self, opcode: int, *, session: int = 0, data: bytes = b"", size: int | None = None,
+             offset: int = 0, seq: int | None = None) -> int:
+        """One request; returns its sequence number."""
+        if seq is None:
+            seq = self.seq
+            self.seq = (self.seq + 1) & 0xFFFF
+        size = len(data) if size is None else size
+        payload = F.HEADER.pack(seq, session, opcode, size, 0, 0, 0, offset) + data
+        payload += bytes(F.PAYLOAD_LEN - len(payload))
+        self.c.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, payload))
+        return seq
+
+    def replies(self, ticks: int = 3, until_nak: bool = False) -> list[dict]:
+        """FTP replies over ``ticks`` ticks (or until a NAK, within 2000 ticks)."""
+        out: list[dict] = []
+        n = 0
+        while n < (2000 if until_nak else ticks):
+            self.sim.tick()
+            n += 1
+            for m in self.c.receive():
+                if m.get_type() != "FILE_TRANSFER_PROTOCOL":
+                    self.other.append(m)
+                    continue
+                out.append(decode(m))
+            if until_nak and out and out[-1]["opcode"] == F.OP_NAK:
+                break
+        return out
+
+    def ask(self, opcode: int, **kw: Any) -> dict:
+        seq = self.send(opcode, **kw)
+        got = self.replies(4)
+        assert len(got) == 1, got
+        assert got[0]["seq"] == (seq + 1) & 0xFFFF and got[0]["req_opcode"] == opcode
+        return got[0]
+
+    def path(self, op: int, path: str, **kw: Any) -> dict:
+        return self.ask(op, data=path.encode(), **kw)
+
+    def close(self) -> None:
+        self.c.close()
+        self.bridge.close()
+
+
+def decode(m: Any) -> dict:
+    p = bytes(bytearray(m.payload))
+    seq, session, opcode, size, req, burst, _pad, offset = F.HEADER.unpack_from(p)
+    return {"seq": seq, "session": session, "opcode": opcode, "size": size,
+            "req_opcode": req, "burst_complete": burst, "offset": offset,
+            "data": p[12:12 + size], "target": (m.target_system, m.target_component)}
+
+
+def nak(reply: dict) -> tuple[int, ...]:
+    assert reply["opcode"] == F.OP_NAK, reply
+    return tuple(reply["data"])
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = _Rig(tmp_path)
+    yield r
+    r.close()
+
+
+def listing(rig: _Rig, path: str) -> list[tuple[str, str, int]]:
+    """A whole directory listing, paged by entry offset as the clients do."""
+    entries: list[tuple[str, str, int]] = []
+    while True:
+        r = rig.path(F.OP_LIST_DIRECTORY, path, offset=len(entries))
+        if r["opcode"] == F.OP_NAK:
+            assert nak(r) == (F.ERR_EOF,)
+            return entries
+        assert r["data"].endswith(b"\0")  # MAVSDK cuts the last byte as the terminator
+        entries += list(F.decode_listing(r["data"]))
+
+
+def download(rig: _Rig, session: int, size: int = 0) -> tuple[bytes, list[dict]]:
+    """A burst download on an open session, bursts continued after burst_complete."""
+    data = bytearray()
+    packets: list[dict] = []
+    while True:
+        seq = rig.send(F.OP_BURST_READ_FILE, session=session, size=size, offset=len(data))
+        got = rig.replies(until_nak=True) if size != 1 else rig.replies(until_nak=True)
+        assert got, "no burst reply"
+        assert [g["seq"] for g in got] == [(seq + 1 + i) & 0xFFFF for i in range(len(got))]
+        packets += got
+        for g in got:
+            if g["opcode"] == F.OP_ACK:
+                assert g["offset"] == len(data)
+                data += g["data"]
+        if got[-1]["opcode"] == F.OP_NAK:
+            assert nak(got[-1]) == (F.ERR_EOF,)
+            return bytes(data), packets
+
+
+# --------------------------------------------------------------------------- protocol
+
+
+def test_lists_the_tree(rig: _Rig) -> None:
+    root = listing(rig, "/")
+    assert ("D", "APM", 0) in root and ("D", "@PARAM", 0) in root
+    assert listing(rig, "/APM") == [("D", "LOGS", 0)]
+    logs = listing(rig, "/APM/LOGS/")
+    assert logs == [("F", "00000001.BIN", len(LOG1)), ("F", "00000002.BIN", len(LOG2)),
+                    ("F", "LASTLOG.TXT", 3)]  # the link out of the directory is not shown
+    (pck,) = listing(rig, "@PARAM")
+    assert pck[:2] == ("F", "param.pck") and pck[2] > 100
+    r = rig.path(F.OP_LIST_DIRECTORY, "/APM/LOGS", offset=3)
+    assert nak(r) == (F.ERR_EOF,)
+
+
+def test_listing_pages_a_long_directory(rig: _Rig) -> None:
+    names = [f"{i:08d}.BIN" for i in range(3, 40)]
+    for n in names:
+        (rig.log_dir / n).write_bytes(b"x" * 10)
+    got = listing(rig, "/APM/LOGS")
+    assert [e[1] for e in got] == sorted(["00000001.BIN", "00000002.BIN", "LASTLOG.TXT",
+                                          *names])
+
+
+def test_open_read_and_burst_read(rig: _Rig) -> None:
+    r = rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/00000001.BIN", session=3)
+    assert r["opcode"] == F.OP_ACK and r["session"] == 3 and r["size"] == 4
+    assert struct.unpack("<I", r["data"])[0] == len(LOG1)
+    assert r["target"] == (255, 190)
+    r = rig.ask(F.OP_READ_FILE, session=3, size=100, offset=1000)
+    assert r["opcode"] == F.OP_ACK and r["offset"] == 1000 and r["data"] == LOG1[1000:1100]
+    data, packets = download(rig, 3)
+    assert data == LOG1
+    acks = [p for p in packets if p["opcode"] == F.OP_ACK]
+    assert all(p["size"] == F.DATA_MAX for p in acks[:-1])
+    assert acks[-1]["burst_complete"] == 1 and not any(p["burst_complete"] for p in acks[:-1])
+    assert packets[-1]["offset"] == len(LOG1)  # the EndOfFile NAK at the end
+    assert rig.ask(F.OP_TERMINATE_SESSION, session=3)["opcode"] == F.OP_ACK
+    assert nak(rig.ask(F.OP_READ_FILE, session=3, size=10)) == (F.ERR_INVALID_SESSION,)
+
+
+def test_burst_of_a_file_of_whole_packets_and_a_chosen_size(rig: _Rig) -> None:
+    rig.path(F.OP_OPEN_FILE_RO, "APM/LOGS/00000002.BIN", session=1)
+    data, packets = download(rig, 1)
+    assert data == LOG2 and [p["opcode"] for p in packets] == [F.OP_ACK] * 3 + [F.OP_NAK]
+    data, packets = download(rig, 1, size=110)  # SiK radios' size (AP_Filesystem README)
+    assert data == LOG2 and all(p["size"] <= 110 for p in packets)
+
+
+def test_crc32_is_ardupilots(rig: _Rig) -> None:
+    assert F.ap_crc32(LOG1) == _table_crc32(LOG1)
+    # MAVProxy's local_file_crc: zlib seeded with 0xffffffff, result inverted
+    assert F.ap_crc32(LOG1) == zlib.crc32(LOG1, 0xFFFFFFFF) ^ 0xFFFFFFFF
+    r = rig.path(F.OP_CALC_FILE_CRC32, "/APM/LOGS/00000001.BIN")
+    assert r["opcode"] == F.OP_ACK and struct.unpack("<I", r["data"])[0] == F.ap_crc32(LOG1)
+    big = os.urandom(3_000_000)  # spread over ticks
+    (rig.log_dir / "big.BIN").write_bytes(big)
+    seq = rig.send(F.OP_CALC_FILE_CRC32, data=b"/APM/LOGS/big.BIN")
+    got = rig.replies(200, until_nak=False)
+    crc = [g for g in got if g["seq"] == seq + 1]
+    assert crc and struct.unpack("<I", crc[0]["data"])[0] == F.ap_crc32(big)
+    assert nak(rig.path(F.OP_CALC_FILE_CRC32, "/APM/LOGS/none.BIN")) == (F.ERR_FILE_NOT_FOUND,)
+
+
+def test_bad_session_and_offsets(rig: _Rig) -> None:
+    assert nak(rig.ask(F.OP_READ_FILE, session=9, size=10)) == (F.ERR_INVALID_SESSION,)
+    assert nak(rig.ask(F.OP_BURST_READ_FILE, session=9)) == (F.ERR_INVALID_SESSION,)
+    assert rig.ask(F.OP_TERMINATE_SESSION, session=9)["opcode"] == F.OP_ACK  # as ArduPilot
+    rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/00000001.BIN", session=2)
+    # the same session opening again while the first is in use: Fail (GCS_FTP.cpp)
+    assert nak(rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/LASTLOG.TXT", session=2)) == (F.ERR_FAIL,)
+    assert nak(rig.ask(F.OP_READ_FILE, session=2, size=10, offset=len(LOG1))) == (F.ERR_EOF,)
+    assert nak(rig.ask(F.OP_READ_FILE, session=2, size=10, offset=2**31)) == (F.ERR_EOF,)
+    got = (rig.send(F.OP_BURST_READ_FILE, session=2, offset=len(LOG1) + 5),
+           rig.replies(until_nak=True))[1]
+    assert len(got) == 1 and nak(got[0]) == (F.ERR_EOF,)
+    assert nak(rig.ask(F.OP_READ_FILE, session=2, size=240)) == (F.ERR_INVALID_DATA_SIZE,)
+
+
+def test_bad_paths_never_leave_the_tree(rig: _Rig) -> None:
+    for path in ("/APM/LOGS/../../secret.txt", "/APM/LOGS/../LOGS/../../secret.txt",
+                 "/etc/passwd", "../secret.txt", "/APM/LOGS/escape.BIN", "@PARAM/other",
+                 "/APM/LOGS/none.BIN", "@SYS/threads.txt", "APM/logs/00000001.BIN"):
+        assert nak(rig.path(F.OP_OPEN_FILE_RO, path)) == (F.ERR_FILE_NOT_FOUND,), path
+        assert nak(rig.path(F.OP_LIST_DIRECTORY, path)) == (F.ERR_FILE_NOT_FOUND,), path
+    assert nak(rig.path(F.OP_LIST_DIRECTORY, "/APM/LOGS/LASTLOG.TXT")) == \
+        (F.ERR_FAIL_ERRNO, errno.ENOTDIR)
+    assert nak(rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS")) == (F.ERR_FAIL_ERRNO, errno.EISDIR)
+    assert nak(rig.path(F.OP_OPEN_FILE_RO, "@PARAM/param.pck?start=9999")) == \
+        (F.ERR_FAIL_ERRNO, errno.EINVAL)
+    # a size that disagrees with the path's length
+    assert nak(rig.ask(F.OP_OPEN_FILE_RO, data=b"/APM/LOGS/LASTLOG.TXT", size=5)) == \
+        (F.ERR_INVALID_DATA_SIZE,)
+    assert nak(rig.ask(F.OP_LIST_DIRECTORY, data=b"", size=0)) == (F.ERR_INVALID_DATA_SIZE,)
+    # with its NUL counted (MAVSDK sends length + 1) it is fine
+    assert rig.ask(F.OP_LIST_DIRECTORY, data=b"/\0")["opcode"] == F.OP_ACK
+    assert any("refused" in line for line in rig.logs)
+
+
+def test_writes_are_refused_as_on_a_read_only_filesystem(rig: _Rig) -> None:
+    before = {p.name: p.read_bytes() for p in rig.log_dir.iterdir()}
+    erofs = (F.ERR_FAIL_ERRNO, errno.EROFS)
+    for op, path in ((F.OP_CREATE_FILE, "/APM/LOGS/new.BIN"),
+                     (F.OP_OPEN_FILE_WO, "/APM/LOGS/00000001.BIN"),
+                     (F.OP_CREATE_DIRECTORY, "/APM/LOGS/sub"),
+                     (F.OP_TRUNCATE_FILE, "/APM/LOGS/00000001.BIN"),
+                     (F.OP_REMOVE_FILE, "/APM/LOGS/00000001.BIN"),
+                     (F.OP_REMOVE_DIRECTORY, "/APM/LOGS"),
+                     (F.OP_CREATE_FILE, "@PARAM/param.pck"),
+                     (F.OP_REMOVE_FILE, "@PARAM/param.pck")):
+        assert nak(rig.path(op, path)) == erofs, (op, path)
+    assert nak(rig.path(F.OP_REMOVE_FILE, "/APM/LOGS/none.BIN")) == (F.ERR_FILE_NOT_FOUND,)
+    assert nak(rig.ask(F.OP_RENAME, data=b"/APM/LOGS/00000001.BIN\0/APM/LOGS/x.BIN")) == erofs
+    rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/00000001.BIN", session=4)
+    assert nak(rig.ask(F.OP_WRITE_FILE, session=4, data=b"abc")) == (F.ERR_FAIL,)
+    assert nak(rig.ask(F.OP_WRITE_FILE, session=5, data=b"abc")) == (F.ERR_INVALID_SESSION,)
+    assert nak(rig.ask(16, data=b"/")) == (F.ERR_UNKNOWN_COMMAND,)  # PX4's list with times
+    assert rig.ask(F.OP_NONE)["opcode"] == F.OP_ACK
+    assert {p.name: p.read_bytes() for p in rig.log_dir.iterdir()} == before
+
+
+def test_a_repeated_request_gets_the_same_reply(rig: _Rig) -> None:
+    seq = rig.send(F.OP_OPEN_FILE_RO, session=6, data=b"/APM/LOGS/00000001.BIN")
+    first = rig.replies(3)
+    again = (rig.send(F.OP_OPEN_FILE_RO, session=6, data=b"/APM/LOGS/00000001.BIN",
+                      seq=seq), rig.replies(3))[1]
+    assert len(first) == 1 and first == again and first[0]["opcode"] == F.OP_ACK
+    seq = rig.send(F.OP_READ_FILE, session=6, size=50, offset=100)
+    one = rig.replies(3)
+    two = (rig.send(F.OP_READ_FILE, session=6, size=50, offset=100, seq=seq),
+           rig.replies(3))[1]
+    assert one == two and one[0]["data"] == LOG1[100:150]
+    # a new sequence number is a new request: the open now fails (already open)
+    assert nak(rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/00000001.BIN", session=6)) == \
+        (F.ERR_FAIL,)
+
+
+def test_sessions_are_limited_and_reset(rig: _Rig) -> None:
+    for s in range(F.MAX_SESSIONS):
+        assert rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/LASTLOG.TXT", session=s)["opcode"] \
+            == F.OP_ACK
+    assert nak(rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/LASTLOG.TXT", session=50)) == \
+        (F.ERR_NO_SESSIONS_AVAILABLE,)
+    rig.ask(F.OP_TERMINATE_SESSION, session=0)
+    assert rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/LASTLOG.TXT", session=50)["opcode"] \
+        == F.OP_ACK
+    r = rig.ask(F.OP_RESET_SESSIONS)
+    assert r["opcode"] == F.OP_ACK
+    assert nak(rig.ask(F.OP_READ_FILE, session=50, size=3)) == (F.ERR_INVALID_SESSION,)
+    assert rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/LASTLOG.TXT", session=1)["opcode"] \
+        == F.OP_ACK
+
+
+def test_burst_is_paced_per_tick(rig: _Rig) -> None:
+    big = os.urandom(F.DATA_MAX * 300)
+    (rig.log_dir / "big.BIN").write_bytes(big)
+    rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/big.BIN", session=1)
+    rig.send(F.OP_BURST_READ_FILE, session=1)
+    per_tick = []
+    data = bytearray()
+    worst = 0.0
+    for _ in range(400):
+        t0 = time.perf_counter()
+        rig.sim.tick()
+        worst = max(worst, time.perf_counter() - t0)
+        got = [decode(m) for m in rig.c.receive() if m.get_type() == "FILE_TRANSFER_PROTOCOL"]
+        per_tick.append(len(got))
+        data += b"".join(g["data"] for g in got if g["opcode"] == F.OP_ACK)
+        if got and got[-1]["opcode"] == F.OP_NAK:
+            break
+    assert bytes(data) == big
+    assert max(per_tick) <= F.PACKETS_PER_PUMP
+    assert worst < 0.25, f"a tick took {worst * 1e3:.1f} ms"  # generous: a loaded machine
+
+
+# --------------------------------------------------------------------------- param.pck
+
+
+def test_param_pck_matches_the_parameter_protocol(rig: _Rig) -> None:
+    store = rig.sim.fc.params
+    name = ""
+    for n in store.names():  # a float parameter that takes a value off its default
+        d = store.definition(n)
+        if not d.is_int and store.set(n, (d.default + d.max) / 2, save=False).ok \
+                and store.get(n) != d.default:
+            name = n
+            break
+    assert name
+    r = rig.path(F.OP_OPEN_FILE_RO, "@PARAM/param.pck?withdefaults=1", session=0)
+    size = struct.unpack("<I", r["data"])[0]
+    assert any(m.get_type() == "STATUSTEXT" and "mavquad" in m.text for m in rig.other)
+    data, _ = download(rig, 0)
+    assert len(data) == size
+    magic, num, total, entries = F.unpack_params(data)
+    assert magic == F.PARAM_PCK_MAGIC_DEFAULTS and num == total == len(store)
+    # the same parameters, order, types and values as PARAM_REQUEST_LIST gives
+    rig.c.send(M.MAVLink_param_request_list_message(1, 1))
+    values: dict[int, Any] = {}
+    for _ in range(200):
+        rig.sim.tick()
+        for m in rig.c.receive():
+            if m.get_type() == "PARAM_VALUE":
+                values[m.param_index] = m
+        if len(values) == len(store):
+            break
+    assert len(values) == len(store)
+    for i, e in enumerate(entries):
+        pv = values[i]
+        assert e.name == pv.param_id
+        assert e.ptype == (F.AP_PARAM_INT32 if pv.param_type == M.MAV_PARAM_TYPE_INT32
+                           else F.AP_PARAM_FLOAT)
+        assert struct.pack("<f", e.value) == struct.pack("<f", pv.param_value), e.name
+        default = store.definition(e.name).default
+        if e.name == name:
+            assert e.default is not None and math.isclose(e.default, default, rel_tol=1e-6)
+        elif e.default is not None:
+            assert struct.pack("<f", e.default) != struct.pack("<f", e.value)
+    # the CRC of the file is the CRC of what was downloaded
+    r = rig.path(F.OP_CALC_FILE_CRC32, "@PARAM/param.pck?withdefaults=1")
+    assert struct.unpack("<I", r["data"])[0] == F.ap_crc32(data)
+
+
+def test_pack_format_details() -> None:
+    sim = Simulation(SimConfig(sensors="perfect"))
+    store = sim.fc.params
+    data = F.pack_params(store)
+    magic, num, total, entries = F.unpack_params(data)
+    assert (magic, num, total) == (F.PARAM_PCK_MAGIC, len(store), len(store))
+    assert [e.name for e in entries] == store.names()
+    assert all(e.default is None for e in entries)
+    # a slice: num counts it, total stays, the first name is not compressed
+    part = F.pack_params(store, start=5, count=7)
+    _m, num, total, entries = F.unpack_params(part)
+    assert (num, total) == (7, len(store)) and [e.name for e in entries] == store.names()[5:12]
+    assert part[7] & 0x0F == 0  # common_len of the first entry
+    # no value crosses a 239-byte block of the file (ArduPilot's padding)
+    i, last = 6, b""
+    while i < len(data):
+        if data[i] == 0:
+            i += 1
+            continue
+        common, name_len = data[i + 1] & 0x0F, (data[i + 1] >> 4) + 1
+        start = i + 2 + name_len
+        assert start // F.DATA_MAX == (start + 3) // F.DATA_MAX, start
+        last = last[:common] + data[i + 2:start]
+        i = start + 4
+    assert last.decode() == store.names()[-1]
+    # MAVProxy's own decoder reads it the same way
+    param_ftp = pytest.importorskip("MAVProxy.modules.lib.param_ftp")
+    pdata = param_ftp.ftp_param_decode(data)
+    assert [n.decode() for n, _v, _t in pdata.params] == store.names()
+
+
+def test_pack_compresses_shared_prefixes() -> None:
+    from flightcore.params import ParamDef, ParamStore
+
+    store = ParamStore([ParamDef("PID_Z_IMAX", 1.0, 0, 5, "", "a"),
+                        ParamDef("PID_Z", 2.0, 0, 5, "", "b"),  # a prefix of the last
+                        ParamDef("PID_Z_P", 3, 0, 5, "", "c", is_int=True),
+                        ParamDef("ABCDEFGHIJKLMNOP", 4.0, 0, 5, "", "d"),
+                        ParamDef("ABCDEFGHIJKLMNOQ", 5.0, 0, 5, "", "e")])
+    store.set("PID_Z_P", 4, save=False)
+    data = F.pack_params(store, with_defaults=True)
+    _m, _n, _t, entries = F.unpack_params(data)
+    assert [(e.name, e.value, e.ptype, e.default) for e in entries] == [
+        ("PID_Z_IMAX", 1.0, 4, None), ("PID_Z", 2.0, 4, None), ("PID_Z_P", 4.0, 3, 3.0),
+        ("ABCDEFGHIJKLMNOP", 4.0, 4, None), ("ABCDEFGHIJKLMNOQ", 5.0, 4, None)]
+    assert len(data) < 6 + sum(2 + len(n) + 4 for n in store.names())
