@@ -417,3 +417,128 @@ def test_pack_compresses_shared_prefixes() -> None:
         ("PID_Z_IMAX", 1.0, 4, None), ("PID_Z", 2.0, 4, None), ("PID_Z_P", 4.0, 3, 3.0),
         ("ABCDEFGHIJKLMNOP", 4.0, 4, None), ("ABCDEFGHIJKLMNOQ", 5.0, 4, None)]
     assert len(data) < 6 + sum(2 + len(n) + 4 for n in store.names())
+
+
+# --------------------------------------------------------------------------- clients
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    """A vehicle flown in real time in a thread of this process (tools.emulator), its log
+    directory served, sending to two ground-station ports (MAVProxy's and MAVSDK's)."""
+    from interop_util import free_udp_ports
+
+    from tools.emulator import Emulator
+
+    tmp = tmp_path_factory.mktemp("ftp-live")
+    logs = tmp / "logs"
+    logs.mkdir()
+    (logs / "00000001.BIN").write_bytes(LOG1)
+    (logs / "00000002.BIN").write_bytes(LOG2)
+    ports = free_udp_ports(2)
+    emu = Emulator(SimConfig(sensors="perfect"), speedup=1.0,
+                   links=[f"udpout:127.0.0.1:{p}" for p in ports])
+    emu.bridge.ftp.log_dir = logs
+    emu.start()
+    try:
+        yield emu, tmp, ports
+    finally:
+        emu.stop()
+
+
+@pytest.mark.slow
+def test_mavproxy_ftp_list_get_crc_and_param_ftp(live) -> None:
+    from interop_util import LineProcess, child_env, which
+
+    mavproxy = which("mavproxy.py")
+    if mavproxy is None:
+        pytest.skip("mavproxy.py not installed")
+    emu, tmp, ports = live
+    home = tmp / "mavproxy"
+    home.mkdir()
+    env = child_env()
+    env["HOME"] = str(home)
+    n = len(emu.sim.fc.params)
+    mp = LineProcess([mavproxy, f"--master=udpin:127.0.0.1:{ports[0]}", "--no-state"],
+                     cwd=home, env=env)
+
+    def expect(line: str | None, pattern: str, timeout: float = 30.0) -> Any:
+        mark = mp.send(line) if line is not None else 0
+        hit = mp.wait_line(pattern, timeout, start=mark)
+        assert hit is not None, f"{line!r}: no {pattern!r}\n{mp.tail(30)}"
+        return hit
+
+    def written(path: Path, data: bytes) -> bool:
+        """MAVProxy prints "Wrote" before it closes the file: wait for the bytes."""
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end:
+            if path.exists() and path.read_bytes() == data:
+                return True
+            time.sleep(0.1)
+        return False
+
+    try:
+        expect(None, r"Detected vehicle 1:1", 45.0)
+        # at connect, by FTP (not the PARAM_REQUEST_LIST fallback)
+        expect(None, rf"Received {n} parameters \(ftp\)", 60.0)
+        expect("ftp list /APM/LOGS", rf"00000001\.BIN\t{len(LOG1)}")
+        expect(None, r"Total size")
+        expect("ftp get /APM/LOGS/00000001.BIN got1.bin", rf"Wrote {len(LOG1)} bytes")
+        assert written(home / "got1.bin", LOG1)
+        expect("ftp get /APM/LOGS/00000002.BIN got2.bin", rf"Wrote {len(LOG2)} bytes")
+        assert written(home / "got2.bin", LOG2)
+        expect("ftp crc /APM/LOGS/00000001.BIN", rf"crc: .*0x{F.ap_crc32(LOG1):08x}")
+        expect("param ftp", rf"Received {n} parameters \(ftp\)")
+        expect("ftp rm /APM/LOGS/00000001.BIN", r"Remove failed")
+        assert (emu.bridge.ftp.log_dir / "00000001.BIN").read_bytes() == LOG1
+    finally:
+        mp.close()
+
+
+@pytest.mark.slow
+def test_mavsdk_ftp_list_download_and_compare(live) -> None:
+    pytest.importorskip("mavsdk", minversion="4.0")
+    import asyncio
+
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.ftp import FtpAsync
+    from mavsdk.plugins.ftp import FtpError
+
+    emu, tmp, ports = live
+    local = tmp / "mavsdk"
+    local.mkdir()
+    (local / "same.BIN").write_bytes(LOG1)
+    (local / "other.BIN").write_bytes(LOG1[:-1] + b"\0")
+
+    async def go() -> None:
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{ports[1]}")
+        system = await sdk.first_autopilot(timeout_s=45.0)
+        assert system is not None
+        ftp = FtpAsync(system)
+        listed = await ftp.list_directory("/APM/LOGS")
+        names = {e.name: e.size_bytes for e in listed.entries}
+        assert names.get("00000001.BIN") in (len(LOG1), 0), names
+        assert "00000002.BIN" in names
+        for burst in (True, False):
+            out = local / ("burst" if burst else "plain")
+            out.mkdir()  # MAVSDK's burst download does not create it
+            async for _result, _progress in ftp.download("/APM/LOGS/00000001.BIN", str(out),
+                                                        burst):
+                pass
+            assert (out / "00000001.BIN").read_bytes() == LOG1
+        assert await ftp.are_files_identical(str(local / "same.BIN"), "/APM/LOGS/00000001.BIN")
+        assert not await ftp.are_files_identical(str(local / "other.BIN"),
+                                                 "/APM/LOGS/00000001.BIN")
+        pck = local / "pck"
+        pck.mkdir()
+        async for _r, _p in ftp.download("@PARAM/param.pck", str(pck), True):
+            pass
+        _m, num, total, _e = F.unpack_params((pck / "param.pck").read_bytes())
+        assert num == total == len(emu.sim.fc.params)
+        with pytest.raises(FtpError):
+            await ftp.remove_file("/APM/LOGS/00000001.BIN")
+        with pytest.raises(FtpError):
+            await ftp.list_directory("/APM/LOGS/../..")
+
+    asyncio.run(asyncio.wait_for(go(), 120.0))

@@ -107,8 +107,8 @@ def test_mavproxy_connects(session: Session) -> None:
 
 
 def test_mavproxy_downloads_every_parameter_at_once(session: Session) -> None:
-    """MAVProxy tries MAVFTP (@PARAM/param.pck) first; the emulator NAKs it, so MAVProxy
-    falls back to PARAM_REQUEST_LIST within about a second instead of ~11 s."""
+    """MAVProxy fetches every parameter by MAVFTP (@PARAM/param.pck?withdefaults=1, one
+    burst: mavlink_bridge/ftp.py), not by PARAM_REQUEST_LIST."""
     hit = session.mp.wait_line(r"Received (\d+) parameters( \(ftp\))?", 60.0)
     assert hit is not None, "parameter download never completed" + session.explain()
     n = int(hit[0].group(1))
@@ -118,8 +118,8 @@ def test_mavproxy_downloads_every_parameter_at_once(session: Session) -> None:
     session.script = session.emu.script_client()
     count = param_count(session.script)
     assert n == count, f"MAVProxy got {n} of {count}"
-    assert hit[0].group(2) is None  # by PARAM_VALUE, not FTP (not implemented)
-    assert hit[1] - t0 < 8.0, f"parameters took {hit[1] - t0:.1f} s: FTP not NAKed?"
+    assert hit[0].group(2) is not None, "by PARAM_VALUE: the FTP download failed"
+    assert hit[1] - t0 < 8.0, f"parameters took {hit[1] - t0:.1f} s"
 
 
 WAYPOINTS = """QGC WPL 110
