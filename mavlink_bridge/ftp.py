@@ -136,9 +136,10 @@ BURST_PACKETS = 2000
 """Packets one BurstReadFile request sends at most (GCS_FTP.cpp's transfer_size)."""
 PACKETS_PER_PUMP = 8
 """Burst packets sent in one flight-loop tick at most (all bursts together)."""
-PUMP_BUDGET_S = 0.0005
+PUMP_BUDGET_S = 0.0003
 """Wall time one :meth:`FtpServer.pump` may spend before it leaves the rest for the next
-tick [s] (one packet costs ~0.07 ms of Python: pymavlink's packing and its CRC)."""
+tick [s] (one packet costs ~0.06-0.1 ms of Python: pymavlink's packing and its CRC; at
+400 Hz this still moves ~300 kB/s)."""
 CRC_CHUNK = 65536
 """Bytes read per step of a CRC over a log file (steps run within PUMP_BUDGET_S)."""
 SERIAL_SHARE = 1.0 / 3.0
@@ -250,7 +251,8 @@ def pack_params(store: Any, *, with_defaults: bool = False, start: int = 0,
             default = struct.pack(fmt, d.default)
         add_default = with_defaults and value != default
         common = 0
-        while common < min(len(raw), len(last), 15) and raw[common] == last[common]:
+        limit = min(len(raw), len(last), 15)
+        while common < limit and raw[common] == last[common]:
             common += 1
         if common == len(raw):  # the name is a prefix of the last one: send one byte
             common -= 1
@@ -440,6 +442,7 @@ class FtpServer:
         self.wall_clock = wall_clock
         self._sessions: dict[tuple, _Session] = {}
         self._jobs: list[_Job] = []
+        self._pck_cache: dict[tuple, tuple[tuple, bytes]] = {}
         self.busy = False
         """A burst or CRC is under way (the bridge then calls :meth:`pump` every tick)."""
         self._report = Throttle(log, REPORT_INTERVAL_S, clock=lambda: self.wall_clock())
@@ -569,13 +572,7 @@ class FtpServer:
         if node is None:
             raise FtpError(ERR_FILE_NOT_FOUND, why=f"{path!r}: no such file")
         if node.kind == "pck":
-            try:
-                with_defaults, start, count = _param_query(node.query)
-                data = pack_params(self.params, with_defaults=with_defaults, start=start,
-                                   count=count)
-            except ValueError as exc:
-                raise FtpError(ERR_FAIL_ERRNO, errno.EINVAL, f"{path!r}: {exc}") from None
-            sess.file = _Open(path, data=data)
+            sess.file = _Open(path, data=self._param_file(node.query, path))
             if self._banner is not None:
                 # GCS_FTP.cpp: "compatibility with old protocol banner download"
                 self._banner(sess.src)
@@ -596,12 +593,7 @@ class FtpServer:
         if node is None:
             raise FtpError(ERR_FILE_NOT_FOUND, why=f"{path!r}: no such file")
         if node.kind == "pck":
-            try:
-                with_defaults, start, count = _param_query(node.query)
-                data = pack_params(self.params, with_defaults=with_defaults, start=start,
-                                   count=count)
-            except ValueError as exc:
-                raise FtpError(ERR_FAIL_ERRNO, errno.EINVAL, f"{path!r}: {exc}") from None
+            data = self._param_file(node.query, path)
             return OP_ACK, struct.pack("<I", ap_crc32(data)), 0
         if node.kind != "file":
             raise FtpError(ERR_FAIL_ERRNO, errno.EISDIR, f"{path!r} is a directory")
@@ -614,6 +606,26 @@ class FtpServer:
         self._start_job(_Job(sess, sess.src, OP_CALC_FILE_CRC32, (seq + 1) & 0xFFFF, 0,
                              crc_file=f))
         return None
+
+    def _param_file(self, query: str, path: str) -> bytes:
+        """@PARAM/param.pck with ``query``, as the parameters are now (the last few
+        kept while no value changes: building it costs ~1-2 ms of Python for ~120
+        parameters, once per change instead of once per download)."""
+        try:
+            with_defaults, start, count = _param_query(query)
+            key = (with_defaults, start, count)
+            values = tuple(self.params.values().values())
+            hit = self._pck_cache.get(key)
+            if hit is not None and hit[0] == values:
+                return hit[1]
+            data = pack_params(self.params, with_defaults=with_defaults, start=start,
+                               count=count)
+        except ValueError as exc:
+            raise FtpError(ERR_FAIL_ERRNO, errno.EINVAL, f"{path!r}: {exc}") from None
+        if len(self._pck_cache) >= 4:
+            self._pck_cache.clear()
+        self._pck_cache[key] = (values, data)
+        return data
 
     def _list(self, path: str, offset: int) -> bytes:
         node = self._resolve(path)
@@ -638,7 +650,7 @@ class FtpServer:
         if node.kind == "apm":
             return [b"DLOGS\0"]
         if node.kind == "params":
-            size = len(pack_params(self.params)) if len(self.params) else 0
+            size = len(self._param_file("", path)) if len(self.params) else 0
             return [b"Fparam.pck\t%d\0" % size]
         if node.kind in ("logs", "dir"):
             assert node.path is not None

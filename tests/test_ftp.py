@@ -324,6 +324,29 @@ def test_burst_is_paced_per_tick(rig: _Rig) -> None:
     assert worst < 0.25, f"a tick took {worst * 1e3:.1f} ms"  # generous: a loaded machine
 
 
+def test_a_long_file_takes_several_bursts(rig: _Rig, monkeypatch) -> None:
+    monkeypatch.setattr(F, "BURST_PACKETS", 20)  # ArduPilot's 2000, smaller to be quick
+    big = os.urandom(F.DATA_MAX * 45 + 17)
+    (rig.log_dir / "big.BIN").write_bytes(big)
+    rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/big.BIN", session=1)
+    data = bytearray()
+    bursts = 0
+    while True:
+        rig.send(F.OP_BURST_READ_FILE, session=1, offset=len(data))
+        bursts += 1
+        got: list[dict] = []
+        while not got or not (got[-1]["burst_complete"] or got[-1]["opcode"] == F.OP_NAK):
+            more = rig.replies(2)
+            assert more, "the burst stalled"
+            got += more
+        acks = [g for g in got if g["opcode"] == F.OP_ACK]
+        assert len(acks) <= 20
+        data += b"".join(g["data"] for g in acks)
+        if len(acks) < 20:
+            break
+    assert bytes(data) == big and bursts == 3
+
+
 # --------------------------------------------------------------------------- param.pck
 
 
