@@ -448,7 +448,8 @@ def test_pack_compresses_shared_prefixes() -> None:
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     """A vehicle flown in real time in a thread of this process (tools.emulator), its log
-    directory served, sending to two ground-station ports (MAVProxy's and MAVSDK's)."""
+    directory served, sending to three ground-station ports (MAVProxy's, MAVSDK's and
+    pymavlink's)."""
     from interop_util import free_udp_ports
 
     from tools.emulator import Emulator
@@ -458,7 +459,7 @@ def live(tmp_path_factory):
     logs.mkdir()
     (logs / "00000001.BIN").write_bytes(LOG1)
     (logs / "00000002.BIN").write_bytes(LOG2)
-    ports = free_udp_ports(2)
+    ports = free_udp_ports(3)
     emu = Emulator(SimConfig(sensors="perfect"), speedup=1.0,
                    links=[f"udpout:127.0.0.1:{p}" for p in ports])
     emu.bridge.ftp.log_dir = logs
@@ -565,3 +566,35 @@ def test_mavsdk_ftp_list_download_and_compare(live) -> None:
             await ftp.list_directory("/APM/LOGS/../..")
 
     asyncio.run(asyncio.wait_for(go(), 120.0))
+
+
+@pytest.mark.slow
+def test_pymavlink_mavftp_list_get_crc_and_getparams(live) -> None:
+    from pymavlink import mavutil
+    from pymavlink.mavftp import MAVFTP
+
+    emu, tmp, ports = live
+    c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports[2]}", source_system=255,
+                                   source_component=191, dialect="ardupilotmega")
+    try:
+        assert c.wait_heartbeat(timeout=30) is not None
+        ftp = MAVFTP(c, 1, 1)
+        r = ftp.cmd_list(["/APM/LOGS"])
+        assert r.error_code == 0
+        assert [(e.name, e.size_b) for e in r.directory_listing] == [
+            ("00000001.BIN", len(LOG1)), ("00000002.BIN", len(LOG2))]
+        ftp.cmd_get(["/APM/LOGS/00000002.BIN", str(tmp / "pm2.bin")])
+        assert ftp.process_ftp_reply("OpenFileRO", timeout=20).error_code == 0
+        assert (tmp / "pm2.bin").read_bytes() == LOG2
+        assert ftp.read("/APM/LOGS/00000001.BIN", len(LOG1)) == LOG1
+        assert ftp.cmd_crc(["/APM/LOGS/00000001.BIN"]).error_code == 0
+        ftp.cmd_getparams([str(tmp / "pm.parm"), str(tmp / "pm_defaults.parm")])
+        assert ftp.process_ftp_reply("OpenFileRO", timeout=20).error_code == 0
+        store = emu.sim.fc.params
+        got = dict(line.split(",") for line in (tmp / "pm.parm").read_text().splitlines()
+                   if line and not line.startswith("#"))
+        assert set(got) == set(store.names())
+        r = ftp.cmd_rm(["/APM/LOGS/00000001.BIN"])
+        assert (r.error_code, r.system_error) == (F.ERR_FAIL_ERRNO, errno.EROFS)
+    finally:
+        c.close()
