@@ -1015,6 +1015,7 @@ class Bridge:
             "input_deferred_ticks": self.input_deferred,
             "tx_limited": sum(st.link.tx_limited for st in self._states),
             "peers": sum(len(st.link.peers) for st in self._states),
+            **self.ftp.summary(),
         }
 
     # ================================================================== teardown

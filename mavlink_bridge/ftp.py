@@ -655,6 +655,8 @@ class FtpServer:
         if node.kind in ("logs", "dir"):
             assert node.path is not None
             out = []
+            if node.kind == "logs" and not node.path.exists():
+                return out
             try:
                 with os.scandir(node.path) as it:
                     items = sorted(it, key=lambda e: e.name)
@@ -708,12 +710,14 @@ class FtpServer:
             return _Node("apm")
         if parts[1] != "LOGS":
             return None
+        if len(parts) == 2:  # listed (empty) even before the first log creates it
+            return _Node("logs", path=self.log_dir)
         p = self.log_dir.joinpath(*parts[2:])
         if not self._inside(p):
             return None
         try:
             if p.is_dir():
-                return _Node("logs" if len(parts) == 2 else "dir", path=p)
+                return _Node("dir", path=p)
             if p.is_file():
                 return _Node("file", path=p)
         except OSError:

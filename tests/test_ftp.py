@@ -164,6 +164,16 @@ def test_lists_the_tree(rig: _Rig) -> None:
     assert nak(r) == (F.ERR_EOF,)
 
 
+def test_log_directory_not_there_yet_or_none(rig: _Rig, tmp_path: Path) -> None:
+    rig.bridge.ftp.log_dir = tmp_path / "not-yet"
+    assert listing(rig, "/APM/LOGS") == []  # an empty directory until the first log
+    assert nak(rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/00000001.BIN")) == \
+        (F.ERR_FILE_NOT_FOUND,)
+    rig.bridge.ftp.log_dir = None  # a vehicle without logs: no APM directory
+    assert listing(rig, "/") == [("D", "@PARAM", 0)]
+    assert nak(rig.path(F.OP_LIST_DIRECTORY, "/APM/LOGS")) == (F.ERR_FILE_NOT_FOUND,)
+
+
 def test_listing_pages_a_long_directory(rig: _Rig) -> None:
     names = [f"{i:08d}.BIN" for i in range(3, 40)]
     for n in names:
