@@ -357,6 +357,58 @@ def test_a_long_file_takes_several_bursts(rig: _Rig, monkeypatch) -> None:
     assert bytes(data) == big and bursts == 3
 
 
+def test_burst_on_a_serial_link_uses_a_third_of_its_bandwidth(tmp_path: Path) -> None:
+    """57600 baud: 5760 bytes/s, a burst may take 1920 of them (GCS_FTP.cpp's delay)."""
+    import fcntl
+
+    data = os.urandom(F.DATA_MAX * 9)
+    (tmp_path / "a.BIN").write_bytes(data)
+    master, slave = os.openpty()
+    fcntl.fcntl(master, fcntl.F_SETFL, fcntl.fcntl(master, fcntl.F_GETFL) | os.O_NONBLOCK)
+    sim = Simulation(SimConfig(sensors="perfect"))
+    bridge = Bridge(sim.fc, sim.clock, [f"serial:{os.ttyname(slave)}:57600"],
+                    log_dir=tmp_path)
+    sim.attach_bridge(bridge)
+    enc = M.MAVLink(None, srcSystem=255, srcComponent=190)
+    enc.robust_parsing = True
+    got: list[dict] = []
+
+    def pump(until: Any, wall_s: float) -> None:
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end and not until():
+            sim.tick()
+            try:
+                chunk = os.read(master, 65536)
+            except BlockingIOError:
+                time.sleep(0.001)
+                continue
+            got.extend(decode(m) for m in enc.parse_buffer(chunk) or ()
+                       if m.get_type() == "FILE_TRANSFER_PROTOCOL")
+
+    def ask(opcode: int, seq: int, data: bytes = b"") -> None:
+        p = F.HEADER.pack(seq, 0, opcode, len(data), 0, 0, 0, 0) + data
+        os.write(master, M.MAVLink_file_transfer_protocol_message(
+            0, 1, 1, p + bytes(F.PAYLOAD_LEN - len(p))).pack(enc))
+
+    try:
+        ask(F.OP_OPEN_FILE_RO, 0, b"/APM/LOGS/a.BIN")
+        pump(lambda: bool(got), 10.0)
+        assert got and got[0]["opcode"] == F.OP_ACK
+        got.clear()
+        ask(F.OP_BURST_READ_FILE, 1)
+        t0 = time.monotonic()
+        pump(lambda: bool(got) and got[-1]["opcode"] == F.OP_NAK, 20.0)
+        elapsed = time.monotonic() - t0
+        assert b"".join(g["data"] for g in got if g["opcode"] == F.OP_ACK) == data
+        wire = sum(12 + 10 + 3 + g["size"] + 2 for g in got)  # MAVLink 2 framing
+        print(f"serial burst: {wire} bytes in {elapsed:.2f} s, {wire / elapsed:.0f} bytes/s")
+        assert wire / elapsed < 5760 / 2, f"{wire / elapsed:.0f} bytes/s"
+    finally:
+        bridge.close()
+        os.close(master)
+        os.close(slave)
+
+
 # --------------------------------------------------------------------------- param.pck
 
 
