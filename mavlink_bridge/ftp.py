@@ -30,9 +30,10 @@ what a client sees):
   component). At most ``MAX_SESSIONS`` may hold an open file; another open is refused
   with NoSessionsAvailable unless the oldest one has been idle ``SESSION_TIMEOUT_S``
   (it is then closed and reused). A session idle ``SESSION_KILL_S`` is closed.
-- A request repeated with the same session, sequence number and opcode (the client
-  missed the reply) is answered with the reply already sent, not executed again;
-  a repeated BurstReadFile is a new burst from its offset, as on ArduPilot.
+- A request repeated byte for byte on its session (the client missed the reply and
+  sent it again with the same sequence number) is answered with the reply already sent,
+  not executed again; a repeated BurstReadFile is a new burst from its offset, as on
+  ArduPilot.
 - ListDirectory: entries ``F<name>\\t<size>\\0`` and ``D<name>\\0``, as many as fit in 239
   bytes, from entry ``offset``; past the last entry, NAK EndOfFile.
 - OpenFileRO answers the file's size (4 bytes, exact: the parameter file is built at
@@ -395,8 +396,8 @@ class _Session:
     src: Source
     file: _Open | None = None
     last_s: float = 0.0
-    last_request: tuple[int, int] | None = None
-    """(seq, opcode) of the request the cached reply answers."""
+    last_request: bytes = b""
+    """The payload of the request the cached reply answers."""
     last_reply: bytes | None = None
 
     def close(self) -> None:
@@ -417,6 +418,8 @@ class _Job:
     offset: int
     size: int = DATA_MAX
     sent: int = 0
+    request: bytes = b""
+    """The request's payload (a CRC's reply is cached against it)."""
     crc: int = 0
     crc_file: _Open | None = None
     eof_next: bool = False
@@ -443,6 +446,8 @@ class FtpServer:
         self._sessions: dict[tuple, _Session] = {}
         self._jobs: list[_Job] = []
         self._pck_cache: dict[tuple, tuple[tuple, bytes]] = {}
+        self._request = b""
+        """The payload of the request being handled."""
         self.busy = False
         """A burst or CRC is under way (the bridge then calls :meth:`pump` every tick)."""
         self._report = Throttle(log, REPORT_INTERVAL_S, clock=lambda: self.wall_clock())
@@ -479,11 +484,15 @@ class FtpServer:
             if len(self._sessions) > MAX_KNOWN_SESSIONS:
                 self._forget_idle()
         sess.src = src
-        if sess.last_request == (seq, opcode) and sess.last_reply is not None:
+        if sess.last_request == payload and sess.last_reply is not None:
             # the client missed our reply and asked again: the same reply, not a re-run
+            # (GCS_FTP.cpp matches the sequence number only; MAVSDK starts every
+            # operation at sequence 0, so two CRCs of different files would get the same
+            # answer: here the whole request must be the same)
             sess.last_s = now
             self._send_payload(src, sess.last_reply)
             return
+        self._request = payload
         try:
             reply = self._dispatch(sess, opcode, seq, size, offset, data, now)
         except FtpError as exc:
@@ -497,7 +506,7 @@ class FtpServer:
             return  # a job answers
         op, body, reply_offset = reply
         buf = self._reply(src, seq + 1, ident, op, opcode, reply_offset, body)
-        sess.last_request = (seq, opcode)
+        sess.last_request = payload
         sess.last_reply = buf
         sess.last_s = now
 
@@ -757,6 +766,7 @@ class FtpServer:
         for old in [j for j in self._jobs if j.session is job.session]:
             self._stop_job(old)
         job.refill_s = self.wall_clock()
+        job.request = self._request
         job.tokens = 2.0 * (HEADER.size + DATA_MAX + 14)
         self._jobs.append(job)
         self.busy = True
@@ -875,7 +885,7 @@ class FtpServer:
     def _finish_crc(self, job: _Job, op: int, body: bytes) -> None:
         sess = job.session
         buf = self._reply(job.src, job.seq, sess.ident, op, OP_CALC_FILE_CRC32, 0, body)
-        sess.last_request = ((job.seq - 1) & 0xFFFF, OP_CALC_FILE_CRC32)
+        sess.last_request = job.request
         sess.last_reply = buf
         sess.last_s = self.wall_clock()
         self._stop_job(job)

@@ -291,6 +291,14 @@ def test_a_repeated_request_gets_the_same_reply(rig: _Rig) -> None:
     two = (rig.send(F.OP_READ_FILE, session=6, size=50, offset=100, seq=seq),
            rig.replies(3))[1]
     assert one == two and one[0]["data"] == LOG1[100:150]
+    # the same sequence number with another request is a new request (MAVSDK starts
+    # every operation at 0): the CRC of another file is that file's
+    (rig.log_dir / "other.BIN").write_bytes(b"other")
+    crcs = []
+    for name in (b"00000001.BIN", b"other.BIN"):
+        rig.send(F.OP_CALC_FILE_CRC32, session=6, data=b"/APM/LOGS/" + name, seq=40)
+        crcs += [struct.unpack("<I", g["data"])[0] for g in rig.replies(4)]
+    assert crcs == [F.ap_crc32(LOG1), F.ap_crc32(b"other")]
     # a new sequence number is a new request: the open now fails (already open)
     assert nak(rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/00000001.BIN", session=6)) == \
         (F.ERR_FAIL,)
