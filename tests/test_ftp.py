@@ -641,14 +641,20 @@ def test_mavsdk_ftp_list_download_and_compare(live) -> None:
 @pytest.mark.slow
 def test_pymavlink_mavftp_list_get_crc_and_getparams(live) -> None:
     from pymavlink import mavutil
-    from pymavlink.mavftp import MAVFTP
+    from pymavlink.mavftp import MAVFTP, MAVFTPSettings
 
     emu, tmp, ports = live
     c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ports[2]}", source_system=255,
                                    source_component=191, dialect="ardupilotmega")
     try:
         assert c.wait_heartbeat(timeout=30) is not None
-        ftp = MAVFTP(c, 1, 1)
+        # its defaults, but 1.2 s instead of 3.7 s of silence to end a reply-less operation
+        settings = MAVFTPSettings([
+            ("debug", int, 0), ("pkt_loss_tx", int, 0), ("pkt_loss_rx", int, 0),
+            ("max_backlog", int, 5), ("burst_read_size", int, 80), ("write_size", int, 80),
+            ("write_qsize", int, 5), ("idle_detection_time", float, 1.2),
+            ("read_retry_time", float, 1.0), ("retry_time", float, 0.5)])
+        ftp = MAVFTP(c, 1, 1, settings)
         r = ftp.cmd_list(["/APM/LOGS"])
         assert r.error_code == 0
         assert [(e.name, e.size_b) for e in r.directory_listing] == [
