@@ -56,7 +56,7 @@ what a client sees):
   @ROMFS (AP_Filesystem_ROMFS::open); RemoveFile, RemoveDirectory and Rename the same
   for a path that exists and FileNotFound for one that does not.
 
-Every refusal is logged (one line per kind per ``REPORT_INTERVAL_S``).
+Every refusal but EndOfFile is logged (one line per kind per ``REPORT_INTERVAL_S``).
 """
 
 from __future__ import annotations
@@ -143,6 +143,21 @@ tick [s] (one packet costs ~0.06-0.1 ms of Python: pymavlink's packing and its C
 400 Hz this still moves ~300 kB/s)."""
 CRC_CHUNK = 65536
 """Bytes read per step of a CRC over a log file (steps run within PUMP_BUDGET_S)."""
+PACKET_BYTES = 12 + 3 + PAYLOAD_LEN
+"""A full FILE_TRANSFER_PROTOCOL packet on the wire: MAVLink 2 header and checksum,
+target bytes, payload [bytes]."""
+NETWORK_BURST_BPS = 200_000.0
+"""Starting burst rate to a client on UDP or TCP [bytes/s, wall clock]. A Python client
+(MAVProxy, pymavlink) busy with telemetry too cannot read much faster without its socket
+buffer overflowing, and each packet lost costs it a ReadFile round trip to fill; the rate
+adapts per client (:meth:`FtpServer._loss`): halved when the client starts filling the
+gaps of a burst, raised a quarter with each burst it asks for without having lost any."""
+NETWORK_BURST_MIN_BPS = 10_000.0
+NETWORK_BURST_MAX_BPS = 2_000_000.0
+LOSS_HOLD_S = 0.3
+"""After a cut of the rate, gap reads in this time are the same loss [s, wall clock]."""
+NETWORK_BURST_BYTES = 8 * PACKET_BYTES
+"""Bytes a network burst may send at once (a tick's worth after a pause)."""
 SERIAL_SHARE = 1.0 / 3.0
 """Share of a serial link's bandwidth a burst may use (GCS_FTP.cpp burst_delay_ms: a
 third, so that telemetry and the client's requests still get through)."""
@@ -399,11 +414,14 @@ class _Session:
     last_request: bytes = b""
     """The payload of the request the cached reply answers."""
     last_reply: bytes | None = None
+    bursts: int = 0
+    """BurstReadFile requests on the open file."""
 
     def close(self) -> None:
         if self.file is not None:
             self.file.close()
             self.file = None
+        self.bursts = 0
 
 
 @dataclass(slots=True)
@@ -448,6 +466,9 @@ class FtpServer:
         self._pck_cache: dict[tuple, tuple[tuple, bytes]] = {}
         self._request = b""
         """The payload of the request being handled."""
+        self._rates: dict[tuple, list[float]] = {}
+        """Per client (Source.key()): [burst rate bytes/s, time of the last cut, lost
+        since the last burst request (0/1)]."""
         self.busy = False
         """A burst or CRC is under way (the bridge then calls :meth:`pump` every tick)."""
         self._report = Throttle(log, REPORT_INTERVAL_S, clock=lambda: self.wall_clock())
@@ -527,12 +548,16 @@ class FtpServer:
             return self._open(sess, _path(data, size), now)
         if opcode == OP_READ_FILE:
             f = self._file_of(sess)
+            if sess.bursts:  # a read after a burst fills a gap: packets were lost
+                self._loss(sess.src.key(), now)
             chunk = self._read(f, offset, min(size, DATA_MAX))
             if not chunk:
                 raise FtpError(ERR_EOF, why=f"offset {offset} at or past the end")
             return OP_ACK, chunk, offset
         if opcode == OP_BURST_READ_FILE:
             self._file_of(sess)
+            sess.bursts += 1
+            self._gain(sess.src.key())
             self._start_job(_Job(sess, sess.src, opcode, (seq + 1) & 0xFFFF, offset,
                                  size=min(size, DATA_MAX) or DATA_MAX))
             return None
@@ -767,7 +792,7 @@ class FtpServer:
             self._stop_job(old)
         job.refill_s = self.wall_clock()
         job.request = self._request
-        job.tokens = 2.0 * (HEADER.size + DATA_MAX + 14)
+        job.tokens = 2.0 * PACKET_BYTES
         self._jobs.append(job)
         self.busy = True
 
@@ -805,22 +830,48 @@ class FtpServer:
 
     def _may_send(self, job: _Job) -> bool:
         """The link can take a burst packet now: not to a remote address that is not a
-        confirmed peer yet (its byte budget would drop it), and within a third of a
-        serial link's bandwidth."""
+        confirmed peer yet (its byte budget would drop it); within a third of a serial
+        link's bandwidth; within ``NETWORK_BURST_BPS`` on UDP and TCP."""
         link, addr = job.src.link, job.src.addr
         if addr is not None and addr not in link.peers and not is_loopback(addr):
             return False
-        if link.kind != "serial":
-            return True
-        baud = getattr(getattr(link, "port", None), "baudrate", None)
-        if not baud:
-            return True
+        rate, cap = self._rate(job.src.key())[0], NETWORK_BURST_BYTES
+        if link.kind == "serial":
+            baud = getattr(getattr(link, "port", None), "baudrate", None)
+            if baud:
+                rate, cap = float(baud) / 10.0 * SERIAL_SHARE, 2.0 * PACKET_BYTES
         now = self.wall_clock()
-        rate = float(baud) / 10.0 * SERIAL_SHARE
-        cap = 2.0 * (HEADER.size + DATA_MAX + 14)
         job.tokens = min(cap, job.tokens + (now - job.refill_s) * rate)
         job.refill_s = now
-        return job.tokens >= HEADER.size + job.size + 14
+        return job.tokens >= PACKET_BYTES - DATA_MAX + job.size
+
+    def burst_rate_bps(self, client: tuple) -> float:
+        """The burst rate to a client (``Source.key()``) on UDP or TCP now [bytes/s]."""
+        return self._rate(client)[0]
+
+    def _rate(self, client: tuple) -> list[float]:
+        r = self._rates.get(client)
+        if r is None:
+            if len(self._rates) >= MAX_KNOWN_SESSIONS:
+                self._rates.clear()
+            r = self._rates[client] = [NETWORK_BURST_BPS, -1e9, 1.0]  # first: no raise
+        return r
+
+    def _loss(self, client: tuple, now: float) -> None:
+        """The client fills a gap: halve its burst rate, once per burst request (the
+        gaps of one burst are one loss) and at most once per LOSS_HOLD_S."""
+        r = self._rate(client)
+        if not r[2] and now - r[1] >= LOSS_HOLD_S:
+            r[0] = max(NETWORK_BURST_MIN_BPS, r[0] / 2.0)
+            r[1] = now
+        r[2] = 1.0
+
+    def _gain(self, client: tuple) -> None:
+        """A new burst asked for: a quarter faster if nothing was lost since the last."""
+        r = self._rate(client)
+        if not r[2]:
+            r[0] = min(NETWORK_BURST_MAX_BPS, r[0] * 1.25)
+        r[2] = 0.0
 
     def _step_burst(self, job: _Job) -> None:
         sess = job.session
@@ -849,7 +900,7 @@ class FtpServer:
         job.sent += 1
         short = len(chunk) < job.size
         self._burst_reply(job, OP_ACK, chunk, at, short or job.sent >= BURST_PACKETS)
-        job.tokens -= HEADER.size + len(chunk) + 14
+        job.tokens -= PACKET_BYTES - DATA_MAX + len(chunk)
         if short:
             job.eof_next, job.offset = True, at + len(chunk)
         elif job.sent >= BURST_PACKETS:

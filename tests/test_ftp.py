@@ -66,11 +66,17 @@ class _Rig:
         self.c.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, payload))
         return seq
 
-    def replies(self, ticks: int = 3, until_nak: bool = False) -> list[dict]:
-        """FTP replies over ``ticks`` ticks (or until a NAK, within 2000 ticks)."""
+    def replies(self, ticks: int = 3, until_nak: bool = False,
+                until: Any = None, timeout_s: float = 20.0) -> list[dict]:
+        """FTP replies over ``ticks`` ticks, or until a NAK / ``until(replies)`` (bursts
+        are paced in wall time: within ``timeout_s`` wall seconds)."""
+        if until_nak:
+            until = lambda got: bool(got) and got[-1]["opcode"] == F.OP_NAK  # noqa: E731
         out: list[dict] = []
         n = 0
-        while n < (2000 if until_nak else ticks):
+        end = time.monotonic() + timeout_s
+        while n < ticks or (until is not None and not until(out)
+                            and time.monotonic() < end):
             self.sim.tick()
             n += 1
             for m in self.c.receive():
@@ -78,8 +84,6 @@ class _Rig:
                     self.other.append(m)
                     continue
                 out.append(decode(m))
-            if until_nak and out and out[-1]["opcode"] == F.OP_NAK:
-                break
         return out
 
     def ask(self, opcode: int, **kw: Any) -> dict:
@@ -328,7 +332,8 @@ def test_burst_is_paced_per_tick(rig: _Rig) -> None:
     per_tick = []
     data = bytearray()
     worst = 0.0
-    for _ in range(400):
+    start = time.monotonic()
+    while time.monotonic() < start + 30.0:
         t0 = time.perf_counter()
         rig.sim.tick()
         worst = max(worst, time.perf_counter() - t0)
@@ -337,8 +342,12 @@ def test_burst_is_paced_per_tick(rig: _Rig) -> None:
         data += b"".join(g["data"] for g in got if g["opcode"] == F.OP_ACK)
         if got and got[-1]["opcode"] == F.OP_NAK:
             break
+    elapsed = time.monotonic() - start
     assert bytes(data) == big
     assert max(per_tick) <= F.PACKETS_PER_PUMP
+    # UDP: NETWORK_BURST_BPS to a new client (plus what may go at once)
+    wire = len(per_tick) and sum(per_tick) * F.PACKET_BYTES
+    assert wire <= F.NETWORK_BURST_BPS * elapsed + F.NETWORK_BURST_BYTES + 2 * F.PACKET_BYTES
     assert worst < 0.25, f"a tick took {worst * 1e3:.1f} ms"  # generous: a loaded machine
 
 
@@ -352,17 +361,30 @@ def test_a_long_file_takes_several_bursts(rig: _Rig, monkeypatch) -> None:
     while True:
         rig.send(F.OP_BURST_READ_FILE, session=1, offset=len(data))
         bursts += 1
-        got: list[dict] = []
-        while not got or not (got[-1]["burst_complete"] or got[-1]["opcode"] == F.OP_NAK):
-            more = rig.replies(2)
-            assert more, "the burst stalled"
-            got += more
+        got = rig.replies(until=lambda g: bool(g) and (g[-1]["burst_complete"]
+                                                       or g[-1]["opcode"] == F.OP_NAK))
+        assert got and (got[-1]["burst_complete"] or got[-1]["opcode"] == F.OP_NAK)
         acks = [g for g in got if g["opcode"] == F.OP_ACK]
         assert len(acks) <= 20
         data += b"".join(g["data"] for g in acks)
         if len(acks) < 20:
             break
     assert bytes(data) == big and bursts == 3
+
+
+def test_burst_rate_follows_the_clients_losses(rig: _Rig) -> None:
+    ftp = rig.bridge.ftp
+    rig.path(F.OP_OPEN_FILE_RO, "/APM/LOGS/00000001.BIN", session=1)
+    download(rig, 1)
+    (client,) = {k for k in ftp._rates}
+    assert ftp.burst_rate_bps(client) == F.NETWORK_BURST_BPS  # the first burst: as set
+    rig.ask(F.OP_READ_FILE, session=1, size=F.DATA_MAX, offset=239)  # a gap filled
+    rig.ask(F.OP_READ_FILE, session=1, size=F.DATA_MAX, offset=478)  # the same loss
+    assert ftp.burst_rate_bps(client) == F.NETWORK_BURST_BPS / 2
+    download(rig, 1)  # a burst asked for after a loss: no raise
+    assert ftp.burst_rate_bps(client) == F.NETWORK_BURST_BPS / 2
+    download(rig, 1)  # and one without: a quarter more
+    assert ftp.burst_rate_bps(client) == F.NETWORK_BURST_BPS / 2 * 1.25
 
 
 def test_burst_on_a_serial_link_uses_a_third_of_its_bandwidth(tmp_path: Path) -> None:
