@@ -39,8 +39,11 @@ what a client sees):
 - OpenFileRO answers the file's size (4 bytes, exact: the parameter file is built at
   once); ReadFile ``size`` bytes at ``offset``; BurstReadFile streams packets of
   ``size`` bytes (239 when 0) from ``offset``, at most ``BURST_PACKETS`` per request,
-  the last with ``burst_complete``, then a NAK EndOfFile when the file ended — bounded
-  per flight-loop tick (:meth:`FtpServer.pump`).
+  the last with ``burst_complete``, then a NAK EndOfFile when the file ended. Bursts
+  are bounded per flight-loop tick (:meth:`FtpServer.pump`: ``PACKETS_PER_PUMP``
+  packets, ``PUMP_BUDGET_S``) and paced in wall time: a third of a serial link's
+  bandwidth (as GCS_FTP.cpp), and on UDP/TCP ``NETWORK_BURST_BPS`` to a new client,
+  halved when it has to fill gaps and raised with each clean burst.
 - CalcFileCRC32: ArduPilot's crc_crc32 (the reflected 0xEDB88320 table from a zero seed,
   no final inversion: :func:`ap_crc32`), computed over ticks for a large file.
 - NAKs: InvalidDataSize (a path whose length disagrees with ``size``), FileNotFound (no
