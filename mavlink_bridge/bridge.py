@@ -53,6 +53,7 @@ from mavlink_bridge.links import (
     is_loopback,
     open_link,
 )
+from mavlink_bridge.logs import LogService
 from mavlink_bridge.missions import MissionService
 from mavlink_bridge.params import ParamService
 from mavlink_bridge.setpoints import Setpoints
@@ -332,6 +333,11 @@ class Bridge:
         self.ctx.mission_count = len(self.missions.items)
         self.setpoints = Setpoints(fc, self.origin)
         self.commands = CommandHandler(self)
+        self.logs = LogService(self.send, self.statustext,
+                               lambda: bool(getattr(fc, "armed", False)),
+                               lambda: self.wall_clock(), self.log)
+        """The log protocol (mavlink_bridge/logs.py); its logs come from
+        :meth:`attach_onboard_log`."""
         self._reject_last: dict[str, float] = {}
         self._reject_suppressed: dict[str, int] = {}
         self._handler_errors: dict[str, int] = {}
@@ -371,6 +377,10 @@ class Bridge:
             M.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
             M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
             M.MAVLINK_MSG_ID_SETUP_SIGNING: self._on_setup_signing,
+            M.MAVLINK_MSG_ID_LOG_REQUEST_LIST: self._on_log,
+            M.MAVLINK_MSG_ID_LOG_REQUEST_DATA: self._on_log,
+            M.MAVLINK_MSG_ID_LOG_REQUEST_END: self._on_log,
+            M.MAVLINK_MSG_ID_LOG_ERASE: self._on_log,
         }
         self._setpoint_calls: dict[int, Callable[[Any], str]] = {
             M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self.setpoints.set_attitude_target,
@@ -767,13 +777,15 @@ class Bridge:
                 st.link.maintain()
         if self.params.busy:
             self.params.pump()
+        if self.logs.busy:
+            self.logs.pump()
         if now + eps >= self.missions.next_service_s:
             self.missions.service(now)
         if now + eps >= self._next_motors_s:
             self._record_motors(now, tel)
         nxt = min(self._next_events_s, self.missions.next_service_s, self._next_motors_s,
                   next_stream)
-        if self.params.busy:
+        if self.params.busy or self.logs.busy:
             nxt = now
         self._next_due = nxt
 
@@ -996,6 +1008,18 @@ class Bridge:
         body += bytes(251 - len(body))
         self.send(src, M.MAVLink_file_transfer_protocol_message(
             int(m.target_network), src.sysid, src.compid, list(body)))
+
+    def attach_onboard_log(self, onboard: Any) -> None:
+        """Serve ``onboard``'s logs (a :class:`tools.onboard_log.OnboardLog`) with the log
+        protocol."""
+        self.logs.onboard = onboard
+
+    def _on_log(self, m: Any, src: Source) -> None:
+        if not self._for_us(m.target_system, m.target_component):
+            return
+        self.logs.handle(m, src)
+        if self.logs.busy:
+            self._next_due = -math.inf
 
     def _on_setup_signing(self, m: Any, src: Source) -> None:
         """SETUP_SIGNING: allowed while disarmed, and then only from a packet signed with

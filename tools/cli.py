@@ -366,6 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--mission-file", type=_out_file, metavar="FILE",
                    help="mission store (default: beside --params as NAME.mission.json, "
                         "else none)")
+    r.add_argument("--log-dir", type=_out_dir, metavar="DIR",
+                   help="onboard DataFlash logs, NNNNNNNN.BIN + LASTLOG.TXT (default: a "
+                        "logs directory beside --params; neither: no onboard log)")
     r.add_argument("--tlog", type=_out_file, metavar="FILE",
                    help="record all MAVLink traffic to this tlog (default: none)")
     r.add_argument("--signing-key", type=_in_file, metavar="FILE",
@@ -498,6 +501,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         loop_rate_hz=args.rate, controller=args.controller, gains=args.gains,
         sensors=args.sensors, seed=args.seed, vehicle_file=args.vehicle,
         params_file=args.params, param_overrides=tuple(args.param),
+        log_dir=args.log_dir,
     ))
     for err in sim.params.load_errors:
         log(f"parameters: {err}")
@@ -567,6 +571,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             bar.close()
         if sim.bridge is not None:
             sim.bridge.close()
+        sim.close()
     wall = time.perf_counter() - wall0
     report.finish()
     fc = sim.fc

@@ -137,6 +137,7 @@ class Emulator:
         if self.bridge is not None:
             self.bridge.close()
             self.bridge = None
+        self.sim.close()  # the onboard log's last bytes
         if self._error is not None:
             err, self._error = self._error, None
             raise err

@@ -7,6 +7,7 @@ One tick, in order::
     frame = sensors.sample(plant)  what the hardware would measure now
     omega = fc.tick(frame)         estimator → mode → controller → mixer → supervisor
     publish_events()               only if the flight core said something this tick
+    onboard_log.tick()             only with an onboard log (tools/onboard_log.py)
     plant.set_motor_commands(omega); plant.step(dt)
     monitors                       every MONITOR_RATE_HZ-th of a second only
     bridge.send_due()              telemetry due at the new simulated time
@@ -45,6 +46,7 @@ from sim_plant.faults import SimFaults, sim_param_defs
 from sim_plant.plant import Plant
 from sim_plant.sensors import PerfectSensing, SensorSuite
 from sim_plant.vehicle import Vehicle, VehicleFileError, load_vehicle
+from tools.onboard_log import OnboardLog, log_param_defs, onboard_log_dir
 
 
 class SensorModel(Protocol):
@@ -76,6 +78,10 @@ class SimConfig:
     """(NAME, value) set for this run after gains and controller, not saved to the file."""
     environment: Environment | None = None
     initial_alt_m: float = 0.0
+    log_dir: Path | None = None
+    """Where the onboard DataFlash logs go (``NNNNNNNN.BIN`` + ``LASTLOG.TXT``); None: a
+    ``logs`` directory beside ``params_file``, or no onboard log without one
+    (:func:`tools.onboard_log.onboard_log_dir`)."""
     battery: str | None = None
     """The pack's model: None keeps the vehicle file's ``[battery] model`` ("lipo" by
     default); "ideal" is a pack that cannot run out (the step scenarios and the long
@@ -85,7 +91,7 @@ class SimConfig:
 def simulation_param_defs() -> list[ParamDef]:
     """Every parameter a simulated vehicle has: the flight core's (with the registered
     controllers') and the simulator's own (SIM_*, SYS_FAILURE_EN)."""
-    return all_param_defs() + sim_param_defs()
+    return all_param_defs() + sim_param_defs() + log_param_defs()
 
 
 def plant_model_of(vehicle: Vehicle) -> PlantModel:
@@ -155,6 +161,12 @@ class Simulation:
         self._next_monitor_tick = sys.maxsize
         self._crash_told = False
         self.add_monitor(Simulation._watch_crash)
+        self.onboard_log: OnboardLog | None = None
+        """The onboard DataFlash log (None without a log directory)."""
+        log_dir = onboard_log_dir(cfg.log_dir, cfg.params_file)
+        if log_dir is not None:
+            self.onboard_log = OnboardLog(self.fc, log_dir, cfg.loop_rate_hz)
+            self.event_sinks.append(self.onboard_log.on_event)
 
     def _make_sensing(self) -> Any:
         """Build the sensor model (``self.sensors``) and return its estimator."""
@@ -200,9 +212,16 @@ class Simulation:
         self.fc.reboot(self._make_sensing())
         self._fc_events = self.fc.event_queue
         self._crash_told = False
+        if self.onboard_log is not None:
+            self.onboard_log.reboot()
         self.publish_events()
 
     reboot = reset
+
+    def close(self) -> None:
+        """End the run: the onboard log's last bytes go to its file (waits for them)."""
+        if self.onboard_log is not None:
+            self.onboard_log.shutdown()
 
     @property
     def t_s(self) -> float:
@@ -222,6 +241,10 @@ class Simulation:
         bridge.wall_clock = self.fc.wall_clock
         bridge.reboot_handler = self.reset
         bridge.take_events_from(self.publish_events)
+        if self.onboard_log is not None:
+            self.onboard_log.to_global = bridge.origin.global_from_nwu
+            self.onboard_log.boot_epoch_s = bridge.boot_epoch_us / 1e6
+            bridge.attach_onboard_log(self.onboard_log)
 
     def publish_events(self) -> int:
         """Drain the flight core's pending events, stamp them with the simulated time
@@ -274,6 +297,9 @@ class Simulation:
             hook(self)
         frame = self.sensors.sample(self.plant)
         omega = self.fc.tick(frame)
+        onboard_log = self.onboard_log
+        if onboard_log is not None:
+            onboard_log.tick()
         if self._fc_events and self.event_sinks:  # said this tick, and someone listens
             self.publish_events()
         self.plant.set_motor_commands(omega)
