@@ -16,6 +16,9 @@
 - ``fuzz``: inputs per second of the MAVLink fuzzer (10,000 random and mutated packets of
   every handled message type, in-process over loopback UDP, lockstep;
   ``tools/bench_mavlink.py`` ``fuzz_figures``), the slowest tick and handler errors.
+- ``onboard_log``: the onboard DataFlash log's cost per tick and its effect on lockstep
+  speed, at ArduCopter's default LOG_BITMASK and with the 400 Hz bits
+  (``tools/bench_log.py``).
 """
 
 from __future__ import annotations
@@ -327,6 +330,12 @@ def failsafe_reaction(speedups: tuple[float, ...] = (1.0, 10.0), timeout_s: floa
     return out
 
 
+def _onboard_log() -> dict[str, Any]:
+    from tools.bench_log import onboard_log_figures
+
+    return onboard_log_figures()
+
+
 def main(args) -> int:
     from tools.progress import progress_bar
 
@@ -339,6 +348,7 @@ def main(args) -> int:
         ("pacing", f"pacing {args.pacing_seconds:g} s", lambda: pacing(args.pacing_seconds)),
         ("gcs_failsafe_reaction", "failsafe reaction", failsafe_reaction),
         ("battery", "battery hover time", battery_figures),
+        ("onboard_log", "onboard log", _onboard_log),
     ]
     if args.memory_seconds > 0:
         phases.append(("memory", f"memory {args.memory_seconds:g} s",

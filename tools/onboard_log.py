@@ -318,36 +318,33 @@ class OnboardLog:
             self._disarm_seen = 0  # (a tick later: the disarm's own events are in)
             if not self._log_disarmed():
                 self.close()
-        if not w.is_open:
+        if w.path is None:
             if self._restart_pending and w.idle:
                 self._restart_pending = False
                 if self._log_disarmed() and not self._paused:
                     self._start()
             return
-        t = int(fc.t_s * 1e6)
-        mode = fc.mode.number
-        if mode != self._mode:
-            self._mode = mode
-            w.write(MODE, t, mode, mode, 0)
+        if fc.mode.number != self._mode:
+            self._mode = mode = fc.mode.number
+            w.write(MODE, int(fc.t_s * 1e6), mode, mode, 0)
         if self._fast:
-            self._attitude(t, rates=True)
-        gps = fc.last_gps
-        if gps is not self._last_gps:
-            self._last_gps = gps
+            self._attitude(int(fc.t_s * 1e6), rates=True)
+        if fc.last_gps is not self._last_gps:
+            gps = self._last_gps = fc.last_gps
             if self._gps and gps is not None:
-                self._write_gps(t, gps)
+                self._write_gps(int(fc.t_s * 1e6), gps)
         if self._imu:
             self._c25 -= 1
             if self._imu_fast or self._c25 <= 0:
                 self._c25 = self._every25
-                self._write_imu(t)
+                self._write_imu(int(fc.t_s * 1e6))
         self._c10 -= 1
         if self._c10 <= 0:
             self._c10 = self._every10
-            self._ten_hz(t)
-        if w.errors and len(w.errors) > self._errors_told:
-            self._errors_told = len(w.errors)
-            self.log(f"onboard log: {w.errors[-1]}")
+            self._ten_hz(int(fc.t_s * 1e6))
+            if len(w.errors) > self._errors_told:
+                self._errors_told = len(w.errors)
+                self.log(f"onboard log: {w.errors[-1]}")
 
     def _arm_changed(self, armed: bool) -> None:
         self._armed = armed
