@@ -131,7 +131,7 @@ class _FileThread:
     def put(self, kind: str, arg: object = None) -> None:
         with self._cv:
             self._jobs.append((kind, arg))
-            if self._thread is None:
+            if self._thread is None or not self._thread.is_alive():
                 self._thread = threading.Thread(target=self._run, name=self._name,
                                                 daemon=True)
                 self._thread.start()
@@ -253,8 +253,11 @@ class DataFlashWriter:
         self.path = None
 
     def shutdown(self, timeout_s: float = 10.0) -> None:
-        """Close, finish every file operation and stop the thread."""
+        """Close, finish every file operation and stop the thread (a later write opens
+        no file: :meth:`open` starts again)."""
         self.close()
+        if self._io._thread is None or not self._io._thread.is_alive():
+            return
         self._io.put("stop")
         self._io.wait(timeout_s)
 
