@@ -19,7 +19,8 @@ list``/``log download`` and MAVSDK's LogFiles plugin fetch the logs:
   link's transfer runs gets "Log download in progress" (INFO); on the same link it is
   dropped (MAVProxy streams gap requests). The log being written (logging while
   disarmed) is closed first, as AP_Logger_File stops logging to read.
-- LOG_REQUEST_END ends the transfer (logging while disarmed starts a new log).
+- LOG_REQUEST_END ends the transfer; logging while disarmed starts a new log 10 s of
+  simulated time after the last log message (AP_Logger::in_log_download).
 - LOG_ERASE removes every log and LASTLOG.TXT (no answer, as ArduPilot).
 
 ArduPilot's "no heartbeat from the link for 3 s: wait" is not copied: scripts that send
@@ -92,6 +93,8 @@ class LogService:
                 self._text(M.MAV_SEVERITY_ERROR, "Disarm for log download", src)
             return
         self._warned_armed = False
+        if self.onboard is not None:
+            self.onboard.note_transfer()
         mid = m.get_msgId()
         if mid == M.MAVLINK_MSG_ID_LOG_REQUEST_LIST:
             self._request_list(m, src)

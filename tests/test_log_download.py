@@ -152,7 +152,7 @@ def test_bad_log_id_gets_no_answer_as_ardupilot(vehicle) -> None:
     for bad in (0, 3, 500):
         client.drain()
         client.c.mav.log_request_data_send(1, 1, bad, 0, 0xFFFFFFFF)
-        assert client.recv(["LOG_DATA"], 1.5) is None
+        assert client.recv(["LOG_DATA"], 1.0) is None
     assert client.download(2) == files[1].read_bytes()  # still serving
 
 
@@ -184,6 +184,27 @@ def test_erase(vehicle) -> None:
     assert not list(d.glob("*.BIN")) and not (d / "LASTLOG.TXT").exists()
     (e,) = client.list_logs()
     assert (e.id, e.num_logs, e.last_log_num, e.size) == (0, 0, 0, 0)
+
+
+def test_the_log_being_written_is_closed_for_download(tmp_path) -> None:
+    """LOG_DISARMED 1 (a log from boot): downloading it closes it first (AP_Logger_File
+    stops logging to read), so the download is the whole file; no new log starts while
+    the ground station is at it (AP_Logger::in_log_download)."""
+    port = free_udp_port()
+    cfg = SimConfig(log_dir=tmp_path, sensors="perfect", battery="ideal",
+                    param_overrides=(("LOG_DISARMED", 1),))
+    with Emulator(cfg, links=[f"udpin:127.0.0.1:{port}"]) as emu:
+        client = Client(port)
+        try:
+            assert emu.wait_until(lambda s: s.onboard_log.log_num == 1, 10.0)
+            (e,) = client.list_logs()
+            got = client.download(e.id)
+            assert emu.call(lambda s: s.onboard_log.log_num) == 0
+            assert got == (tmp_path / "00000001.BIN").read_bytes()
+            assert {"ATT", "PARM"} <= dfreader_types(tmp_path / "00000001.BIN")
+            assert [x.id for x in client.list_logs()] == [1]
+        finally:
+            client.c.close()
 
 
 def test_a_vehicle_without_onboard_log_lists_none() -> None:

@@ -108,6 +108,8 @@ QCTL = log_format(74, "QCTL", "QffffffffffB", "TimeUS,U1,U2,U3,U4,EX,EY,EZ,ERll,
                   "sNNNTmmmrrr-", "F0000000000-")
 FORMATS = (ATT, RATE, IMU, GPS, BARO, CTUN, BAT, MODE, RCOU, ARM, QCTL)
 
+TRANSFER_QUIET_S = 10.0
+"""Logging while disarmed waits this long after the last log protocol message [s]."""
 DEFAULT_ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
 """Home without a bridge (tools.emulator.DEFAULT_HOME)."""
 GPS_EPOCH_UNIX_S = 315964800
@@ -183,6 +185,7 @@ class OnboardLog:
         self._erased = False
         self._paused = False
         self._restart_pending = False
+        self._quiet_until_s = 0.0
         self._set_mask()
         self.params.subscribe(self._on_param)
         self._discard_unarmed_log()
@@ -278,6 +281,12 @@ class OnboardLog:
         """File operations are still under way (list and read after they are done)."""
         return not self.writer.idle
 
+    def note_transfer(self) -> None:
+        """A log protocol message came in: logging while disarmed does not (re)start for
+        TRANSFER_QUIET_S (AP_Logger::in_log_download: 10 s after the last one), so a
+        download bin by bin does not make a new log between its requests."""
+        self._quiet_until_s = self.fc.t_s + TRANSFER_QUIET_S
+
     def pause(self) -> None:
         """A log is read out: stop writing (AP_Logger_File::get_log_data stops logging
         while a log is open for reading)."""
@@ -319,7 +328,7 @@ class OnboardLog:
             if not self._log_disarmed():
                 self.close()
         if w.path is None:
-            if self._restart_pending and w.idle:
+            if self._restart_pending and w.idle and fc.t_s >= self._quiet_until_s:
                 self._restart_pending = False
                 if self._log_disarmed() and not self._paused:
                     self._start()
