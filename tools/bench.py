@@ -330,10 +330,10 @@ def failsafe_reaction(speedups: tuple[float, ...] = (1.0, 10.0), timeout_s: floa
     return out
 
 
-def _onboard_log() -> dict[str, Any]:
+def _onboard_log(seconds: float) -> dict[str, Any]:
     from tools.bench_log import onboard_log_figures
 
-    return onboard_log_figures()
+    return onboard_log_figures(seconds)
 
 
 def main(args) -> int:
@@ -348,7 +348,7 @@ def main(args) -> int:
         ("pacing", f"pacing {args.pacing_seconds:g} s", lambda: pacing(args.pacing_seconds)),
         ("gcs_failsafe_reaction", "failsafe reaction", failsafe_reaction),
         ("battery", "battery hover time", battery_figures),
-        ("onboard_log", "onboard log", _onboard_log),
+        ("onboard_log", "onboard log", lambda: _onboard_log(min(args.lockstep_seconds, 20.0))),
     ]
     if args.memory_seconds > 0:
         phases.append(("memory", f"memory {args.memory_seconds:g} s",
