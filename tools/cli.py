@@ -505,6 +505,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     ))
     for err in sim.params.load_errors:
         log(f"parameters: {err}")
+    if sim.onboard_log is not None:
+        sim.onboard_log.log = log  # "onboard log logs/00000001.BIN", write errors
     overrides = [n for n, given in (("CTRL_PRESET", args.gains), ("CTRL_TYPE", args.controller))
                  if given is not None] + [n for n, _ in args.param]
     if overrides:

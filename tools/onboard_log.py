@@ -9,7 +9,8 @@ message  when                                   LOG_BITMASK bit
 FMT, UNIT, MULT, FMTU, PARM  at the start of each log (PARM again on every change)
 MODE     at the start and on every mode change  always
 MSG      every flight event (the STATUSTEXTs    always
-         of the event fan-out)
+         of the event fan-out; not the bridge's
+         own answers to ground stations)
 ARM      arming and disarming                   always
 ATT      10 Hz ("always write AHRS attitude at  any bit; loop rate with 0 ATTITUDE_FAST
          10Hz", Copter::ten_hz_logging_loop)
@@ -17,7 +18,7 @@ RATE     10 Hz                                  1 ATTITUDE_MED; loop rate with 0
 QCTL     with RATE: the thesis controller's     1 / 0 (as RATE)
          efforts and errors (below)
 CTUN     10 Hz                                  4 CTUN
-GPS      every fix                              2 GPS
+GPS      every fix, at most 10 Hz               2 GPS
 IMU      25 Hz (loop rate with 18 IMU_FAST)     7 IMU
 BARO     10 Hz                                  7 IMU (AP_Baro's log bit on Copter)
 BAT      10 Hz, once the monitor has a reading  9 CURRENT
@@ -108,6 +109,9 @@ QCTL = log_format(74, "QCTL", "QffffffffffB", "TimeUS,U1,U2,U3,U4,EX,EY,EZ,ERll,
                   "sNNNTmmmrrr-", "F0000000000-")
 FORMATS = (ATT, RATE, IMU, GPS, BARO, CTUN, BAT, MODE, RCOU, ARM, QCTL)
 
+GPS_MIN_INTERVAL_S = 0.099
+"""GPS entries at most 10 Hz (the perfect-sensing model gives a fix every tick; a
+receiver gives 5-10; ArduPilot logs each fix) [s]."""
 TRANSFER_QUIET_S = 10.0
 """Logging while disarmed waits this long after the last log protocol message [s]."""
 DEFAULT_ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -186,6 +190,7 @@ class OnboardLog:
         self._paused = False
         self._restart_pending = False
         self._quiet_until_s = 0.0
+        self._next_gps_s = 0.0
         self._set_mask()
         self.params.subscribe(self._on_param)
         self._discard_unarmed_log()
@@ -254,6 +259,7 @@ class OnboardLog:
         w.write(MSG, t, b"ArduCopter V4.7.0-dev (mavquad)")
         self._mode = -1
         self._last_gps = None
+        self._next_gps_s = 0.0
         self._c10 = self._c25 = 1
         self.log(f"onboard log {d.file_of(num)}")
 
@@ -340,7 +346,8 @@ class OnboardLog:
             self._attitude(int(fc.t_s * 1e6), rates=True)
         if fc.last_gps is not self._last_gps:
             gps = self._last_gps = fc.last_gps
-            if self._gps and gps is not None:
+            if self._gps and gps is not None and gps.t_s >= self._next_gps_s:
+                self._next_gps_s = gps.t_s + GPS_MIN_INTERVAL_S
                 self._write_gps(int(fc.t_s * 1e6), gps)
         if self._imu:
             self._c25 -= 1

@@ -81,7 +81,8 @@ class SimConfig:
     log_dir: Path | None = None
     """Where the onboard DataFlash logs go (``NNNNNNNN.BIN`` + ``LASTLOG.TXT``); None: a
     ``logs`` directory beside ``params_file``, or no onboard log without one
-    (:func:`tools.onboard_log.onboard_log_dir`)."""
+    (:func:`tools.onboard_log.onboard_log_dir`). The log subscribes to the flight events
+    (its MSG messages), so with one ``fc.drain_events()`` finds them already delivered."""
     battery: str | None = None
     """The pack's model: None keeps the vehicle file's ``[battery] model`` ("lipo" by
     default); "ideal" is a pack that cannot run out (the step scenarios and the long
