@@ -34,6 +34,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavlink_bridge.throttle import Throttle
+
 M = mavlink
 
 CHUNK = 90
@@ -43,6 +45,8 @@ DATA_PER_TICK = 8
 DATA_RATE_MAX = 4000.0
 """LOG_DATA per wall-clock second at most on a network link (≈ 360 kB/s): a lockstep
 vehicle ticks thousands of times a second, more than a receiving socket holds."""
+REPORT_INTERVAL_S = 2.0
+"""At most one log line per kind of refused request per this time [s, wall clock]."""
 LOG_DATA_FRAME_BYTES = 109
 """One LOG_DATA on the wire (MAVLink 2: 10 header + 97 payload + 2 checksum)."""
 
@@ -63,6 +67,7 @@ class LogService:
         self._armed = is_armed
         self._wall = wall_clock
         self.log = log
+        self._report = Throttle(log, REPORT_INTERVAL_S)
         self.onboard: Any = None
         self.activity = IDLE
         self._link: Any = None
@@ -104,7 +109,7 @@ class LogService:
             self.end()
             if self.onboard is not None:
                 self.onboard.erase_all()
-                self.log("onboard logs erased (LOG_ERASE)")
+                self._report("erase", "onboard logs erased (LOG_ERASE)")
         elif mid == M.MAVLINK_MSG_ID_LOG_REQUEST_END:
             self.end()
 
@@ -144,8 +149,8 @@ class LogService:
         log_id, ofs, count = self._pending_data
         entries = self.onboard.directory.entries() if self.onboard is not None else []
         if not 1 <= log_id <= len(entries):
-            self.log(f"LOG_REQUEST_DATA for log {log_id}: no such log "
-                     f"({len(entries)} logs); transfer ended")
+            self._report("bad id", f"LOG_REQUEST_DATA for log {log_id}: no such log "
+                         f"({len(entries)} logs); transfer ended")
             self.end()
             return False
         self._close_file()

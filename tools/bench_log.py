@@ -1,7 +1,7 @@
 """``mavquad bench``'s ``onboard_log`` figures: what the onboard DataFlash log costs the
 flight loop (tools/onboard_log.py).
 
-A vehicle hovering at 10 m after an automatic take-off (armed, so the log is written)
+A vehicle hovering at 5 m after an automatic take-off (armed, so the log is written)
 flies ``seconds`` of simulated time in lockstep with each LOG_BITMASK below, in chunks
 with and without the logger in turn: ``tick_us`` is what the logger adds to the flight
 loop's CPU time per tick (packing included; the file writes happen in the writer thread
@@ -36,8 +36,8 @@ def onboard_log_figures(seconds: float = 20.0) -> dict[str, Any]:
 
     out: dict[str, Any] = {"sim_seconds": seconds}
     sim = Simulation(SimConfig(battery="ideal"))
-    sim.hooks.append(AutoTakeoff(10.0, lambda _t: None))
-    sim.run_for(15.0)  # armed, airborne, holding 10 m
+    sim.hooks.append(AutoTakeoff(5.0, lambda _t: None))
+    sim.run_for(8.0)  # armed, airborne, near 5 m
     gc.collect()
     gc.freeze()  # as the Runner does before a run (tools/simulation.py)
     chunks = max(2, round(seconds / CHUNK_S))
