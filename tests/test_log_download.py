@@ -297,3 +297,24 @@ def test_mavsdk_log_files(tmp_path) -> None:
     assert [e.size_bytes for e in entries] == [f.stat().st_size for f in files]
     assert out.read_bytes() == files[0].read_bytes()
     assert {"ATT", "PARM", "GPS"} <= dfreader_types(out)
+
+
+def test_mavftp_serves_the_same_logs_as_apm_logs(vehicle) -> None:
+    """The onboard logs a vehicle writes are what MAVFTP lists under /APM/LOGS (the
+    Simulation hands its log directory to the bridge's FTP server)."""
+    from mavlink_bridge import ftp as F
+
+    _emu, client, _d, files = vehicle
+    client.drain()
+    payload = F.HEADER.pack(1, 0, F.OP_LIST_DIRECTORY, len(b"/APM/LOGS"), 0, 0, 0, 0)
+    payload += b"/APM/LOGS"
+    payload += bytes(F.PAYLOAD_LEN - len(payload))
+    client.c.mav.file_transfer_protocol_send(0, 1, 1, payload)
+    reply = client.recv(["FILE_TRANSFER_PROTOCOL"], 10.0)
+    assert reply is not None, "no FTP reply"
+    p = bytes(bytearray(reply.payload))
+    _seq, _session, opcode, size, *_ = F.HEADER.unpack_from(p)
+    assert opcode != F.OP_NAK, p[12:12 + size]
+    listed = {(kind, name, n) for kind, name, n in F.decode_listing(p[12:12 + size])}
+    for f in files:
+        assert ("F", f.name, f.stat().st_size) in listed, listed
