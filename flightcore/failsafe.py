@@ -61,12 +61,12 @@ CRASH_TRIGGER_S = 2.0
 CRASH_CHECK_TRIGGER_SEC."""
 
 SUP_TILT_MARGIN_RAD = 0.35
-"""SUP_TILT_MAX must exceed ANGLE_MAX by this much (20°: a vehicle commanded to
-ANGLE_MAX overshoots it briefly; a supervisor that trips there stops a normal flight)."""
+"""SUP_TILT_MAX must exceed ATC_ANGLE_MAX by this much (20°: a vehicle commanded to
+ATC_ANGLE_MAX overshoots it briefly; a supervisor that trips there stops a normal flight)."""
 SUP_RATE_FLOOR_RADS = 6.0
-"""SUP_RATE_MAX may not be set below this, nor below 2 × PILOT_Y_RATE [rad/s]: a
+"""SUP_RATE_MAX may not be set below this, nor below 2 × PILOT_Y_RATE (in rad/s): a
 full-stick yaw reaches PILOT_Y_RATE plus the yaw loop's overshoot, and the attitude
-loop's roll/pitch rates in a full ANGLE_MAX stick step stay well below 6 rad/s on the
+loop's roll/pitch rates in a full ATC_ANGLE_MAX stick step stay well below 6 rad/s on the
 tuned gains (tests/test_failsafes.py flies both with the supervisor at its floor)."""
 
 ACTION_NAMES = {0: "none", 1: "RTL", 2: "continue AUTO, else RTL", 3: "RTL", 4: "LAND",

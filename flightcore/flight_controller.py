@@ -60,6 +60,16 @@ from flightcore.types import (
 
 PRESETS = ("tuned", "thesis")
 
+# ARMING_SKIPCHK bits (AP_Arming.h, enum class Check): a set bit skips that check;
+# -1 skips all of them (then only the mode's own refusal stays, as ArduCopter's
+# mandatory checks).
+SKIP_BARO = 1 << 1
+SKIP_GPS = 1 << 3
+SKIP_INS = 1 << 4
+SKIP_RC = 1 << 6
+SKIP_BATTERY = 1 << 8
+SKIPCHK_MASK = (1 << 20) - 1
+
 
 def ctrl_type_def() -> ParamDef:
     """CTRL_TYPE from the registry: its range spans the registered numbers (a number in
@@ -77,29 +87,47 @@ def flight_param_defs() -> list[ParamDef]:
         ctrl_type_def(),
         ParamDef("CTRL_PRESET", 0, 0, 1, "",
                  "Gain preset written to all gains when set: 0 tuned, 1 thesis", is_int=True),
-        ParamDef("ANGLE_MAX", 0.6, 0.1, 1.2, "rad", "Maximum tilt commanded by any mode"),
-        ParamDef("WPNAV_SPEED", 5.0, 0.1, 20.0, "m/s", "Horizontal speed in AUTO/GUIDED/RTL"),
-        ParamDef("WPNAV_SPEED_UP", 2.5, 0.1, 10.0, "m/s", "Climb speed in AUTO/GUIDED/RTL"),
-        ParamDef("WPNAV_SPEED_DN", 1.5, 0.1, 10.0, "m/s", "Descent speed in AUTO/GUIDED/RTL"),
-        ParamDef("WPNAV_ACCEL", 2.5, 0.2, 10.0, "m/s^2", "Acceleration of the reference"),
-        ParamDef("WPNAV_RADIUS", 1.0, 0.05, 50.0, "m", "Waypoint acceptance radius"),
-        ParamDef("LAND_SPEED", 0.5, 0.1, 3.0, "m/s", "Final descent speed when landing"),
-        ParamDef("LAND_SPEED_HIGH", 1.5, 0.1, 5.0, "m/s", "Descent speed above LAND_ALT_LOW"),
-        ParamDef("LAND_ALT_LOW", 5.0, 0.5, 50.0, "m", "Height below which landing slows"),
+        # ArduCopter 4.7's names, units and ranges (AC_AttitudeControl.cpp, AC_WPNav.cpp,
+        # ArduCopter/Parameters.cpp, mode_land.cpp, AP_Arming.cpp; QGroundControl's
+        # ArduCopterFirmwarePlugin.cc maps them to the pre-4.7 names). Files of earlier
+        # mavquad releases (ANGLE_MAX in rad, WPNAV_*, ...): flightcore/renames.py.
+        ParamDef("ATC_ANGLE_MAX", 35.0, 10.0, 80.0, "deg",
+                 "Maximum lean angle in all flight modes"),
+        ParamDef("WP_SPD", 5.0, 0.1, 20.0, "m/s",
+                 "Waypoint horizontal speed target in AUTO/GUIDED/RTL"),
+        ParamDef("WP_SPD_UP", 2.5, 0.1, 10.0, "m/s",
+                 "Waypoint climb speed target in AUTO/GUIDED/RTL"),
+        ParamDef("WP_SPD_DN", 1.5, 0.1, 5.0, "m/s",
+                 "Waypoint descent speed target in AUTO/GUIDED/RTL"),
+        ParamDef("WP_ACC", 2.5, 0.5, 5.0, "m/s^2",
+                 "Waypoint horizontal acceleration"),
+        ParamDef("WP_RADIUS_M", 1.0, 0.05, 10.0, "m",
+                 "Waypoint radius: within it the waypoint is reached"),
+        ParamDef("LAND_SPD_MS", 0.5, 0.3, 2.0, "m/s",
+                 "Descent speed of the final stage of landing"),
+        ParamDef("LAND_SPD_HIGH_MS", 1.5, 0.0, 5.0, "m/s",
+                 "Descent speed of landing above LAND_ALT_LOW_M (0 = WP_SPD_DN)"),
+        ParamDef("LAND_ALT_LOW_M", 5.0, 1.0, 100.0, "m",
+                 "Height below which landing slows to LAND_SPD_MS"),
         ParamDef("RTL_ALT_M", 15.0, 1.0, 300.0, "m",
-                 "Return altitude above home (ArduCopter 4.7 name and unit)"),
-        ParamDef("PILOT_SPEED_UP", 2.5, 0.1, 10.0, "m/s", "Climb rate at full stick"),
-        ParamDef("PILOT_SPEED_DN", 1.5, 0.1, 10.0, "m/s", "Descent rate at zero stick"),
-        ParamDef("PILOT_Y_RATE", 1.5, 0.1, 10.0, "rad/s", "Yaw rate at full stick"),
-        ParamDef("LOIT_SPEED", 5.0, 0.1, 20.0, "m/s", "Horizontal speed at full stick in LOITER"),
-        ParamDef("MOT_SPIN_ARM", 0.1, 0.0, 0.3, "", "Rotor speed when armed on the ground, "
+                 "Return altitude above home"),
+        ParamDef("PILOT_SPD_UP", 2.5, 0.5, 5.0, "m/s",
+                 "Pilot maximum climb rate (full stick)"),
+        ParamDef("PILOT_SPD_DN", 1.5, 0.0, 5.0, "m/s",
+                 "Pilot maximum descent rate (zero stick; 0 = PILOT_SPD_UP)"),
+        ParamDef("PILOT_Y_RATE", 90.0, 1.0, 360.0, "deg/s",
+                 "Pilot controlled yaw rate at full stick"),
+        ParamDef("LOIT_SPEED_MS", 5.0, 0.2, 35.0, "m/s",
+                 "Loiter horizontal maximum speed (full stick)"),
+        ParamDef("MOT_SPIN_ARM", 0.1, 0.0, 0.2, "", "Rotor speed when armed on the ground, "
                  "share of Ω_max"),
         ParamDef("DISARM_DELAY", 10.0, 0.0, 127.0, "s",
                  "Disarm after this long landed with throttle low (0 = never)"),
-        ParamDef("GUID_TIMEOUT", 3.0, 0.1, 30.0, "s",
+        ParamDef("GUID_TIMEOUT", 3.0, 0.1, 5.0, "s",
                  "Velocity/attitude setpoint stream timeout: then hold position"),
-        ParamDef("ARMING_CHECK", 1, 0, 1048575, "",
-                 "Pre-arm checks: 0 skips them, any other value runs them all", is_int=True),
+        ParamDef("ARMING_SKIPCHK", 0, -1, SKIPCHK_MASK, "",
+                 "Pre-arm checks to skip (bitmask): 0 none, -1 all; 2 barometer, 8 GPS "
+                 "lock, 16 INS/AHRS, 64 RC, 256 battery, 8192 system (fence)", is_int=True),
         ParamDef("SUP_TILT_MAX", 1.4, 0.5, 3.2, "rad",
                  "Supervisor: tilt beyond this in flight stops the motors"),
         ParamDef("SUP_RATE_MAX", 20.0, 1.0, 100.0, "rad/s",
@@ -129,6 +157,10 @@ def flight_param_defs() -> list[ParamDef]:
 
 
 reserve_param_names(d.name for d in flight_param_defs())
+
+_DERIVED_FROM = frozenset({"ATC_ANGLE_MAX", "PILOT_Y_RATE", "PILOT_SPD_DN", "PILOT_SPD_UP",
+                           "LAND_SPD_HIGH_MS", "WP_SPD_DN"})
+"""Parameters that :meth:`FlightController._derive` converts."""
 
 
 def all_param_defs() -> list[ParamDef]:
@@ -232,6 +264,7 @@ class FlightController:
         self.stats = _Stats()
         self.controller = self._controller_of(params["CTRL_TYPE"])
         self._param_cache: dict[str, float] = params.values()
+        self._derive()
         params.subscribe(self._on_param)
 
         self.t_s = 0.0
@@ -248,7 +281,7 @@ class FlightController:
         self.shaper = Shaper()
         self.pilot_yaw_rad = 0.0
         self.home_nwu_m: Vec3 = (0.0, 0.0, 0.0)
-        self.speed_xy = params["WPNAV_SPEED"]
+        self.speed_xy = params["WP_SPD"]
         self.mission_items: list[MissionItem] = []
         self.mission_current = 0
         self.fence = _fence.Fence()
@@ -294,7 +327,7 @@ class FlightController:
         w = self.omega_cmd
         inputs = self._inputs
         inputs.omega_bar_rads = w[0] + w[2] - w[1] - w[3]
-        inputs.max_tilt_rad = self._param_cache["ANGLE_MAX"]
+        inputs.max_tilt_rad = self.angle_max_rad
         inputs.limited = self.mix.saturated and not self.landed
         effort = self.controller.update(est, ref, inputs)                  # 3 controller
         if self.landed and ref.z_mode == ZMode.THRUST and ref.thrust_n <= self.idle_thrust_n:
@@ -506,16 +539,17 @@ class FlightController:
         self.shaper.reset(e.pos_nwu_m, e.vel_nwu_ms)
 
     def shaper_hold_alt(self, dt: float, climb: float) -> Reference:
-        self.shaper.step((math.nan, math.nan, math.nan), dt, 0.0, self.p("WPNAV_SPEED_UP"),
-                         self.p("WPNAV_SPEED_DN"), self.p("WPNAV_ACCEL"), (0.0, 0.0, climb))
+        self.shaper.step((math.nan, math.nan, math.nan), dt, 0.0, self.p("WP_SPD_UP"),
+                         self.p("WP_SPD_DN"), self.p("WP_ACC"), (0.0, 0.0, climb))
         return self.shaper.reference(self.est.euler_rad[2])
 
     def descend(self, xy: tuple[float, float], yaw: float, dt: float) -> Reference:
-        """Hold x, y and sink at LAND_SPEED_HIGH, then LAND_SPEED below LAND_ALT_LOW."""
+        """Hold x, y and sink at LAND_SPD_HIGH_MS (0: WP_SPD_DN), then LAND_SPD_MS below
+        LAND_ALT_LOW_M."""
         z = self.est.pos_nwu_m[2]
-        rate = self.p("LAND_SPEED") if z < self.p("LAND_ALT_LOW") else self.p("LAND_SPEED_HIGH")
-        self.shaper.step((xy[0], xy[1], math.nan), dt, self.speed_xy, self.p("WPNAV_SPEED_UP"),
-                         max(rate, 0.1), self.p("WPNAV_ACCEL"), (0.0, 0.0, -rate))
+        rate = self.p("LAND_SPD_MS") if z < self.p("LAND_ALT_LOW_M") else self.land_spd_high_ms
+        self.shaper.step((xy[0], xy[1], math.nan), dt, self.speed_xy, self.p("WP_SPD_UP"),
+                         max(rate, 0.1), self.p("WP_ACC"), (0.0, 0.0, -rate))
         return self.shaper.reference(yaw)
 
     def advance_yaw(self, yaw: float, rate: float, dt: float) -> float:
@@ -537,8 +571,23 @@ class FlightController:
         self.stats.reached.append(seq)
 
     # ================================================================== parameters
+    def _derive(self) -> None:
+        """The values the modes use in SI units or with ArduCopter's zero-means-other
+        rules applied, computed once per parameter change (not per tick)."""
+        c = self._param_cache
+        self.angle_max_rad = math.radians(c["ATC_ANGLE_MAX"])
+        """ATC_ANGLE_MAX [rad]."""
+        self.pilot_y_rate_rads = math.radians(c["PILOT_Y_RATE"])
+        """PILOT_Y_RATE [rad/s]."""
+        self.pilot_spd_dn_ms = c["PILOT_SPD_DN"] or c["PILOT_SPD_UP"]
+        """PILOT_SPD_DN, or PILOT_SPD_UP where it is 0 [m/s]."""
+        self.land_spd_high_ms = c["LAND_SPD_HIGH_MS"] or c["WP_SPD_DN"]
+        """LAND_SPD_HIGH_MS, or WP_SPD_DN where it is 0 [m/s]."""
+
     def _on_param(self, name: str, value: float) -> None:
         self._param_cache[name] = value
+        if name in _DERIVED_FROM:
+            self._derive()
         if name == "CTRL_PRESET":
             self.apply_preset(PRESETS[int(value)])
             return
@@ -549,7 +598,7 @@ class FlightController:
                 self.controller = new
                 self.event(6, f"Controller: {new.name}")
             return
-        if name == "WPNAV_SPEED":
+        if name == "WP_SPD":
             self.speed_xy = value
         for c in self._gain_owners.get(name, ()):
             c.configure()
@@ -579,10 +628,11 @@ class FlightController:
     def reload_params(self) -> None:
         """Re-read every parameter (after loading a file)."""
         self._param_cache = self.params.values()
+        self._derive()
         for c in self.controllers.values():
             c.configure()
         self.controller = self._controller_of(self.p("CTRL_TYPE"))
-        self.speed_xy = self.p("WPNAV_SPEED")
+        self.speed_xy = self.p("WP_SPD")
 
     # ================================================================== commands
     def arm(self, force: bool = False) -> CommandResult:
@@ -594,8 +644,8 @@ class FlightController:
             self.event(3, f"Arm: {reason}")
             return CommandResult(False, reason)
         if not force:
-            # ARMING_CHECK = 0 skips the sensor checks, never the mode's own refusal
-            reason = self.prearm_failure() if self.p("ARMING_CHECK") != 0 else (
+            # ARMING_SKIPCHK = -1 skips the checks, never the mode's own refusal
+            reason = self.prearm_failure() if self.p("ARMING_SKIPCHK") != -1 else (
                 "" if self.mode.allows_arming else f"Mode {self.mode.name} not armable")
             if reason:
                 self.event(3, f"Arm: {reason}")
@@ -615,12 +665,16 @@ class FlightController:
         return OK
 
     def prearm_failure(self) -> str:
+        """The first pre-arm check that fails ("" if none), less those ARMING_SKIPCHK
+        skips (its bits as AP_Arming's; the mode and fence checks are never skipped
+        here, -1 skips all in :meth:`arm`)."""
         e = self.est
-        if not e.attitude_ok:
+        skip = int(self._param_cache["ARMING_SKIPCHK"]) & SKIPCHK_MASK
+        if not e.attitude_ok and not skip & SKIP_INS:
             return "AHRS not healthy"
-        if not e.altitude_ok:
+        if not e.altitude_ok and not skip & SKIP_BARO:
             return "Altitude estimate not ready"
-        if self.mode.needs_position and not e.position_ok:
+        if self.mode.needs_position and not e.position_ok and not skip & SKIP_GPS:
             return "Need Position Estimate"
         if not self.mode.allows_arming:
             return f"Mode {self.mode.name} not armable"
@@ -631,12 +685,14 @@ class FlightController:
             if why:
                 return why
         if self.sticks.present and self.mode.name in ("STABILIZE", "ALT_HOLD", "LOITER") \
-                and self.sticks.throttle > 0.1 and self.mode.name == "STABILIZE":
+                and self.sticks.throttle > 0.1 and self.mode.name == "STABILIZE" \
+                and not skip & SKIP_RC:
             return "Throttle too high"
         phi, th, _ = e.euler_rad
-        if math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th)))) > 0.43:
+        if math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th)))) > 0.43 \
+                and not skip & SKIP_INS:
             return "Leaning"
-        return self.battery.prearm_failure(self._param_cache)
+        return "" if skip & SKIP_BATTERY else self.battery.prearm_failure(self._param_cache)
 
     def _home_if_armed_now(self) -> Vec3:
         """Home as arming would set it (arming moves home to the vehicle)."""
@@ -774,9 +830,10 @@ class FlightController:
             return CommandResult(False, "non-finite setpoint")
         if thrust_frac is not None and not 0.0 <= thrust_frac <= 1.0:
             return CommandResult(False, "thrust outside [0, 1]")
-        amax = self.p("ANGLE_MAX")
+        amax = self.angle_max_rad
         if abs(roll_rad) > amax + 1e-6 or abs(pitch_rad) > amax + 1e-6:
-            return CommandResult(False, f"tilt beyond ANGLE_MAX {amax:.2f} rad")
+            return CommandResult(False, f"tilt beyond ATC_ANGLE_MAX "
+                                        f"{self.p('ATC_ANGLE_MAX'):g} deg")
         if "attitude" not in self.mode.accepts:
             return CommandResult(False, f"{self.mode.name} takes no attitude targets")
         if self.mode.name in ("STABILIZE", "ALT_HOLD"):
@@ -935,18 +992,21 @@ class FlightController:
     def _cross_check(self, name: str, value: float) -> str:
         """Settings that contradict each other, or that a flight would trip over, are
         refused with the reason (ParamStore validator)."""
-        if name == "SUP_TILT_MAX" and value < self.p("ANGLE_MAX") + SUP_TILT_MARGIN_RAD:
-            return (f"SUP_TILT_MAX must be >= ANGLE_MAX+{SUP_TILT_MARGIN_RAD:g} "
-                    f"({self.p('ANGLE_MAX') + SUP_TILT_MARGIN_RAD:.2f})")
-        if name == "ANGLE_MAX" and value > self.p("SUP_TILT_MAX") - SUP_TILT_MARGIN_RAD:
-            return (f"ANGLE_MAX must be <= SUP_TILT_MAX-{SUP_TILT_MARGIN_RAD:g} "
-                    f"({self.p('SUP_TILT_MAX') - SUP_TILT_MARGIN_RAD:.2f})")
+        # (ATC_ANGLE_MAX in deg and PILOT_Y_RATE in deg/s, as ArduCopter; SUP_* in rad)
+        if name == "SUP_TILT_MAX" and value < self.angle_max_rad + SUP_TILT_MARGIN_RAD:
+            return (f"SUP_TILT_MAX must be >= ATC_ANGLE_MAX+{SUP_TILT_MARGIN_RAD:g} rad "
+                    f"({self.angle_max_rad + SUP_TILT_MARGIN_RAD:.2f})")
+        if name == "ATC_ANGLE_MAX" and \
+                math.radians(value) > self.p("SUP_TILT_MAX") - SUP_TILT_MARGIN_RAD:
+            top = math.degrees(self.p("SUP_TILT_MAX") - SUP_TILT_MARGIN_RAD)
+            return f"ATC_ANGLE_MAX must be <= SUP_TILT_MAX-20 deg ({top:.1f} deg)"
         if name == "SUP_RATE_MAX":
-            floor = max(SUP_RATE_FLOOR_RADS, 2.0 * self.p("PILOT_Y_RATE"))
+            floor = max(SUP_RATE_FLOOR_RADS, 2.0 * self.pilot_y_rate_rads)
             if value < floor:
                 return f"SUP_RATE_MAX must be >= {floor:g} rad/s (normal flight)"
-        if name == "PILOT_Y_RATE" and 2.0 * value > self.p("SUP_RATE_MAX"):
-            return f"PILOT_Y_RATE must be <= SUP_RATE_MAX/2 ({self.p('SUP_RATE_MAX') / 2:g})"
+        if name == "PILOT_Y_RATE" and 2.0 * math.radians(value) > self.p("SUP_RATE_MAX"):
+            top = math.degrees(self.p("SUP_RATE_MAX") / 2)
+            return f"PILOT_Y_RATE must be <= SUP_RATE_MAX/2 ({top:.0f} deg/s)"
         if name == "CTRL_PRESET" and int(value) == PRESETS.index("thesis") \
                 and self.armed and not self.landed:
             return "CTRL_PRESET thesis refused in flight: unstable"

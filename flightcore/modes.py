@@ -139,7 +139,7 @@ class Mode:
     def manual_attitude(fc: FlightController, est: StateEstimate, dt: float) -> tuple[float, float]:
         """Roll/pitch setpoints from the sticks; advances the pilot's yaw target."""
         s = fc.sticks
-        amax = fc.p("ANGLE_MAX")
+        amax = fc.angle_max_rad
         fc.pilot_yaw_rad = pilot_yaw(fc, dt)
         # stick forward (pitch > 0) means nose down = positive thesis ϑ; roll right = +φ
         return s.roll * amax, s.pitch * amax
@@ -177,12 +177,12 @@ class AltHoldMode(Mode):
 
     def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
         roll, pitch = self.manual_attitude(fc, est, dt)
-        climb = fc.sticks.climb_rate(fc.p("PILOT_SPEED_UP"), fc.p("PILOT_SPEED_DN"))
+        climb = fc.sticks.climb_rate(fc.p("PILOT_SPD_UP"), fc.pilot_spd_dn_ms)
         if fc.landed and climb <= 0.0:
             fc.shaper.reset(est.pos_nwu_m)
             return self.idle(fc, est)
-        fc.shaper.step((math.nan, math.nan, math.nan), dt, 0.0, fc.p("PILOT_SPEED_UP"),
-                       fc.p("PILOT_SPEED_DN"), fc.p("WPNAV_ACCEL"), (0.0, 0.0, climb))
+        fc.shaper.step((math.nan, math.nan, math.nan), dt, 0.0, fc.p("PILOT_SPD_UP"),
+                       fc.pilot_spd_dn_ms, fc.p("WP_ACC"), (0.0, 0.0, climb))
         fc.mark_flying()
         r = fc.shaper.reference(fc.pilot_yaw_rad)
         r.xy_mode = XyMode.ATTITUDE
@@ -225,8 +225,8 @@ class GuidedMode(Mode):
         target = g.pos_nwu_m if g.kind == "position" else (math.nan, math.nan, math.nan)
         if g.kind == "velocity" and math.isfinite(g.pos_nwu_m[2]):
             target = (math.nan, math.nan, g.pos_nwu_m[2])
-        fc.shaper.step(target, dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"), fc.p("WPNAV_SPEED_DN"),
-                       fc.p("WPNAV_ACCEL"), g.vel_nwu_ms)
+        fc.shaper.step(target, dt, fc.speed_xy, fc.p("WP_SPD_UP"), fc.p("WP_SPD_DN"),
+                       fc.p("WP_ACC"), g.vel_nwu_ms)
         if g.taking_off and fc.shaper.pos[2] >= g.pos_nwu_m[2] - 0.05:
             g.taking_off = False
         if not fc.landed or fc.shaper.pos[2] > 0.2:
@@ -251,26 +251,26 @@ class LoiterMode(Mode):
 
     def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
         s = fc.sticks
-        climb = s.climb_rate(fc.p("PILOT_SPEED_UP"), fc.p("PILOT_SPEED_DN"))
+        climb = s.climb_rate(fc.p("PILOT_SPD_UP"), fc.pilot_spd_dn_ms)
         if fc.landed and climb <= 0.0:
             fc.shaper.reset(est.pos_nwu_m)
             fc.guided.pos_nwu_m = tuple(est.pos_nwu_m)  # type: ignore[assignment]
             return self.idle(fc, est)
         fc.mark_flying()
         fc.pilot_yaw_rad = pilot_yaw(fc, dt)
-        speed = fc.p("LOIT_SPEED")
+        speed = fc.p("LOIT_SPEED_MS")
         psi = est.euler_rad[2]
         # stick forward → along the heading; stick right → to the right (−y in FLU)
         vb_x, vb_y = s.pitch * speed, -s.roll * speed
         vx = math.cos(psi) * vb_x - math.sin(psi) * vb_y
         vy = math.sin(psi) * vb_x + math.cos(psi) * vb_y
         if abs(s.pitch) > 0.05 or abs(s.roll) > 0.05 or abs(climb) > 0.0:
-            fc.shaper.step((math.nan, math.nan, math.nan), dt, speed, fc.p("PILOT_SPEED_UP"),
-                           fc.p("PILOT_SPEED_DN"), fc.p("WPNAV_ACCEL"), (vx, vy, climb))
+            fc.shaper.step((math.nan, math.nan, math.nan), dt, speed, fc.p("PILOT_SPD_UP"),
+                           fc.pilot_spd_dn_ms, fc.p("WP_ACC"), (vx, vy, climb))
             fc.guided.pos_nwu_m = tuple(fc.shaper.pos)  # type: ignore[assignment]
         else:
-            fc.shaper.step(fc.guided.pos_nwu_m, dt, speed, fc.p("PILOT_SPEED_UP"),
-                           fc.p("PILOT_SPEED_DN"), fc.p("WPNAV_ACCEL"))
+            fc.shaper.step(fc.guided.pos_nwu_m, dt, speed, fc.p("PILOT_SPD_UP"),
+                           fc.pilot_spd_dn_ms, fc.p("WP_ACC"))
         return fc.shaper.reference(fc.pilot_yaw_rad)
 
 
@@ -290,9 +290,9 @@ class BrakeMode(Mode):
     def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
         if fc.landed:
             return self.idle(fc, est)
-        # target = where it is going: the shaper then decelerates at WPNAV_ACCEL
-        fc.shaper.step((math.nan, math.nan, math.nan), dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"),
-                       fc.p("WPNAV_SPEED_DN"), 2.0 * fc.p("WPNAV_ACCEL"))
+        # target = where it is going: the shaper then decelerates at WP_ACC
+        fc.shaper.step((math.nan, math.nan, math.nan), dt, fc.speed_xy, fc.p("WP_SPD_UP"),
+                       fc.p("WP_SPD_DN"), 2.0 * fc.p("WP_ACC"))
         return fc.shaper.reference(self.yaw)
 
 
@@ -384,8 +384,8 @@ class RtlMode(Mode):
                 self.phase = "land"
         else:
             return fc.descend((tx, ty), self.yaw, dt)
-        fc.shaper.step(target, dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"), fc.p("WPNAV_SPEED_DN"),
-                       fc.p("WPNAV_ACCEL"))
+        fc.shaper.step(target, dt, fc.speed_xy, fc.p("WP_SPD_UP"), fc.p("WP_SPD_DN"),
+                       fc.p("WP_ACC"))
         return fc.shaper.reference(self.yaw)
 
 
@@ -465,8 +465,8 @@ class AutoMode(Mode):
         if it is None:
             if fc.landed:
                 return self.idle(fc, est)
-            fc.shaper.step(fc.guided.pos_nwu_m, dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"),
-                           fc.p("WPNAV_SPEED_DN"), fc.p("WPNAV_ACCEL"))
+            fc.shaper.step(fc.guided.pos_nwu_m, dt, fc.speed_xy, fc.p("WP_SPD_UP"),
+                           fc.p("WP_SPD_DN"), fc.p("WP_ACC"))
             return fc.shaper.reference(self.yaw)
         if self.sub is not None:
             return self.sub.run(fc, est, dt)
@@ -489,7 +489,7 @@ class AutoMode(Mode):
         else:  # NAV_WAYPOINT, NAV_LOITER_TIME
             target = it.pos_nwu_m
             radius = it.param2 if it.cmd == MissionCmd.NAV_WAYPOINT and it.param2 > 0 \
-                else fc.p("WPNAV_RADIUS")
+                else fc.p("WP_RADIUS_M")
             d = math.dist(pos, target)
             if self.hold_until is None and d <= radius:
                 self.hold_until = fc.t_s + max(0.0, it.param1)
@@ -497,8 +497,8 @@ class AutoMode(Mode):
                 self._next(fc)
         if fc.landed and it.cmd != MissionCmd.NAV_TAKEOFF:
             return self.idle(fc, est)
-        fc.shaper.step(target, dt, fc.speed_xy, fc.p("WPNAV_SPEED_UP"), fc.p("WPNAV_SPEED_DN"),
-                       fc.p("WPNAV_ACCEL"))
+        fc.shaper.step(target, dt, fc.speed_xy, fc.p("WP_SPD_UP"), fc.p("WP_SPD_DN"),
+                       fc.p("WP_ACC"))
         return fc.shaper.reference(self.yaw)
 
 
@@ -529,7 +529,7 @@ MODE_BY_NUMBER: dict[int, type[Mode]] = {m.number: m for m in MODES.values()}
 def pilot_yaw(fc: FlightController, dt: float) -> float:
     """The pilot's yaw target advanced by the yaw stick. The stick is pilot convention
     (right = clockwise, as MANUAL_CONTROL.r and RC yaw), ψ is counter-clockwise: hence −."""
-    return _wrap(fc.pilot_yaw_rad - fc.sticks.yaw * fc.p("PILOT_Y_RATE") * dt)
+    return _wrap(fc.pilot_yaw_rad - fc.sticks.yaw * fc.pilot_y_rate_rads * dt)
 
 
 def _wrap(a: float) -> float:

@@ -14,8 +14,8 @@ not declare (a plug-in controller's parameters, not loaded this time) are kept a
 on every save and named once in :attr:`ParamStore.load_warnings`.
 
 Values that travelled as float32 (MAVLink's PARAM_SET) are checked with ``as_float32``: a
-value whose float32 rounding equals a range end's is that end (1.2 arrives as
-1.2000000477, and is ANGLE_MAX's maximum 1.2).
+value whose float32 rounding equals a range end's is that end (0.1 arrives as
+0.10000000149, and is WP_SPD's minimum 0.1).
 
 Per-run overrides (``mavquad run --controller/--gains/--param``) are set inside
 :meth:`ParamStore.overriding`: they are in force for this run, but the file keeps what a
@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from flightcore.renames import RENAMED, UNIT_CHANGED
 from flightcore.storage import StoredFileError, read_stored, write_atomic
 
 __all__ = ["ParamDef", "ParamFileError", "ParamStore", "ParamValueError", "SetResult",
@@ -149,7 +150,7 @@ class ParamStore:
     def add_validator(self, validator: Callable[[str, float], str]) -> None:
         """Ask ``validator(name, value)`` before each notified change that passed the
         range checks: "" lets it through, anything else is the refusal's reason (checks
-        across parameters: SUP_TILT_MAX against ANGLE_MAX, …). Loading a file is not
+        across parameters: SUP_TILT_MAX against ATC_ANGLE_MAX, …). Loading a file is not
         cross-checked (its values arrive one by one, in any order)."""
         if validator not in self._validators:
             self._validators.append(validator)
@@ -309,6 +310,7 @@ class ParamStore:
         if not isinstance(data, dict):
             raise ParamFileError(f"parameter file {path}: must be a JSON object of "
                                  f"NAME: value, got {type(data).__name__}")
+        data = self._migrate(path, data)
         bad: list[str] = []
         accepted: dict[str, float] = {}
         unknown: dict[str, Any] = {}
@@ -334,6 +336,45 @@ class ParamStore:
             self.load_warnings.append(
                 f"{path}: {len(unknown)} unknown entr{'y' if len(unknown) == 1 else 'ies'} "
                 f"kept as they are but not used (a plug-in's parameters?): {names}")
+
+
+    def _migrate(self, path: Path, data: dict[str, Any]) -> dict[str, Any]:
+        """A file of an earlier mavquad release: its renamed entries under their
+        ArduCopter 4.7 names, values converted once (:mod:`flightcore.renames`), one
+        line each in load_warnings. A converted value outside the new range is clamped
+        into it (and the line says so); an entry of both names keeps the new one."""
+        legacy = [n for n in data if n in RENAMED and n not in self._defs]
+        if not legacy:
+            return data
+        out = dict(data)
+        moves = [RENAMED[n] for n in legacy]
+        moves += [r for n, r in UNIT_CHANGED.items() if n in data and n in self._defs]
+        for r in moves:
+            value = out.pop(r.old)
+            if r.new not in self._defs:
+                out[r.old] = value  # (not declared in this build: kept as it was)
+                continue
+            if r.new in data and r.new != r.old:
+                self.load_warnings.append(
+                    f"{path}: {r.old} dropped: the file has {r.new} as well (kept)")
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value):
+                out[r.new] = value  # refused below, under the new name
+                continue
+            d = self._defs[r.new]
+            v = r.convert(float(value))
+            v = float(round(v)) if d.is_int else round(v, 6)
+            clamped = min(max(v, d.min), d.max)
+            note = f" (clamped to {clamped:g}: outside [{d.min:g}, {d.max:g}])" \
+                if clamped != v else ""
+            out[r.new] = clamped
+            what = (f"{r.old} is now {r.new}" if r.new != r.old
+                    else f"{r.old} is now in {r.new_unit}")
+            self.load_warnings.append(
+                f"{path}: {what} (ArduCopter 4.7): {value:g} {r.old_unit} -> "
+                f"{clamped:g} {r.new_unit}{note}; saved under the new name from now on")
+        return out
 
 
 def _float32(v: float) -> float:

@@ -7,10 +7,10 @@
 - PARAM_REQUEST_READ: by index (``param_index`` ≥ 0) or by name (−1); unknown ones are
   not answered and not announced (as ArduPilot; clients probe names), only logged.
 - PARAM_SET: validated by ``ParamStore.set`` (range, whole numbers for integer
-  parameters, finite; compared as float32, so a range end such as ANGLE_MAX 1.2 can be
+  parameters, finite; compared as float32, so a range end such as ATC_ANGLE_MAX 80 can be
   set) and ALWAYS echoed with PARAM_VALUE to every link: the new value, or the old one
   when refused, plus a STATUSTEXT with the reason (once for a run of identical retries).
-  Names are NUL-padded: only trailing NULs are stripped (" WPNAV_SPEED" is unknown).
+  Names are NUL-padded: only trailing NULs are stripped (" WP_SPD" is unknown).
   Changes made any other way (a preset writing all gains) are broadcast too.
 - Storing: with a parameter file, the new value is in force at once but echoed only once
   the file holding it is durable (written by the bridge's

@@ -127,10 +127,10 @@ def test_param_list_complete(gcs):
     assert sorted(got) == list(range(count))
     assert elapsed < 1.0, f"full download took {elapsed:.2f} s"
     names = {m.param_id for m in got.values()}
-    assert "WPNAV_SPEED" in names and "CTRL_TYPE" in names
+    assert "WP_SPD" in names and "CTRL_TYPE" in names
     ctrl = next(m for m in got.values() if m.param_id == "CTRL_TYPE")
     assert ctrl.param_type == M.MAV_PARAM_TYPE_INT32
-    speed = next(m for m in got.values() if m.param_id == "WPNAV_SPEED")
+    speed = next(m for m in got.values() if m.param_id == "WP_SPD")
     assert speed.param_type == M.MAV_PARAM_TYPE_REAL32
 
 
@@ -142,26 +142,26 @@ def _param_set(gcs, name: str, value: float, ptype: int = M.MAV_PARAM_TYPE_REAL3
 
 def test_param_read_by_name_and_index(gcs):
     drain(gcs)
-    gcs.mav.param_request_read_send(1, 1, b"WPNAV_SPEED", -1)
-    m = wait_for(gcs, "PARAM_VALUE", 2.0, lambda m: m.param_id == "WPNAV_SPEED")
+    gcs.mav.param_request_read_send(1, 1, b"WP_SPD", -1)
+    m = wait_for(gcs, "PARAM_VALUE", 2.0, lambda m: m.param_id == "WP_SPD")
     assert m is not None
     gcs.mav.param_request_read_send(1, 1, b"", m.param_index)
     m2 = wait_for(gcs, "PARAM_VALUE", 2.0, lambda x: x.param_index == m.param_index)
-    assert m2 is not None and m2.param_id == "WPNAV_SPEED"
+    assert m2 is not None and m2.param_id == "WP_SPD"
 
 
 def test_param_set_accepted_refused_nan_and_int_type(gcs):
-    m = _param_set(gcs, "WPNAV_SPEED", 6.5)
+    m = _param_set(gcs, "WP_SPD", 6.5)
     assert m is not None and m.param_value == pytest.approx(6.5)
     # out of range: echo of the old value and a reason
     drain(gcs)
-    gcs.mav.param_set_send(1, 1, b"WPNAV_SPEED", 1000.0, M.MAV_PARAM_TYPE_REAL32)
-    echo = wait_for(gcs, "PARAM_VALUE", 2.0, lambda x: x.param_id == "WPNAV_SPEED")
+    gcs.mav.param_set_send(1, 1, b"WP_SPD", 1000.0, M.MAV_PARAM_TYPE_REAL32)
+    echo = wait_for(gcs, "PARAM_VALUE", 2.0, lambda x: x.param_id == "WP_SPD")
     assert echo is not None and echo.param_value == pytest.approx(6.5)
-    st = wait_for(gcs, "STATUSTEXT", 2.0, lambda x: "WPNAV_SPEED" in x.text)
+    st = wait_for(gcs, "STATUSTEXT", 2.0, lambda x: "WP_SPD" in x.text)
     assert st is not None
     # NaN
-    m = _param_set(gcs, "WPNAV_SPEED", math.nan)
+    m = _param_set(gcs, "WP_SPD", math.nan)
     assert m is not None and m.param_value == pytest.approx(6.5)
     # integer parameter sent as REAL32 keeps INT32
     m = _param_set(gcs, "CTRL_TYPE", 1.0, M.MAV_PARAM_TYPE_REAL32)
@@ -170,7 +170,7 @@ def test_param_set_accepted_refused_nan_and_int_type(gcs):
     assert m is not None and m.param_value == 1.0
     m = _param_set(gcs, "CTRL_TYPE", 0.0, M.MAV_PARAM_TYPE_INT32)
     assert m is not None and m.param_value == 0.0
-    m = _param_set(gcs, "WPNAV_SPEED", 5.0)
+    m = _param_set(gcs, "WP_SPD", 5.0)
     assert m is not None and m.param_value == pytest.approx(5.0)
 
 
@@ -333,6 +333,6 @@ def test_two_ground_stations(vehicle, gcs):
     assert ack is not None and ack.target_component == 191
     assert wait_for(gcs, "COMMAND_ACK", 0.7) is None
     # a PARAM_SET echo goes to everyone
-    gcs.mav.param_set_send(1, 1, b"WPNAV_RADIUS", 1.5, M.MAV_PARAM_TYPE_REAL32)
-    assert wait_for(gcs, "PARAM_VALUE", 2.0, lambda m: m.param_id == "WPNAV_RADIUS")
-    assert wait_for(qgc, "PARAM_VALUE", 2.0, lambda m: m.param_id == "WPNAV_RADIUS")
+    gcs.mav.param_set_send(1, 1, b"WP_RADIUS_M", 1.5, M.MAV_PARAM_TYPE_REAL32)
+    assert wait_for(gcs, "PARAM_VALUE", 2.0, lambda m: m.param_id == "WP_RADIUS_M")
+    assert wait_for(qgc, "PARAM_VALUE", 2.0, lambda m: m.param_id == "WP_RADIUS_M")

@@ -85,12 +85,14 @@ BAD_OPTIONS = [
     (("run", "--serial", ":57600"), ["--serial", "DEVICE[:BAUD]"]),
     (("run", "--no-mavlink", "--out", "udp:127.0.0.1:30990"), ["--no-mavlink", "--out"]),
     # --param
-    (("run", "--param", "WPNAV_SPED=3"), ["--param", "unknown", "did you mean WPNAV_SPEED?"]),
-    (("run", "--param", "WPNAV_SPEED=99"), ["--param", "WPNAV_SPEED", "outside [0.1, 20]"]),
-    (("run", "--param", "WPNAV_SPEED=fast"), ["--param", "must be a number"]),
-    (("run", "--param", "WPNAV_SPEED"), ["--param", "NAME=VALUE"]),
+    (("run", "--param", "WP_SPDD=3"), ["--param", "unknown", "did you mean WP_SPD?"]),
+    (("run", "--param", "WPNAV_SPEED=3"),
+     ["--param", "unknown", "ArduCopter 4.7's name is WP_SPD"]),
+    (("run", "--param", "WP_SPD=99"), ["--param", "WP_SPD", "outside [0.1, 20]"]),
+    (("run", "--param", "WP_SPD=fast"), ["--param", "must be a number"]),
+    (("run", "--param", "WP_SPD"), ["--param", "NAME=VALUE"]),
     (("run", "--param", "CTRL_TYPE=1.5"), ["--param", "whole number"]),
-    (("run", "--param", "WPNAV_SPEED=nan"), ["--param", "finite"]),
+    (("run", "--param", "WP_SPD=nan"), ["--param", "finite"]),
     # step
     (("step", "--scenario", "rol"), ["--scenario rol", "did you mean roll?"]),
     (("step", "--seed", "-2"), ["--seed"]),
@@ -246,16 +248,16 @@ def test_overrides_are_not_saved_but_a_ground_station_set_is(tmp_path) -> None:
     """--gains/--controller/--param set this run only; a PARAM_SET is stored and saved.
     A second emulator on the first one's --listen port is refused."""
     p = tmp_path / "p.json"
-    p.write_text(json.dumps({"CTRL_TYPE": 1, "WPNAV_SPEED": 4.0}) + "\n")
+    p.write_text(json.dumps({"CTRL_TYPE": 1, "WP_SPD": 4.0}) + "\n")
     before = p.read_text()
     with Vehicle("--params", str(p), "--gains", "thesis", "--controller", "smc",
-                 "--param", "WPNAV_SPEED=3", "--param", "LAND_SPEED=0.8",
+                 "--param", "WP_SPD=3", "--param", "LAND_SPD_MS=0.8",
                  workdir=tmp_path) as v:
         c = v.connect()
         assert p.read_text() == before
         assert "per-run overrides" in v.log_text()
-        c.mav.param_request_read_send(1, 1, b"WPNAV_SPEED", -1)
-        pv = wait_for(c, "PARAM_VALUE", 5.0, lambda m: m.param_id == "WPNAV_SPEED")
+        c.mav.param_request_read_send(1, 1, b"WP_SPD", -1)
+        pv = wait_for(c, "PARAM_VALUE", 5.0, lambda m: m.param_id == "WP_SPD")
         assert pv is not None and abs(pv.param_value - 3.0) < 1e-6  # the override in force
         c.mav.param_request_read_send(1, 1, b"CTRL_TYPE", -1)
         pv = wait_for(c, "PARAM_VALUE", 5.0, lambda m: m.param_id == "CTRL_TYPE")
@@ -266,15 +268,15 @@ def test_overrides_are_not_saved_but_a_ground_station_set_is(tmp_path) -> None:
                          "--out", f"udp:127.0.0.1:{free_udp_port()}")
         _refused(other, "--listen", f"port {v.listen_port} is already in use")
 
-        c.mav.param_set_send(1, 1, b"LAND_SPEED", 0.7, M.MAV_PARAM_TYPE_REAL32)
-        pv = wait_for(c, "PARAM_VALUE", 5.0, lambda m: m.param_id == "LAND_SPEED")
+        c.mav.param_set_send(1, 1, b"LAND_SPD_MS", 0.7, M.MAV_PARAM_TYPE_REAL32)
+        pv = wait_for(c, "PARAM_VALUE", 5.0, lambda m: m.param_id == "LAND_SPD_MS")
         assert pv is not None and abs(pv.param_value - 0.7) < 1e-6
         end = time.monotonic() + 5.0
         while p.read_text() == before and time.monotonic() < end:
             time.sleep(0.05)
     saved = json.loads(p.read_text())
-    assert abs(saved["LAND_SPEED"] - 0.7) < 1e-6  # the ground station's value is stored
-    assert saved["CTRL_TYPE"] == 1 and saved["WPNAV_SPEED"] == 4.0  # overrides are not
+    assert abs(saved["LAND_SPD_MS"] - 0.7) < 1e-6  # the ground station's value is stored
+    assert saved["CTRL_TYPE"] == 1 and saved["WP_SPD"] == 4.0  # overrides are not
     assert saved["CTRL_PRESET"] == 0  # nor the preset...
     from flightcore.controllers.base import REGISTRY
 

@@ -36,7 +36,7 @@ def test_takeoff_hold_step_and_land(controller: str, sensors: str) -> None:
     fc, plant = sim.fc, sim.plant
     assert fc.controller.name == controller
     _takeoff(sim)
-    sim.run_for(15.0)  # climb at WPNAV_SPEED_UP and settle
+    sim.run_for(15.0)  # climb at WP_SPD_UP and settle
     assert fc.mode.name == "GUIDED" and fc.armed and not fc.landed
 
     n = int(round(HOLD_S / sim.dt_s))

@@ -183,7 +183,7 @@ def test_crash_check_disarms_a_vehicle_that_cannot_follow_its_attitude():
 def test_contradicting_settings_are_refused_with_the_old_value_echoed():
     with Vehicle(speedup="4") as v:
         c = v.connect(timeout=40.0)
-        for name, bad, old in (("SUP_TILT_MAX", 0.7, 1.4), ("ANGLE_MAX", 1.2, 0.6),
+        for name, bad, old in (("SUP_TILT_MAX", 0.7, 1.4), ("ATC_ANGLE_MAX", 70.0, 35.0),
                                ("SUP_RATE_MAX", 1.0, 20.0)):
             echo = _set_param(c, name, bad)
             assert echo is not None and abs(echo.param_value - old) < 1e-6, (name, echo)

@@ -111,7 +111,7 @@ def test_nan_setpoints_are_refused_and_the_vehicle_keeps_flying() -> None:
     assert not sim.fc.set_guided_target(pos_nwu_m=(math.nan, 0.0, 5.0)).ok
     assert not sim.fc.set_guided_target(vel_nwu_ms=(math.inf, 0.0, 0.0)).ok
     assert not sim.fc.set_attitude_target(math.nan, 0.0, 0.0).ok
-    assert not sim.fc.set_attitude_target(2.0, 0.0, 0.0).ok  # beyond ANGLE_MAX
+    assert not sim.fc.set_attitude_target(2.0, 0.0, 0.0).ok  # beyond ATC_ANGLE_MAX
     assert not sim.fc.set_manual(0.0, math.nan, 0.0, 0.5).ok
     sim.run_for(2.0)
     assert sim.plant.truth().pos_nwu_m[2] == pytest.approx(5.0, abs=0.05)
@@ -192,11 +192,11 @@ def test_real_time_runner_keeps_absolute_deadlines() -> None:
     assert p["resyncs"] == 0
 
 
-def test_arming_check_zero_skips_the_sensor_checks_but_not_the_mode() -> None:
+def test_arming_skipchk_all_skips_the_sensor_checks_but_not_the_mode() -> None:
     sim = Simulation(SimConfig(sensors="noisy"))
     sim.run_for(0.01)
     assert not sim.fc.arm().ok  # estimator not ready yet
-    assert sim.params.set("ARMING_CHECK", 0).ok
+    assert sim.params.set("ARMING_SKIPCHK", -1).ok
     assert sim.fc.set_mode("LAND").ok
     r = sim.fc.arm()
     assert not r.ok and "not armable" in r.reason

@@ -380,7 +380,7 @@ def test_params_float_int_and_controller_switch_in_flight(flight: Flight) -> Non
         assert await param.get_param_float("PID_RLL_P") == pytest.approx(p0)
         allp = await param.get_all_params()
         names = {p.name for p in allp.int_params} | {p.name for p in allp.float_params}
-        assert {"CTRL_TYPE", "PID_RLL_P", "WPNAV_SPEED"} <= names
+        assert {"CTRL_TYPE", "PID_RLL_P", "WP_SPD"} <= names
 
     flight.run(go(), 120.0)
 

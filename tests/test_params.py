@@ -116,20 +116,20 @@ def test_parameter_doc_is_generated_from_the_declarations() -> None:
 
 def test_overrides_are_in_force_but_not_saved_until_a_real_set(tmp_path) -> None:
     path = tmp_path / "p.json"
-    path.write_text(json.dumps({"WPNAV_SPEED": 4.0}))
+    path.write_text(json.dumps({"WP_SPD": 4.0}))
     s = ParamStore(all_param_defs(), path=path)
     before = path.read_text()
-    assert s.override("WPNAV_SPEED", 3.0).ok and s["WPNAV_SPEED"] == 3.0
+    assert s.override("WP_SPD", 3.0).ok and s["WP_SPD"] == 3.0
     with s.overriding():
         assert s.set("PID_RLL_P", 2.0).ok
         s.save(path)  # a no-op while overriding
-    assert not s.override("WPNAV_SPEED", 99.0).ok and s["WPNAV_SPEED"] == 3.0
+    assert not s.override("WP_SPD", 99.0).ok and s["WP_SPD"] == 3.0
     assert path.read_text() == before
-    assert sorted(s.overridden()) == ["PID_RLL_P", "WPNAV_SPEED"]
-    assert s.set("LAND_SPEED", 0.7).ok  # an ordinary set saves stored values only
+    assert sorted(s.overridden()) == ["PID_RLL_P", "WP_SPD"]
+    assert s.set("LAND_SPD_MS", 0.7).ok  # an ordinary set saves stored values only
     saved = json.loads(path.read_text())
-    assert saved["WPNAV_SPEED"] == 4.0 and saved["LAND_SPEED"] == 0.7
+    assert saved["WP_SPD"] == 4.0 and saved["LAND_SPD_MS"] == 0.7
     assert saved["PID_RLL_P"] == s.definition("PID_RLL_P").default
-    assert s.set("WPNAV_SPEED", 6.0).ok  # a ground station's set: stored from now on
-    assert json.loads(path.read_text())["WPNAV_SPEED"] == 6.0
+    assert s.set("WP_SPD", 6.0).ok  # a ground station's set: stored from now on
+    assert json.loads(path.read_text())["WP_SPD"] == 6.0
     assert s.overridden() == ["PID_RLL_P"]

@@ -221,8 +221,8 @@ _CASES = {
     "clash": ("Pd.prefix = 'PID'\nPd.param_defs = classmethod(lambda c: "
               "[ParamDef('PID_RLL_P', 1, 0, 2, '', 'x')])\nregister(Pd)",
               "parameter PID_RLL_P is already declared by 'pid'"),
-    "flight clash": ("Pd.param_defs = classmethod(lambda c: [ParamDef('ANGLE_MAX', 1, 0, 2,"
-                     " 'rad', 'x')])\nregister(Pd)", "ANGLE_MAX is a flight-core parameter"),
+    "flight clash": ("Pd.param_defs = classmethod(lambda c: [ParamDef('ATC_ANGLE_MAX', 1, 0, 2,"
+                     " 'rad', 'x')])\nregister(Pd)", "ATC_ANGLE_MAX is a flight-core parameter"),
     "too long": ("Pd.prefix = 'MUCH_TOO_LONG'\nregister(Pd)",
                  "parameter name 'MUCH_TOO_LONG_A_P' must have 1..16 characters"),
     "preset": ("Pd.PRESETS = {'thesis': {'QQ_B_P': 1.0}}\nregister(Pd)",

@@ -70,7 +70,7 @@ def _signed_param_set(value: float, key: bytes, link_id: int = 7) -> bytes:
     mav.signing.sign_outgoing = True
     mav.signing.link_id = link_id
     mav.signing.timestamp = wall_timestamp()
-    return mav.param_set_encode(1, 1, b"WPNAV_SPEED", value,
+    return mav.param_set_encode(1, 1, b"WP_SPD", value,
                                 M.MAV_PARAM_TYPE_REAL32).pack(mav)
 
 
@@ -82,19 +82,19 @@ def test_signed_clients_fly_others_change_nothing(tmp_path: Path) -> None:
                  workdir=tmp_path) as v:
         good = _client(v, KEY)
         assert good.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
-        before = _param(good, "WPNAV_SPEED")
+        before = _param(good, "WP_SPD")
         assert before is not None
 
         # no key and the wrong key: PARAM_SET and arming change nothing, no answer
         for key in (None, hashlib.sha256(b"wrong").digest()):
             bad = _client(v, key, sysid=254, timeout=3.0)
             drain(bad)
-            bad.mav.param_set_send(1, 1, b"WPNAV_SPEED", before + 1.0,
+            bad.mav.param_set_send(1, 1, b"WP_SPD", before + 1.0,
                                    M.MAV_PARAM_TYPE_REAL32)
             bad.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0,
                                       0, 0, 0)
             assert wait_for(bad, "COMMAND_ACK", 2.0) is None
-        assert _param(good, "WPNAV_SPEED") == pytest.approx(before)
+        assert _param(good, "WP_SPD") == pytest.approx(before)
         hb = wait_for(good, "HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1)
         assert hb is not None and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
 
@@ -106,14 +106,14 @@ def test_signed_clients_fly_others_change_nothing(tmp_path: Path) -> None:
         pkt = _signed_param_set(before + 2.0, KEY)
         good.port.sendto(pkt, ("127.0.0.1", v.listen_port))
         time.sleep(0.5)
-        assert _param(good, "WPNAV_SPEED") == pytest.approx(before + 2.0)
-        good.mav.param_set_send(1, 1, b"WPNAV_SPEED", before, M.MAV_PARAM_TYPE_REAL32)
+        assert _param(good, "WP_SPD") == pytest.approx(before + 2.0)
+        good.mav.param_set_send(1, 1, b"WP_SPD", before, M.MAV_PARAM_TYPE_REAL32)
         assert wait_for(good, "PARAM_VALUE", 5.0,
-                        lambda m: m.param_id == "WPNAV_SPEED"
+                        lambda m: m.param_id == "WP_SPD"
                         and abs(m.param_value - before) < 1e-3) is not None
         good.port.sendto(pkt, ("127.0.0.1", v.listen_port))
         time.sleep(0.5)
-        assert _param(good, "WPNAV_SPEED") == pytest.approx(before)
+        assert _param(good, "WP_SPD") == pytest.approx(before)
 
         # a flood of unsigned packets: one STATUSTEXT about it, not one per packet
         drain(good)
@@ -161,7 +161,7 @@ def test_key_and_timestamp_survive_a_restart(tmp_path: Path) -> None:
         c.port.sendto(pkt, ("127.0.0.1", v.listen_port))
         time.sleep(0.5)
         c.setup_signing(KEY, sign_outgoing=True)
-        assert _param(c, "WPNAV_SPEED") == pytest.approx(7.5)
+        assert _param(c, "WP_SPD") == pytest.approx(7.5)
         ts_running = json.loads(state.read_text())["timestamp"]
         _stop_and_summary(v)
     stored = json.loads(state.read_text())
@@ -170,16 +170,16 @@ def test_key_and_timestamp_survive_a_restart(tmp_path: Path) -> None:
 
     with Vehicle("--params", str(params), workdir=tmp_path) as v:
         good = _client(v, KEY)
-        assert _param(good, "WPNAV_SPEED") == pytest.approx(7.5)
-        good.mav.param_set_send(1, 1, b"WPNAV_SPEED", 5.0, M.MAV_PARAM_TYPE_REAL32)
+        assert _param(good, "WP_SPD") == pytest.approx(7.5)
+        good.mav.param_set_send(1, 1, b"WP_SPD", 5.0, M.MAV_PARAM_TYPE_REAL32)
         assert wait_for(good, "PARAM_VALUE", 5.0,
-                        lambda m: m.param_id == "WPNAV_SPEED"
+                        lambda m: m.param_id == "WP_SPD"
                         and abs(m.param_value - 5.0) < 1e-3) is not None
         good.port.sendto(pkt, ("127.0.0.1", v.listen_port))  # the replay
         bare = _client(v, None, sysid=254, timeout=3.0)
-        bare.mav.param_set_send(1, 1, b"WPNAV_SPEED", 9.0, M.MAV_PARAM_TYPE_REAL32)
+        bare.mav.param_set_send(1, 1, b"WP_SPD", 9.0, M.MAV_PARAM_TYPE_REAL32)
         time.sleep(0.5)
-        assert _param(good, "WPNAV_SPEED") == pytest.approx(5.0)
+        assert _param(good, "WP_SPD") == pytest.approx(5.0)
         summary = _stop_and_summary(v)
     assert summary["mavlink"]["refused_replayed"] >= 1
     assert summary["mavlink"]["refused_unsigned"] >= 1

@@ -78,27 +78,28 @@ def test_writer_coalesces_a_burst_and_reports_failures(tmp_path) -> None:
 
 def test_loading_is_lossless_and_refuses_what_it_cannot_keep(tmp_path) -> None:
     p = tmp_path / "p.json"
-    for text, why in (("", "empty"), ("  \n", "empty"), ('{"ANGLE_MAX": 0.5', "JSON"),
-                      ('{"ANGLE_MAX": true}', "not true"), ('{"ANGLE_MAX": 7}', "outside"),
-                      ('{"CTRL_TYPE": 1.5}', "whole"), ('["ANGLE_MAX"]', "object")):
+    for text, why in (("", "empty"), ("  \n", "empty"), ('{"ATC_ANGLE_MAX": 30', "JSON"),
+                      ('{"ATC_ANGLE_MAX": true}', "not true"),
+                      ('{"ATC_ANGLE_MAX": 90}', "outside"),
+                      ('{"CTRL_TYPE": 1.5}', "whole"), ('["ATC_ANGLE_MAX"]', "object")):
         p.write_text(text)
         with pytest.raises(ParamFileError, match=why) as e:
             ParamStore(all_param_defs(), path=p)
         assert str(p) in str(e.value) and "\n" not in str(e.value)
         assert p.read_text() == text
-    p.write_bytes(b'{"ANGLE_MAX": 0.5, "X": "\xff"}')
+    p.write_bytes(b'{"ATC_ANGLE_MAX": 30, "X": "\xff"}')
     with pytest.raises(ParamFileError, match="UTF-8"):
         ParamStore(all_param_defs(), path=p)
-    p.write_text(json.dumps({"ANGLE_MAX": 0.5, "MY_PLUGIN_K": [1, 2], "ZZ_GAIN": 3}))
+    p.write_text(json.dumps({"ATC_ANGLE_MAX": 30, "MY_PLUGIN_K": [1, 2], "ZZ_GAIN": 3}))
     os.chmod(p, 0o644)
     s = ParamStore(all_param_defs(), path=p)
-    assert s["ANGLE_MAX"] == 0.5 and s.unknown_entries() == {"MY_PLUGIN_K": [1, 2],
-                                                             "ZZ_GAIN": 3}
+    assert s["ATC_ANGLE_MAX"] == 30 and s.unknown_entries() == {"MY_PLUGIN_K": [1, 2],
+                                                                 "ZZ_GAIN": 3}
     assert len(s.load_warnings) == 1 and "MY_PLUGIN_K, ZZ_GAIN" in s.load_warnings[0]
-    assert s.set("WPNAV_SPEED", 3.0).ok
+    assert s.set("WP_SPD", 3.0).ok
     saved = json.loads(p.read_text())
     assert saved["MY_PLUGIN_K"] == [1, 2] and saved["ZZ_GAIN"] == 3
-    assert saved["WPNAV_SPEED"] == 3.0 and p.stat().st_mode & 0o777 == 0o644
+    assert saved["WP_SPD"] == 3.0 and p.stat().st_mode & 0o777 == 0o644
 
 
 def test_float32_range_ends_are_the_ends() -> None:
@@ -107,7 +108,7 @@ def test_float32_range_ends_are_the_ends() -> None:
 
     def f32(v: float) -> float:
         return struct.unpack("<f", struct.pack("<f", v))[0]
-    for name in ("ANGLE_MAX", "MOT_SPIN_ARM", "SUP_TILT_MAX", "SMC_X_ETA", "SMC_YAW_ETA"):
+    for name in ("WP_SPD", "MOT_SPIN_ARM", "SUP_TILT_MAX", "SMC_X_ETA", "SMC_YAW_ETA"):
         d = s.definition(name)
         for end in (d.min, d.max):
             assert not s.validate(name, f32(end), as_float32=True), (name, end)
@@ -115,7 +116,7 @@ def test_float32_range_ends_are_the_ends() -> None:
             assert r.ok and s[name] == end  # snapped to the exact end
         above = f32(d.max) + 1e-6 * max(1.0, abs(d.max))
         assert s.validate(name, above, as_float32=True)
-    assert s.validate("ANGLE_MAX", 1.2000001)  # a float64 beyond the end stays refused
+    assert s.validate("WP_SPD", 20.000001)  # a float64 beyond the end stays refused
 
 
 # --------------------------------------------------------------------------- over MAVLink
@@ -189,46 +190,46 @@ def _texts(msgs: list) -> list[str]:
 
 def test_param_set_is_echoed_after_the_write_in_the_next_tick(rig) -> None:
     rig.ticks(5)
-    rig.param_set("SUP_TILT_MAX", 3.2)  # a range end too; lets ANGLE_MAX reach its own
+    rig.param_set("SUP_TILT_MAX", 3.2)  # a range end too
     rig.ticks(2)
     assert rig.sim.params["SUP_TILT_MAX"] == 3.2
-    rig.param_set("ANGLE_MAX", 1.2)  # the range end, as float32
+    rig.param_set("WP_SPD", 0.1)  # the range end, as float32 (0.10000000149)
     first = rig.ticks(1)
-    assert not _values(first, "ANGLE_MAX")  # handled, being written: no echo yet
+    assert not _values(first, "WP_SPD")  # handled, being written: no echo yet
     second = rig.ticks(1)
-    assert _values(second, "ANGLE_MAX") and rig.sim.params["ANGLE_MAX"] == 1.2
-    assert json.loads(rig.params_file.read_text())["ANGLE_MAX"] == 1.2
+    assert _values(second, "WP_SPD") and rig.sim.params["WP_SPD"] == 0.1
+    assert json.loads(rig.params_file.read_text())["WP_SPD"] == 0.1
     for i in range(30):  # a burst: few writes, each set echoed with the newest value
-        rig.param_set("WPNAV_SPEED", 1.0 + i * 0.1)
+        rig.param_set("WP_SPD", 1.0 + i * 0.1)
     writes = rig.bridge.store.writes
     msgs = rig.ticks(20)  # (the bridge reads input within a per-tick budget)
     assert rig.bridge.store.writes - writes < 30
-    assert _values(msgs, "WPNAV_SPEED")
-    assert json.loads(rig.params_file.read_text())["WPNAV_SPEED"] == pytest.approx(3.9)
+    assert _values(msgs, "WP_SPD")
+    assert json.loads(rig.params_file.read_text())["WP_SPD"] == pytest.approx(3.9)
 
 
 def test_names_are_nul_padded_not_space_padded(rig) -> None:
     rig.ticks(5)
-    before = rig.sim.params["WPNAV_SPEED"]
-    rig.param_set(" WPNAV_SPEED", 7.0)
-    rig.param_set("WPNAV_SPEED ", 7.0)
+    before = rig.sim.params["WP_SPD"]
+    rig.param_set(" WP_SPD", 7.0)
+    rig.param_set("WP_SPD ", 7.0)
     msgs = rig.ticks(3)
-    assert rig.sim.params["WPNAV_SPEED"] == before and not _values(msgs, "WPNAV_SPEED")
+    assert rig.sim.params["WP_SPD"] == before and not _values(msgs, "WP_SPD")
     assert any("unknown" in t for t in _texts(msgs))
-    rig.param_set("WPNAV_SPEED", 7.0)  # pymavlink pads with NULs: accepted
-    assert _values(rig.ticks(3), "WPNAV_SPEED") == [7.0]
+    rig.param_set("WP_SPD", 7.0)  # pymavlink pads with NULs: accepted
+    assert _values(rig.ticks(3), "WP_SPD") == [7.0]
 
 
 def test_a_value_that_cannot_be_stored_is_refused_with_the_old_value(rig) -> None:
     rig.ticks(5)
-    assert rig.sim.params.set("WPNAV_SPEED", 4.0).ok  # the file exists now
+    assert rig.sim.params.set("WP_SPD", 4.0).ok  # the file exists now
     rig.params_file.unlink()
     rig.params_file.mkdir()  # the location becomes unwritable (as root, too)
-    rig.param_set("WPNAV_SPEED", 6.0)
+    rig.param_set("WP_SPD", 6.0)
     msgs = rig.ticks(3)
-    assert _values(msgs, "WPNAV_SPEED") == [4.0]  # the old value echoed
-    assert rig.sim.params["WPNAV_SPEED"] == 4.0
-    assert any(t.startswith("Param WPNAV_SPEED: not saved") for t in _texts(msgs))
+    assert _values(msgs, "WP_SPD") == [4.0]  # the old value echoed
+    assert rig.sim.params["WP_SPD"] == 4.0
+    assert any(t.startswith("Param WP_SPD: not saved") for t in _texts(msgs))
     assert not any("internal error" in t for t in _texts(msgs))
 
 
@@ -271,10 +272,10 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("which,content,why", [
-    ("params", b'{"ANGLE_MAX": 0.5, ', b"not valid JSON"),
+    ("params", b'{"ATC_ANGLE_MAX": 30, ', b"not valid JSON"),
     ("params", b"", b"empty"),
-    ("params", b'{"ANGLE_MAX": "\xff"}', b"UTF-8"),
-    ("params", b'{"ANGLE_MAX": 9}', b"outside [0.1, 1.2]"),
+    ("params", b'{"ATC_ANGLE_MAX": "\xff"}', b"UTF-8"),
+    ("params", b'{"ATC_ANGLE_MAX": 90}', b"outside [10, 80]"),
     ("mission", b'{"version": 1, "items": [{"frame": 3, "comm', b"not valid JSON"),
     ("mission", b'{"version": 1, "items": [{"frame": 3, "command": 16, "param1": 0, '
                 b'"param2": 0, "param3": 0, "param4": 0, "x": 95.0, "y": 8.5, "z": 10}]}',

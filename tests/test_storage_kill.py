@@ -8,6 +8,7 @@ orphaned temporary files). 5 kills in the default suite, 100 with ``pytest -m lo
 from __future__ import annotations
 
 import json
+import math
 import random
 import struct
 import threading
@@ -20,7 +21,7 @@ from bridge_harness import M, Vehicle, drain, wait_for
 from flightcore.failsafe import SUP_TILT_MARGIN_RAD
 from flightcore.flight_controller import all_param_defs
 
-STORM = ("WPNAV_SPEED", "LAND_SPEED", "PID_RLL_P", "PID_PIT_D", "SMC_X_ETA", "ANGLE_MAX")
+STORM = ("WP_SPD", "LAND_SPD_MS", "PID_RLL_P", "PID_PIT_D", "SMC_X_ETA", "ATC_ANGLE_MAX")
 DEFAULTS = {d.name: d.default for d in all_param_defs()}
 DEFS = {d.name: d for d in all_param_defs()}
 
@@ -48,8 +49,8 @@ class _Storm:
     def value(self, name: str) -> float:
         d = DEFS[name]
         hi = d.max
-        if name == "ANGLE_MAX":  # what the default SUP_TILT_MAX lets through (failsafe.py)
-            hi = DEFAULTS["SUP_TILT_MAX"] - SUP_TILT_MARGIN_RAD
+        if name == "ATC_ANGLE_MAX":  # what the default SUP_TILT_MAX lets through [deg]
+            hi = math.degrees(DEFAULTS["SUP_TILT_MAX"] - SUP_TILT_MARGIN_RAD)
         while True:
             v = _f32(self.rng.uniform(d.min + 0.01 * (hi - d.min),
                                       hi - 0.01 * (hi - d.min)))

@@ -173,6 +173,7 @@ def _home(text: str) -> tuple[float, float, float]:
 def _param_assignment(text: str) -> tuple[str, float]:
     """``--param NAME=VALUE``, checked against the parameter declarations."""
     from flightcore.params import ParamStore
+    from flightcore.renames import RENAMED
     from tools.simulation import simulation_param_defs
 
     name, sep, value_s = text.partition("=")
@@ -183,6 +184,10 @@ def _param_assignment(text: str) -> tuple[str, float]:
     if name not in store:
         close = difflib.get_close_matches(name, store.names(), n=1)
         hint = f" (did you mean {close[0]}?)" if close else " (see docs/parameters.md)"
+        renamed = RENAMED.get(name)
+        if renamed is not None:  # an earlier release's name (flightcore/renames.py)
+            hint = (f" (ArduCopter 4.7's name is {renamed.new}, in {renamed.new_unit}"
+                    ")")
         raise argparse.ArgumentTypeError(f"{text}: unknown parameter {name}{hint}")
     try:
         value = float(value_s)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from flightcore.controllers.base import REGISTRY
 from flightcore.flight_controller import PRESETS, all_param_defs
+from flightcore.renames import RENAMED, UNIT_CHANGED
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
 
@@ -35,6 +36,22 @@ def render() -> str:
         kind = " (integer)" if d.is_int else ""
         lines.append(f"| `{d.name}` | {d.default:g} | {th_text} | {d.min:g} … {d.max:g} | "
                      f"{d.unit} | {d.description}{kind} |")
+    lines += [
+        "",
+        "## Names of earlier releases",
+        "",
+        "Parameters that bear an ArduCopter name have ArduCopter 4.7's name, unit and range",
+        "(the vehicle reports ArduCopter 4.7.0 in AUTOPILOT_VERSION). A parameter file written",
+        "by an earlier mavquad release is still read: each entry below is converted once on",
+        "load, named in one log line, and saved under its new name (flightcore/renames.py).",
+        "PILOT_Y_RATE keeps its name; it is converted only in a file that holds one of the",
+        "earlier names (every file an earlier release saved holds them all).",
+        "",
+        "| earlier name | unit then | ArduCopter 4.7 name | unit now |",
+        "|---|---|---|---|",
+    ]
+    for r in (*RENAMED.values(), *UNIT_CHANGED.values()):
+        lines.append(f"| `{r.old}` | {r.old_unit} | `{r.new}` | {r.new_unit} |")
     return "\n".join(lines) + "\n"
 
 
