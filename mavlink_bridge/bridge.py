@@ -103,8 +103,17 @@ CAPABILITIES = (
     | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
     | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
-"""What AUTOPILOT_VERSION claims: only what is implemented (no FTP, fence, rally,
-terrain, signing)."""
+"""What AUTOPILOT_VERSION claims: only what is implemented (mission, fence and rally
+protocols; no FTP, terrain or signing bits)."""
+
+ARDUCOPTER_VERSION = (4, 7, 0)
+"""The ArduCopter release whose parameters, units and behaviour the vehicle follows
+(reported in AUTOPILOT_VERSION.flight_sw_version): QGroundControl picks its parameter
+name remapping (ArduCopterFirmwarePlugin.cc, remapV4_7) and metadata by it."""
+ARDUCOPTER_VERSION_TYPE = M.FIRMWARE_VERSION_TYPE_DEV
+"""4.7.0 as a development build ("4.7.0-dev"), as ArduPilot master reports itself.
+QGroundControl compares only OFFICIAL versions with the latest stable release
+(FirmwarePlugin::checkIfIsLatestStable), and this is no ArduPilot release."""
 
 FTP_OP_ACK, FTP_OP_NAK = 128, 129
 FTP_ERR_FAIL, FTP_ERR_INVALID_SESSION = 1, 4
@@ -156,18 +165,29 @@ def banner_text(fc: Any, seed: int | None = None) -> str:
     return text[:50]
 
 
+def _packed_version(major: int, minor: int, patch: int, kind: int) -> int:
+    """major<<24 | minor<<16 | patch<<8 | FIRMWARE_VERSION_TYPE (MAVLink's packing)."""
+    major, minor, patch = (max(0, min(n, 255)) for n in (major, minor, patch))
+    return (major << 24) | (minor << 16) | (patch << 8) | kind
+
+
 def flight_sw_version() -> int:
-    """AUTOPILOT_VERSION.flight_sw_version: major<<24 | minor<<16 | patch<<8 | 255
-    (FIRMWARE_VERSION_TYPE_OFFICIAL) of the installed mavquad distribution."""
-    text = version_text()
+    """AUTOPILOT_VERSION.flight_sw_version: ArduCopter 4.7.0, FIRMWARE_VERSION_TYPE_DEV
+    (:data:`ARDUCOPTER_VERSION`)."""
+    return _packed_version(*ARDUCOPTER_VERSION, ARDUCOPTER_VERSION_TYPE)
+
+
+def middleware_sw_version() -> int:
+    """AUTOPILOT_VERSION.middleware_sw_version: the installed mavquad distribution's own
+    version, type OFFICIAL (ArduPilot leaves this field 0; the start-up banner names the
+    same version)."""
     nums = []
-    for part in text.split(".")[:3]:
+    for part in version_text().split(".")[:3]:
         digits = "".join(ch for ch in part if ch.isdigit())
         nums.append(int(digits) if digits else 0)
     while len(nums) < 3:
         nums.append(0)
-    major, minor, patch = (min(n, 255) for n in nums)
-    return (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+    return _packed_version(nums[0], nums[1], nums[2], M.FIRMWARE_VERSION_TYPE_OFFICIAL)
 
 
 @dataclass(slots=True)
@@ -834,7 +854,8 @@ class Bridge:
         uid = (0x6D61767175 << 16) | (self.sysid << 8) | self.compid
         zeros8 = (0,) * 8
         return M.MAVLink_autopilot_version_message(
-            CAPABILITIES, flight_sw_version(), 0, 0, 0, zeros8, zeros8, zeros8, 0, 0, uid,
+            CAPABILITIES, flight_sw_version(), middleware_sw_version(), 0, 0, zeros8, zeros8,
+            zeros8, 0, 0, uid,
             (0,) * 18)
 
     def can_send_message(self, msg_id: int) -> bool:

@@ -59,7 +59,10 @@ def test_autopilot_version(gcs):
     assert not caps & M.MAV_PROTOCOL_CAPABILITY_FTP
     assert caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
     assert caps & M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-    assert av.flight_sw_version & 0xFF == M.FIRMWARE_VERSION_TYPE_OFFICIAL
+    # ArduCopter 4.7.0 as a development build (QGroundControl's latest-stable check runs
+    # only for OFFICIAL); mavquad's own version in the middleware field
+    assert av.flight_sw_version == (4 << 24 | 7 << 16 | M.FIRMWARE_VERSION_TYPE_DEV)
+    assert av.middleware_sw_version & 0xFF == M.FIRMWARE_VERSION_TYPE_OFFICIAL
     ack = command(gcs, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
     assert wait_for(gcs, "AUTOPILOT_VERSION", 2.0) is not None
