@@ -40,6 +40,7 @@ from flightcore.mission import MissionItem, validate_mission
 from flightcore.mixer import Mixer
 from flightcore.modes import MODE_BY_NUMBER, MODES, Mode, ScriptMode, Shaper
 from flightcore.params import ParamDef, ParamStore
+from flightcore.setup_params import setup_param_defs
 from flightcore.types import (
     BaroSample,
     BatterySample,
@@ -153,6 +154,7 @@ def flight_param_defs() -> list[ParamDef]:
         *ekf_param_defs(),
         *failsafe_param_defs(),
         *battery_param_defs(),
+        *setup_param_defs(),
     ]
 
 

@@ -25,9 +25,11 @@ MANUAL_CONTROL
     ArduPilot reads it), each in −1000..1000; INT16_MAX marks an axis invalid (it keeps
     its last value).
 RC_CHANNELS_OVERRIDE
-    chan1 roll, chan2 pitch (low PWM = forward, ArduCopter's default), chan3 throttle,
-    chan4 yaw; PWM 800..2200 accepted and clamped to 1000..2000; 0 and UINT16_MAX leave a
-    channel as it was.
+    The channels RCMAP_ROLL, RCMAP_PITCH, RCMAP_THROTTLE, RCMAP_YAW name (1..8; by
+    default chan1 roll, chan2 pitch (low PWM = forward, ArduCopter's default), chan3
+    throttle, chan4 yaw), scaled by that channel's RCn_MIN/TRIM/MAX/REVERSED (by default
+    1000/1500/2000, not reversed); PWM 800..2200 accepted and clamped to MIN..MAX; 0 and
+    UINT16_MAX leave a stick as it was.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flightcore.setup_params import stick_from_pwm
 from mavlink_bridge import frames
 
 M = mavlink
@@ -281,24 +284,29 @@ class Setpoints:
         return self._result(self.fc.set_manual(s[0], s[1], s[2], s[3]))
 
     def rc_channels_override(self, m: Any) -> str:
+        """The sticks from the channels RCMAP_ROLL/PITCH/YAW/THROTTLE name, scaled by
+        their RCn_MIN/TRIM/MAX/REVERSED (flightcore/setup_params.py; ArduCopter's
+        RC_Channels). 0 and UINT16_MAX leave a stick as it was."""
         s = self.sticks
-        chans = (int(m.chan1_raw), int(m.chan2_raw), int(m.chan3_raw), int(m.chan4_raw))
+        p = self.fc.p
+        chans = (m.chan1_raw, m.chan2_raw, m.chan3_raw, m.chan4_raw,
+                 m.chan5_raw, m.chan6_raw, m.chan7_raw, m.chan8_raw)
         new = list(s)
-        for i, c in enumerate(chans):
+        given = False
+        # (stick index, RCMAP parameter, sign): pitch stick forward = low PWM
+        for k, mapping, sign in ((0, "RCMAP_ROLL", 1.0), (1, "RCMAP_PITCH", -1.0),
+                                 (2, "RCMAP_YAW", 1.0), (3, "RCMAP_THROTTLE", 1.0)):
+            ch = int(p(mapping))
+            c = int(chans[ch - 1])
             if c in (0, 65535):
                 continue
             if not 800 <= c <= 2200:
-                return f"RC_CHANNELS_OVERRIDE: chan{i + 1} = {c} outside [800, 2200]"
-            c = min(max(c, 1000), 2000)
-            if i == 0:
-                new[0] = (c - 1500) / 500.0
-            elif i == 1:
-                new[1] = -(c - 1500) / 500.0
-            elif i == 2:
-                new[3] = (c - 1000) / 1000.0
-            else:
-                new[2] = (c - 1500) / 500.0
-        if all(c in (0, 65535) for c in chans):
+                return f"RC_CHANNELS_OVERRIDE: chan{ch} = {c} outside [800, 2200]"
+            given = True
+            new[k] = sign * stick_from_pwm(c, p(f"RC{ch}_MIN"), p(f"RC{ch}_TRIM"),
+                                           p(f"RC{ch}_MAX"), p(f"RC{ch}_REVERSED") != 0,
+                                           throttle=(k == 3))
+        if not given:
             return ""
         s[:] = new
         return self._result(self.fc.set_manual(s[0], s[1], s[2], s[3]))
