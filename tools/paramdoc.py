@@ -38,6 +38,17 @@ def render() -> str:
                      f"{d.unit} | {d.description}{kind} |")
     lines += [
         "",
+        "## Setup parameters",
+        "",
+        "RCMAP_*, RCn_*, COMPASS_*, INS_*, FRAME_*, FLTMODE*, BATT_MONITOR, FS_OPTIONS,",
+        "AHRS_ORIENTATION and BARO1_DEVID are ArduCopter's setup parameters, the ones",
+        "QGroundControl's setup pages read to judge the vehicle set up. Their values say",
+        "\"calibrated\" and \"RC mapped\": RCMAP_ROLL/PITCH/THROTTLE/YAW choose the",
+        "RC_CHANNELS_OVERRIDE channel (1..8) of each stick and RCn_MIN/TRIM/MAX/REVERSED",
+        "scale it, as on ArduCopter; the others describe the simulated vehicle (SITL's",
+        "device ids and calibration offsets, a '+' quad, an analog voltage and current",
+        "monitor) and setting them changes nothing (flightcore/setup_params.py).",
+        "",
         "## Names of earlier releases",
         "",
         "Parameters that bear an ArduCopter name have ArduCopter 4.7's name, unit and range",
