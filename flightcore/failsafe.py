@@ -71,9 +71,18 @@ tuned gains (tests/test_failsafes.py flies both with the supervisor at its floor
 
 ACTION_NAMES = {0: "none", 1: "RTL", 2: "continue AUTO, else RTL", 3: "RTL", 4: "LAND",
                 5: "LAND", 6: "RTL", 7: "BRAKE, else LAND"}
-"""What each FS_GCS_ENABLE / FS_THR_ENABLE value does here."""
+"""What each FS_GCS_ENABLE value does here (FS_THR_ENABLE: through THR_TO_GCS_ACTION)."""
 
 _ACTIONS = "0 off, 1 RTL, 2 continue AUTO else RTL, 3 RTL, 4 LAND, 5 LAND, 6 RTL, 7 BRAKE"
+"""FS_GCS_ENABLE's values (ArduCopter: 3 SmartRTL or RTL, 4 SmartRTL or Land, 5 Land, 6
+Auto DO_LAND_START or RTL, 7 Brake or Land; no SmartRTL or DO_LAND_START here: their
+fallbacks)."""
+_THR_ACTIONS = "0 off, 1 RTL, 2 RTL, 3 LAND, 4 RTL, 5 LAND, 6 RTL, 7 BRAKE"
+"""FS_THR_ENABLE's values (ArduCopter numbers them apart from FS_GCS_ENABLE: 3 always
+Land, 4 SmartRTL or RTL, 5 SmartRTL or Land, 6 Auto DO_LAND_START or RTL, 7 Brake or
+Land; events.cpp failsafe_radio_on_event)."""
+THR_TO_GCS_ACTION = {3: 5, 4: 3}
+"""FS_THR_ENABLE value → the FS_GCS_ENABLE value of the same action (the rest agree)."""
 
 
 def failsafe_param_defs() -> list[ParamDef]:
@@ -86,7 +95,7 @@ def failsafe_param_defs() -> list[ParamDef]:
         ParamDef("MAV_GCS_SYSID", 255, 1, 255, "",
                  "System id of the ground station (MAVSDK uses 245)", is_int=True),
         ParamDef("FS_THR_ENABLE", 1, 0, 7, "",
-                 f"Radio failsafe (manual mode, no pilot): {_ACTIONS}", is_int=True),
+                 f"Radio failsafe (manual mode, no pilot): {_THR_ACTIONS}", is_int=True),
         ParamDef("RC_FS_TIMEOUT", 1.0, 0.5, 10.0, "s",
                  "No pilot input for this long in a manual mode: radio failsafe"),
         ParamDef("FS_CRASH_CHECK", 1, 0, 1, "", "Crash check: 0 off, 1 disarm on crash",
@@ -205,7 +214,7 @@ class Failsafes:
         action = int(fc.p("FS_THR_ENABLE"))
         if action == 0:
             return
-        self._act(fc, "Radio", action)
+        self._act(fc, "Radio", THR_TO_GCS_ACTION.get(action, action))
 
     def _act(self, fc: FlightController, kind: str, action: int) -> None:
         """ArduCopter's ``do_failsafe_action``: disarm if landed, else the action."""

@@ -119,3 +119,18 @@ def test_stick_from_pwm_clamps_and_handles_degenerate_calibration() -> None:
     assert stick_from_pwm(2100, 1000, 1500, 2000, False, throttle=False) == 1.0
     assert stick_from_pwm(1500, 1500, 1500, 1500, False, throttle=False) == 0.0
     assert stick_from_pwm(1500, 1500, 1500, 1500, False, throttle=True) == 0.0
+
+
+@pytest.mark.parametrize("fs_thr, mode", [(3, "LAND"), (4, "RTL")])
+def test_fs_thr_enable_values_mean_what_arducopter_says(fs_thr: int, mode: str) -> None:
+    """FS_THR_ENABLE 3 is "always Land" and 4 "SmartRTL or RTL" (no SmartRTL: RTL), not
+    FS_GCS_ENABLE's 3 and 4 (ArduCopter/Parameters.cpp, events.cpp)."""
+    from tools.cli import AutoTakeoff
+
+    sim = Simulation(SimConfig(sensors="perfect"))
+    assert sim.params.set("FS_THR_ENABLE", fs_thr).ok
+    sim.hooks.append(AutoTakeoff(5.0, lambda _t: None))
+    assert sim.run_until(lambda s: s.plant.truth().pos_nwu_m[2] > 4.5, 30.0)
+    assert sim.fc.set_mode("STABILIZE").ok  # no pilot has ever spoken
+    assert sim.run_until(lambda s: s.fc.mode.name != "STABILIZE", 3.0)
+    assert sim.fc.mode.name == mode
