@@ -310,7 +310,9 @@ class ParamStore:
         if not isinstance(data, dict):
             raise ParamFileError(f"parameter file {path}: must be a JSON object of "
                                  f"NAME: value, got {type(data).__name__}")
-        data = self._migrate(path, data)
+        migrated = self._migrate(path, data)
+        converted = migrated is not data
+        data = migrated
         bad: list[str] = []
         accepted: dict[str, float] = {}
         unknown: dict[str, Any] = {}
@@ -336,7 +338,14 @@ class ParamStore:
             self.load_warnings.append(
                 f"{path}: {len(unknown)} unknown entr{'y' if len(unknown) == 1 else 'ies'} "
                 f"kept as they are but not used (a plug-in's parameters?): {names}")
-
+        if converted:
+            # written once in the new names, as ArduPilot saves its PARAM_CONVERSIONs
+            try:
+                write_atomic(path, self.file_text())
+            except OSError as exc:
+                self.load_warnings.append(f"{path}: not rewritten with the new names "
+                                          f"({exc.strerror or exc}); converted again at "
+                                          f"the next start")
 
     def _migrate(self, path: Path, data: dict[str, Any]) -> dict[str, Any]:
         """A file of an earlier mavquad release: its renamed entries under their
@@ -373,7 +382,7 @@ class ParamStore:
                     else f"{r.old} is now in {r.new_unit}")
             self.load_warnings.append(
                 f"{path}: {what} (ArduCopter 4.7): {value:g} {r.old_unit} -> "
-                f"{clamped:g} {r.new_unit}{note}; saved under the new name from now on")
+                f"{clamped:g} {r.new_unit}{note}; the file is rewritten with the new name")
         return out
 
 

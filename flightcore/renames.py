@@ -7,8 +7,9 @@ version). Earlier mavquad releases stored the same quantities under the pre-4.7 
 in SI units throughout (ANGLE_MAX in rad, PILOT_Y_RATE in rad/s). A parameter file
 written by them is still read: :meth:`flightcore.params.ParamStore.load` looks each
 entry this build does not declare up in :data:`RENAMED`, converts its value once and
-takes it under the new name, with one line per renamed entry in ``load_warnings``; the
-next save writes the new names only.
+takes it under the new name, with one line per renamed entry in ``load_warnings``, and
+rewrites the file once with the new names (as ArduPilot saves its parameter conversions;
+a file it cannot write is converted again at the next start).
 
 PILOT_Y_RATE kept its name but not its unit (rad/s then, ArduCopter's deg/s now). A
 file is taken as one of the earlier releases' when it holds any name of

@@ -46,10 +46,9 @@ def test_file_of_an_earlier_release_is_read_converted_and_saved_with_new_names(
     assert len(renamed) == 6 and any("ANGLE_MAX is now ATC_ANGLE_MAX" in w for w in renamed)
     assert any("PILOT_Y_RATE is now in deg/s" in w for w in renamed)
     assert s.unknown_entries() == {"MY_PLUGIN_K": 2}
-    assert s.set("WP_SPD", 5.0).ok  # the next save writes the new names only
-    saved = json.loads(p.read_text())
+    saved = json.loads(p.read_text())  # rewritten once, with the new names only
     assert "WPNAV_SPEED" not in saved and "ANGLE_MAX" not in saved
-    assert saved["WP_SPD"] == 5.0 and saved["ATC_ANGLE_MAX"] == pytest.approx(28.647890)
+    assert saved["WP_SPD"] == 4.0 and saved["ATC_ANGLE_MAX"] == pytest.approx(28.647890)
     assert saved["MY_PLUGIN_K"] == 2
     again = ParamStore(all_param_defs(), path=p)  # read back: nothing converted twice
     assert again["PILOT_Y_RATE"] == pytest.approx(math.degrees(1.2), abs=1e-5)
