@@ -127,8 +127,8 @@ def flight_param_defs() -> list[ParamDef]:
         ParamDef("GUID_TIMEOUT", 3.0, 0.1, 5.0, "s",
                  "Velocity/attitude setpoint stream timeout: then hold position"),
         ParamDef("ARMING_SKIPCHK", 0, -1, SKIPCHK_MASK, "",
-                 "Pre-arm checks to skip (bitmask): 0 none, -1 all; 2 barometer, 8 GPS "
-                 "lock, 16 INS/AHRS, 64 RC, 256 battery, 8192 system (fence)", is_int=True),
+                 "Pre-arm checks to skip (bitmask): 0 none, -1 all (the fence's too); "
+                 "2 barometer, 8 GPS lock, 16 INS/AHRS, 64 RC, 256 battery", is_int=True),
         ParamDef("SUP_TILT_MAX", 1.4, 0.5, 3.2, "rad",
                  "Supervisor: tilt beyond this in flight stops the motors"),
         ParamDef("SUP_RATE_MAX", 20.0, 1.0, 100.0, "rad/s",

@@ -73,12 +73,14 @@ class ParamService:
         if name != self._setting:
             self._changed[name] = None
 
-    def value_message(self, name: str) -> Any:
+    def value_message(self, name: str, value: float | None = None) -> Any:
+        """PARAM_VALUE of ``name``: ``value``, or the value in force when None."""
         st = self.store
         d = st.definition(name)
         ptype = M.MAV_PARAM_TYPE_INT32 if d.is_int else M.MAV_PARAM_TYPE_REAL32
+        v = st.get(name) if value is None else value
         return M.MAVLink_param_value_message(name.encode("ascii", "replace")[:16],
-                                             float(st.get(name)), ptype, len(st),
+                                             float(v), ptype, len(st),
                                              st.index_of(name))
 
     # ------------------------------------------------------------------ handlers
@@ -159,7 +161,9 @@ class ParamService:
         set changed (what nobody changed since) and refuse it."""
         st = self.store
         if error is None:
-            self._send(None, self.value_message(name))
+            # the value this write holds: a later set of the same name, still being
+            # written, is echoed when its own write is durable
+            self._send(None, self.value_message(name, after.get(name)))
             return
         why = getattr(error, "strerror", None) or str(error)
         self._setting = name
