@@ -319,6 +319,8 @@ def test_qgroundcontrol_connects_with_every_request_answered_and_no_warning(conn
     qgc.plan(M.MAV_MISSION_TYPE_FENCE)
     qgc.plan(M.MAV_MISSION_TYPE_RALLY)
     connect_s = time.monotonic() - t0
+    print(f"QGC connect sequence: {connect_s:.2f} s wall, {len(params)} parameters, "
+          f"{len(mission)} mission items")
 
     # the streams QGC set up keep coming (else it sets them up again every 10 s)
     end = time.monotonic() + 3.0
