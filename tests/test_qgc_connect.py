@@ -261,9 +261,9 @@ def connected():
 
 def test_qgroundcontrol_connects_with_every_request_answered_and_no_warning(connected):
     v, qgc = connected
-    t0 = time.monotonic()
     hb = qgc.pump("HEARTBEAT", lambda m: m.get_srcComponent() == 1, 40.0)
     assert hb is not None, "no heartbeat:\n" + v.log_text()
+    t0 = time.monotonic()  # QGC's vehicle is created at the first heartbeat
     # APMFirmwarePluginFactory / ArduCopterFirmwarePlugin: picked by autopilot and type
     assert hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
     assert hb.type == M.MAV_TYPE_QUADROTOR
