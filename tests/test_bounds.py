@@ -47,6 +47,7 @@ def test_bang_bang_matches_an_integrated_double_integrator() -> None:
 def test_no_flown_step_settles_faster_than_its_bound(scenario: str) -> None:
     r = run_scenario("pid", "tuned", scenario)
     assert r.bound_s == pytest.approx(
-        settling_bound_s(VEHICLE, SCENARIOS[scenario].axis, SCENARIOS[scenario].step, 0.6))
+        settling_bound_s(VEHICLE, SCENARIOS[scenario].axis, SCENARIOS[scenario].step,
+                         math.radians(35.0)))  # ATC_ANGLE_MAX's default
     assert r.metrics["settling_s"] is not None
     assert r.metrics["settling_s"] > r.bound_s

@@ -185,7 +185,7 @@ def test_rate_stream_that_stops_levels_then_holds_position() -> None:
 
 
 def test_thrust_is_a_climb_rate_unless_guid_options_says_thrust() -> None:
-    """GCS_MAVLink_Copter.cpp: thrust 0.5 holds, above climbs at up to WPNAV_SPEED_UP; with
+    """GCS_MAVLink_Copter.cpp: thrust 0.5 holds, above climbs at up to WP_SPD_UP; with
     GUID_OPTIONS bit 3 (8) the field is thrust (here 0.5 = hover thrust)."""
     sim = _hovering()
     fc = sim.fc

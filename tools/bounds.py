@@ -2,7 +2,7 @@
 
 For each step of ``mavquad step`` the fastest any controller could possibly move the
 vehicle, rest to rest, within the same limits as the flight: rotor speeds in
-[Ω_min, Ω_max] and, for the horizontal steps, the preset's tilt limit (``ANGLE_MAX``).
+[Ω_min, Ω_max] and, for the horizontal steps, the preset's tilt limit (``ATC_ANGLE_MAX``).
 Each axis is taken alone as a double integrator ÿ = u with |u| bounded (``u_up`` while
 accelerating towards the target, ``u_down`` while braking), and the bound is the
 bang-bang time
