@@ -305,7 +305,7 @@ only and are not written to the --params file, which keeps what a ground station
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="mavquad", description=__doc__, formatter_class=_HelpFormatter)
     ap.add_argument("--version", action="version", version=f"mavquad {version()}")
-    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{run,step,bench,plot}")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{run,step,bench,sweep,plot}")
 
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--controller", choices=controller_choices(),
@@ -416,6 +416,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help="flood packets/s")
     b.add_argument("--out", type=_out_file, metavar="FILE",
                    help="also write the JSON here (default: stdout only)")
+
+    w = sub.add_parser("sweep", help="many flights on Dask: Monte Carlo and gain sweeps",
+                       description="Fly controllers x gain sets x scenarios over a "
+                                   "population of perturbed vehicles (the spec file's format: "
+                                   "tools/sweep.py); results to DIR as Parquet, with a "
+                                   "summary (JSON, CSV) and figures.",
+                       formatter_class=_HelpFormatter)
+    w.add_argument("spec", type=Path, metavar="SPEC.toml", help="the sweep spec (TOML)")
+    w.add_argument("--out", type=_out_dir, required=True, metavar="DIR",
+                   help="output folder (results.parquet, summary.json/.csv, spec, figures)")
+    w.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="an existing Dask scheduler (default: a local cluster)")
+    w.add_argument("--workers", type=_int_in(0, 1024, "a number of workers"), metavar="K",
+                   help="local cluster: worker processes (default: one per core; 0: no "
+                        "Dask, in this process)")
+    w.add_argument("--chunk-size", type=_int_in(1, None, "a chunk size"), metavar="C",
+                   help="vehicles per task (default: the spec's chunk_size, else 16)")
+    w.add_argument("--plot", action="store_true",
+                   help="also draw the figures (histograms, CDFs, heat maps, worst/median)")
 
     p = sub.add_parser("plot", help="draw a flight from a tlog",
                        formatter_class=_HelpFormatter)
@@ -601,6 +620,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from tools.bench import main as bench_main
 
         return bench_main(args)
+    if args.cmd == "sweep":
+        from tools.sweep import main as sweep_main
+
+        return sweep_main(args)
     if args.cmd == "plot":
         from tools.plot import main as plot_main
 

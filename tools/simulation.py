@@ -80,6 +80,13 @@ class SimConfig:
     """The pack's model: None keeps the vehicle file's ``[battery] model`` ("lipo" by
     default); "ideal" is a pack that cannot run out (the step scenarios and the long
     benchmark runs fly on it, so that their figures do not depend on the pack)."""
+    vehicle: Vehicle | None = None
+    """The plant's vehicle as an object (a perturbed one, say); None loads
+    ``vehicle_file``."""
+    controller_vehicle: Vehicle | None = None
+    """The vehicle the flight controller believes it flies: its nominal model (the laws'
+    m, I, b, d, l), its mixer and its rotor limits. None: the plant's own (no model
+    mismatch). ``mavquad sweep`` flies perturbed plants with the nominal model here."""
 
 
 def simulation_param_defs() -> list[ParamDef]:
@@ -105,7 +112,7 @@ class Simulation:
     def __init__(self, cfg: SimConfig | None = None) -> None:
         cfg = cfg or SimConfig()
         self.cfg = cfg
-        self.vehicle = load_vehicle(cfg.vehicle_file)
+        self.vehicle = cfg.vehicle if cfg.vehicle is not None else load_vehicle(cfg.vehicle_file)
         if cfg.battery is not None:
             self.vehicle = replace(self.vehicle,
                                    battery=replace(self.vehicle.battery, model=cfg.battery))
@@ -119,8 +126,9 @@ class Simulation:
         self.faults.load(self.params.values())
         self.params.subscribe(self.faults.on_param)
         estimator = self._make_sensing()
-        self.fc = FlightController(plant_model_of(self.vehicle), self.params, estimator,
-                                   cfg.loop_rate_hz, self.vehicle.motors.omega_min_rads)
+        nominal = cfg.controller_vehicle or self.vehicle
+        self.fc = FlightController(plant_model_of(nominal), self.params, estimator,
+                                   cfg.loop_rate_hz, nominal.motors.omega_min_rads)
         self.fc.fault_injector = self.faults.inject
         # per-run overrides: in force for this run, never written to the parameter file
         # (it keeps what a ground station stored; see ParamStore.overriding)

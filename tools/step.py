@@ -137,7 +137,8 @@ import numpy as np
 from flightcore.controllers.base import REGISTRY
 from flightcore.flight_controller import PRESETS
 from flightcore.types import Reference, XyMode, ZMode
-from sim_plant.environment import Impulse
+from sim_plant.environment import Environment, Impulse
+from sim_plant.vehicle import Vehicle
 from tools.bounds import settling_bound_s
 from tools.progress import progress_bar
 from tools.simulation import SimConfig, Simulation
@@ -381,12 +382,25 @@ def run_scenario(
     overrides: dict[str, float] | None = None,
     duration_s: float = DURATION_S,
     settle_s: float = SETTLE_S,
+    vehicle: Vehicle | None = None,
+    controller_vehicle: Vehicle | None = None,
+    environment: Environment | None = None,
+    initial_euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> RunResult:
     """Fly one scenario (module docstring) and measure it. ``overrides`` sets flight
-    parameters (gains) after the preset."""
+    parameters (gains, SIM_* faults) after the preset.
+
+    ``mavquad sweep`` flies perturbed vehicles through here, its single-vehicle reference
+    path: ``vehicle`` is the plant (default: the default vehicle), ``controller_vehicle``
+    the nominal model the controller and mixer keep (default: the plant's own),
+    ``environment`` the world (gusts, motor faults; default: calm, seeded by ``seed``;
+    wind goes through the SIM_WIND_* ``overrides``), ``initial_euler_rad`` (φ, ϑ, ψ) the
+    attitude held during the pre-roll and released at the start of the settle [rad]."""
     scn = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     sim = Simulation(SimConfig(controller=controller, gains=gains, sensors=sensors, seed=seed,
-                               initial_alt_m=START_ALT_M, battery="ideal"))
+                               initial_alt_m=START_ALT_M, battery="ideal", vehicle=vehicle,
+                               controller_vehicle=controller_vehicle,
+                               environment=environment))
     for name, value in (overrides or {}).items():
         r = sim.params.set(name, value, save=False)
         if not r.ok:
@@ -394,7 +408,7 @@ def run_scenario(
     res = RunResult(controller, gains, scn.name, sensors, seed, overrides=dict(overrides or {}))
     plant, fc, dt = sim.plant, sim.fc, sim.dt_s
     res.bound_s = settling_bound_s(sim.vehicle, scn.axis, scn.step, fc.tilt_limit_rad)
-    plant.reset(pos_nwu_m=(0.0, 0.0, START_ALT_M))
+    plant.reset(pos_nwu_m=(0.0, 0.0, START_ALT_M), euler_rad=initial_euler_rad)
     s0 = plant.state.copy()
     w0 = sim.vehicle.airframe.hover_omega_rads
     hover = (w0, w0, w0, w0)
