@@ -551,9 +551,10 @@ class _Checker:
                     self.err(f"{at} random {k}", f"must be [lo, hi], got {v!r}")
                     ok = False
                     continue
-                ok = check(k, v[0], f"{at} random {k}") and ok
-                ok = check(k, v[1], f"{at} random {k}") and ok
-                if ok and not v[0] <= v[1]:
+                good = check(k, v[0], f"{at} random {k}")
+                good = check(k, v[1], f"{at} random {k}") and good
+                ok = ok and good
+                if good and not v[0] <= v[1]:
                     self.err(f"{at} random {k}", f"lo must not exceed hi, got {v!r}")
                     ok = False
             if not ok:
@@ -1113,7 +1114,8 @@ def _heatmaps(spec: SweepSpec, df: Any, out: Path, plt: Any) -> list[Path]:
                     ax.set_title(f"{ctrl}, {scn.name}: {title}")
                     for (i, j), v in np.ndenumerate(data):
                         ax.text(j, i, "–" if not np.isfinite(v) else f"{v:.2f}",
-                                ha="center", va="center", fontsize=8, color="w")
+                                ha="center", va="center", fontsize=8, color="k",
+                                bbox={"facecolor": "w", "alpha": 0.7, "lw": 0})
                     fig.colorbar(im, ax=ax)
                 fig.tight_layout()
                 p = out / f"heatmap_{_safe(fam)}_{ctrl}_{_safe(scn.name)}.png"
