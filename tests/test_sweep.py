@@ -188,16 +188,17 @@ def test_the_plant_is_perturbed_and_the_controller_keeps_the_nominal_model() -> 
 
 
 def test_rows_do_not_depend_on_the_chunk_size(tmp_path: Path) -> None:
-    spec = small(3)
+    spec = small(3, gains=small(3).gains[:2])  # tuned and one grid point
     one = run_sweep(spec, tmp_path / "c1", workers=0, chunk_size=1, quiet=True)
     four = run_sweep(spec, tmp_path / "c4", workers=0, chunk_size=4, quiet=True)
     rows = table(tmp_path / "c1")
     assert rows == table(tmp_path / "c4")
     assert one["groups"] == four["groups"]
-    assert len(rows) == 3 * len(spec.combos()) == 3 * (2 * 2 + 4 * 2)
+    assert len(rows) == 3 * len(spec.combos()) == 3 * (2 * 2 + 1 * 2)
     assert [(r["controller"], r["gains"], r["scenario"], r["vehicle"]) for r in rows[:4]] == [
         ("pid", "tuned", "roll", 0), ("pid", "tuned", "roll", 1), ("pid", "tuned", "roll", 2),
         ("pid", "tuned", "x_wind", 0)]
+    assert json.loads(rows[6]["overrides"]) == {"PID_RLL_P": 20.0, "PID_RLL_D": 3.0}
     # the same row from the chunk runner alone
     chunk = next(c for c in make_chunks(spec, 1) if c.combo == 1 and c.start == 2)
     assert run_chunk(spec, chunk) == [rows[5]]
@@ -211,17 +212,17 @@ def test_rows_do_not_depend_on_the_chunk_size(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_one_and_two_local_workers_give_the_same_rows(tmp_path: Path,
-                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+def test_an_embedded_local_cluster_gives_the_same_rows(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two worker processes of a LocalCluster against this process alone (one worker: the
+    loopback test below, after its kill)."""
     monkeypatch.setenv("PYTHONPATH", str(ROOT))
     spec = small(2, controllers=("pid",), scenarios=small(2).scenarios[:1])
-    run_sweep(spec, tmp_path / "inline", workers=0, chunk_size=1, quiet=True)
-    run_sweep(spec, tmp_path / "w1", workers=1, chunk_size=2, quiet=True)
+    run_sweep(spec, tmp_path / "inline", workers=0, chunk_size=2, quiet=True)
     doc = run_sweep(spec, tmp_path / "w2", workers=2, chunk_size=1, quiet=True)
-    assert doc["timing"]["workers"] == 2
+    assert doc["timing"]["workers"] == 2 and doc["timing"]["cluster_start_s"] > 0
     ref = table(tmp_path / "inline")
     assert len(ref) == 2 * 5
-    assert table(tmp_path / "w1") == ref
     assert table(tmp_path / "w2") == ref
 
 
@@ -237,7 +238,8 @@ def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
 def test_a_scheduler_and_workers_on_loopback_survive_a_killed_worker(tmp_path: Path) -> None:
     """A scheduler and two single-threaded workers, each its own process; one worker is
     killed (SIGKILL) once the first chunk is written; the sweep completes on the other
-    with the same rows as in this process."""
+    with the same rows as in this process; the same sweep again on the one worker left,
+    in chunks of 4, gives them too."""
     from distributed import Client
 
     spec = small(6, controllers=("pid",))  # 6 vehicles × 10 combinations = 60 runs
@@ -274,6 +276,9 @@ def test_a_scheduler_and_workers_on_loopback_survive_a_killed_worker(tmp_path: P
         rows = table(tmp_path / "cluster")
         run_sweep(spec, tmp_path / "inline", workers=0, quiet=True)
         assert rows == table(tmp_path / "inline")
+        doc = run_sweep(spec, tmp_path / "one", scheduler=address, chunk_size=4, quiet=True)
+        assert doc["timing"]["workers"] == 1
+        assert table(tmp_path / "one") == rows
     finally:
         for p in reversed(procs):
             stop_process(p)
@@ -282,6 +287,7 @@ def test_a_scheduler_and_workers_on_loopback_survive_a_killed_worker(tmp_path: P
 # --------------------------------------------------------------------------- the command
 
 
+@pytest.mark.slow
 def test_the_command_writes_parquet_summary_and_figures(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     spec = tmp_path / "sweep.toml"
