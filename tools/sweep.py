@@ -900,8 +900,12 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *,
             else:
                 client = Client(scheduler, timeout=30)
                 n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
+            # the imports (scipy, python-control) and the plant kernel's load, on every
+            # worker now: counted in the cluster's start, not in the flying
+            client.run(warm_worker)
             timing["cluster_start_s"] = round(time.perf_counter() - t0, 3)
             stream = _results_dask(spec, chunks, client, max(2, 2 * max(1, n_workers)))
+        cpu0 = _cpu_s(client)
         t_fly = time.perf_counter()
         bar = progress_bar(total_runs, "sweep", "run", quiet=quiet)
         pending: dict[int, list[dict[str, Any]]] = {}
@@ -921,6 +925,7 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *,
         bar.close()
         os.replace(tmp, out / "results.parquet")
         wall = time.perf_counter() - t_fly
+        cpu = _cpu_s(client) - cpu0
     finally:
         if client is not None:
             client.close()
@@ -930,7 +935,9 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *,
     steps = _vehicle_steps(spec) * total_runs
     timing.update({"fly_s": round(wall, 3), "runs": total_runs, "workers": n_workers,
                    "vehicle_steps": steps,
-                   "vehicle_steps_per_s": round(steps / wall, 1) if wall > 0 else None})
+                   "vehicle_steps_per_s": round(steps / wall, 1) if wall > 0 else None,
+                   "cpu_s": round(cpu, 3),
+                   "vehicle_steps_per_cpu_s": round(steps / cpu, 1) if cpu > 0 else None})
     summary = summarise(out / "results.parquet")
     doc = {"spec": spec.source, "timing": timing, "groups": summary}
     (out / "summary.json").write_text(json.dumps(_json_safe(doc), indent=1) + "\n")
@@ -938,6 +945,26 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *,
     if plot:
         doc["figures"] = [str(p.name) for p in write_figures(spec, out)]
     return doc
+
+
+def warm_worker() -> None:
+    """Import what a chunk needs and load the compiled plant kernel (run on each worker
+    before the sweep's clock starts)."""
+    import tools.step  # noqa: F401
+    from sim_plant.fast_dynamics import warm_up
+
+    warm_up()
+
+
+def _cpu_s(client: Any) -> float:
+    """CPU seconds used so far by the processes that fly: this one (no Dask) or the
+    workers (summed; a worker that died takes its share with it)."""
+    if client is None:
+        return time.process_time()
+    try:
+        return float(sum(client.run(time.process_time).values()))
+    except Exception:  # a worker lost while asked: the figure is only informative
+        return math.nan
 
 
 def _vehicle_steps(spec: SweepSpec) -> int:
@@ -1025,8 +1052,10 @@ def format_summary(doc: dict[str, Any]) -> str:
             lines.append(f"{'':<13}diverged {k}×: {why}")
     t = doc.get("timing", {})
     if t:
+        per_cpu = t.get("vehicle_steps_per_cpu_s")
+        per_cpu = f", {per_cpu:,.0f} per CPU-second" if per_cpu and per_cpu == per_cpu else ""
         lines.append(f"{t['runs']} runs on {t['workers'] or 'no'} workers in {t['fly_s']:.1f} s"
-                     f" ({t['vehicle_steps_per_s'] or 0:,.0f} vehicle-steps/s"
+                     f" ({t['vehicle_steps_per_s'] or 0:,.0f} vehicle-steps/s{per_cpu}"
                      + (f"; cluster start {t['cluster_start_s']:.1f} s" if
                         "cluster_start_s" in t else "") + ")")
     return "\n".join(lines)
