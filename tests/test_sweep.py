@@ -240,9 +240,9 @@ def test_a_scheduler_and_workers_on_loopback_survive_a_killed_worker(tmp_path: P
     killed (SIGKILL) once the first chunk is written; the sweep completes on the other
     with the same rows as in this process; the same sweep again on the one worker left,
     in chunks of 4, gives them too."""
-    from distributed import Client
+    from distributed import Client, default_client
 
-    spec = small(6, controllers=("pid",))  # 6 vehicles × 10 combinations = 60 runs
+    spec = small(4, controllers=("pid",))  # 4 vehicles × 10 combinations = 40 runs
     sched_file = tmp_path / "scheduler.json"
     procs = [_start(["distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
                      "--no-dashboard", "--scheduler-file", str(sched_file)],
@@ -259,20 +259,26 @@ def test_a_scheduler_and_workers_on_loopback_survive_a_killed_worker(tmp_path: P
                                 tmp_path / f"worker{i}.log"))
         address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
-        with Client(address, timeout=60) as c:
-            c.wait_for_workers(2, timeout=90)
         victim = procs[2]
         killed: list[int] = []
+        with Client(address, timeout=60) as c:
+            c.wait_for_workers(2, timeout=90)
+            victim_addr = next(a for a, w in c.scheduler_info(n_workers=-1)["workers"].items()
+                               if w["name"] == "w1")
 
         def on_chunk(done: int, total: int) -> None:
-            if not killed:
+            # at the first chunk written while it holds a task (which the scheduler must
+            # then move); asked through the sweep's own client (one client, one loop)
+            if killed or done >= total - 2:
+                return
+            if default_client().processing([victim_addr])[victim_addr]:
                 victim.kill()  # this worker process only
                 killed.append(done)
 
         doc = run_sweep(spec, tmp_path / "cluster", scheduler=address, chunk_size=2,
                         quiet=True, on_chunk=on_chunk)
-        assert killed == [1] and victim.wait(timeout=30) != 0
-        assert doc["timing"]["workers"] == 2 and doc["timing"]["runs"] == 60
+        assert len(killed) == 1 and victim.wait(timeout=30) != 0
+        assert doc["timing"]["workers"] == 2 and doc["timing"]["runs"] == 40
         rows = table(tmp_path / "cluster")
         run_sweep(spec, tmp_path / "inline", workers=0, quiet=True)
         assert rows == table(tmp_path / "inline")
