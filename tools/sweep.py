@@ -875,8 +875,6 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *,
         spec = replace(spec, chunk_size=int(chunk_size))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "spec.toml").write_text(spec.text)
-    (out / "spec.json").write_text(json.dumps(spec.resolved(), indent=1) + "\n")
     chunks = make_chunks(spec)
     total_runs = spec.n * len(spec.combos())
     sch = schema(spec)
@@ -932,6 +930,9 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *,
         if cluster is not None:
             cluster.close()
         tmp.unlink(missing_ok=True)
+    # the other files once the results are complete: an interrupted sweep leaves none
+    (out / "spec.toml").write_text(spec.text)
+    (out / "spec.json").write_text(json.dumps(spec.resolved(), indent=1) + "\n")
     steps = _vehicle_steps(spec) * total_runs
     timing.update({"fly_s": round(wall, 3), "runs": total_runs, "workers": n_workers,
                    "vehicle_steps": steps,
