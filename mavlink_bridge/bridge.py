@@ -268,7 +268,7 @@ class Bridge:
         self,
         fc: Any,
         clock: Callable[[], float],
-        links: list[str],
+        links: list[str | Link],
         *,
         sysid: int = 1,
         home: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
@@ -308,8 +308,8 @@ class Bridge:
         self._by_link: dict[int, _LinkState] = {}
         self._unwatched: list[_LinkState] = []
         try:
-            for url in links:
-                self._add_link(open_link(url), now)
+            for url in links:  # a URL, or a Link made elsewhere (a router's view)
+                self._add_link(url if isinstance(url, Link) else open_link(url), now)
         except BaseException:
             self.close()
             raise

@@ -66,7 +66,7 @@ import errno
 import socket
 import sys
 import time
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
 
 Addr = Hashable
 """A peer's address on its link: (host, port) for UDP, a client number for TCP, None
@@ -169,6 +169,9 @@ class Link:
         """Wall-clock time of the last accepted packet of each peer [s]."""
         self.fixed: set[Addr] = set()
         """Peers that are never timed out (the udpout target)."""
+        self.on_bounce: Callable[[Addr], None] | None = None
+        """Called with each address whose packets bounce (a shared link's router tells
+        the vehicles that use the link, :mod:`mavlink_bridge.router`)."""
 
     def fds(self) -> list[int]:
         """File descriptors to watch for input."""
@@ -180,6 +183,11 @@ class Link:
 
     def write(self, data: bytes, addr: Addr) -> None:
         """Send ``data`` to one peer."""
+
+    def send_raw(self, data: bytes, addr: Addr) -> None:
+        """Send ``data`` to ``addr`` without the peer checks of :meth:`write` (a shared
+        link's router, whose vehicles keep their own peer lists)."""
+        self.write(data, addr)
 
     def broadcast(self, data: bytes) -> None:
         """Send ``data`` to every peer."""
@@ -238,6 +246,8 @@ class Link:
 
     def _bounced(self, addr: Addr) -> None:
         """Packets to ``addr`` bounce: nobody listens there."""
+        if self.on_bounce is not None:
+            self.on_bounce(addr)
         self.pending.pop(addr, None)
         if addr in self.peers and addr not in self.fixed:
             self._forget(addr)
@@ -349,6 +359,9 @@ class _UdpLink(Link):
     def write(self, data: bytes, addr: Addr) -> None:
         if addr not in self.peers and not self._budget_ok(addr, len(data)):
             return
+        self.send_raw(data, addr)
+
+    def send_raw(self, data: bytes, addr: Addr) -> None:
         for attempt in (0, 1):
             try:
                 self._sendto(data, addr)  # type: ignore[arg-type]

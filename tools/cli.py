@@ -373,6 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "passphrase (as MAVProxy's 'signing setup') (default: no signing)")
     r.add_argument("--quiet", action="store_true",
                    help="no progress lines on stderr (errors are still printed)")
+    add_swarm_options(r)
 
     s = sub.add_parser("step", help="step scenarios and metrics",
                        formatter_class=_HelpFormatter)
@@ -424,6 +425,52 @@ def build_parser() -> argparse.ArgumentParser:
                    help="image path, PNG (or any matplotlib format by its suffix) "
                         "(default: the tlog's name with .png)")
     return ap
+
+
+SWARM_OPTIONS = ("spacing", "homes", "port_base", "port_step")
+
+
+def add_swarm_options(r: argparse.ArgumentParser) -> None:
+    """``mavquad run``'s options for several vehicles (tools/swarm.py)."""
+    from tools.swarm import DEFAULT_SPACING_M, PORT_BASE, PORT_STEP
+
+    g = r.add_argument_group("several vehicles (see the README's port plan)")
+    g.add_argument("--count", type=_int_in(1, 255, "a number of vehicles"), default=1,
+                   metavar="N",
+                   help="fly N vehicles, system ids --sysid .. --sysid+N-1, all on the shared "
+                        "links and each on its own ports")
+    g.add_argument("--workers", type=_int_in(1, 64, "a number of processes"), default=1,
+                   metavar="K",
+                   help="split the vehicles over K processes (1: all in this one)")
+    g.add_argument("--spacing", type=_positive("metres"), metavar="M",
+                   help=f"homes on a grid M metres apart, from --home (default: "
+                        f"{DEFAULT_SPACING_M:g})")
+    g.add_argument("--homes", type=_in_file, metavar="FILE",
+                   help="homes from a file, one LAT,LON,ALT line per vehicle (default: a grid)")
+    g.add_argument("--port-base", type=_int_in(1, 65535, "a port"), metavar="PORT",
+                   help=f"first vehicle's own ports: out PORT, listen PORT+1; the next "
+                        f"vehicle's PORT+STEP (default: {PORT_BASE})")
+    g.add_argument("--port-step", type=_int_in(1, 1000, "a port step"), metavar="STEP",
+                   help=f"ports from one vehicle's to the next's (default: {PORT_STEP})")
+
+
+def cmd_run_swarm(args: argparse.Namespace, log: Callable[[str], None]) -> int:
+    """``mavquad run --count N``: tools/swarm.py."""
+    from tools.swarm import DEFAULT_SPACING_M, PORT_BASE, PORT_STEP, SwarmError, run_swarm
+
+    if args.count == 1:
+        raise UsageError(f"--workers {args.workers}: needs --count of at least 2")
+    if args.homes is not None and args.spacing is not None:
+        raise UsageError("--homes: cannot be combined with --spacing")
+    args.spacing = DEFAULT_SPACING_M if args.spacing is None else args.spacing
+    args.port_base = PORT_BASE if args.port_base is None else args.port_base
+    args.port_step = PORT_STEP if args.port_step is None else args.port_step
+    try:
+        summary = run_swarm(args, log)
+    except SwarmError as exc:
+        raise UsageError(str(exc)) from None
+    print(json.dumps(summary))
+    return 0
 
 
 PLUGIN_COMMANDS = ("run", "step")
@@ -494,6 +541,11 @@ def cmd_run(args: argparse.Namespace) -> int:
                  if getattr(args, o) is not None]
         if given:
             raise UsageError(f"--no-mavlink: cannot be combined with {', '.join(given)}")
+    if args.count > 1 or args.workers > 1:
+        return cmd_run_swarm(args, log)
+    given = [f"--{o.replace('_', '-')}" for o in SWARM_OPTIONS if getattr(args, o) is not None]
+    if given:
+        raise UsageError(f"{given[0]}: needs --count of at least 2")
     sim = Simulation(SimConfig(
         loop_rate_hz=args.rate, controller=args.controller, gains=args.gains,
         sensors=args.sensors, seed=args.seed, vehicle_file=args.vehicle,
