@@ -178,9 +178,10 @@ def port_plan(count: int, first_sysid: int = 1, port_base: int = PORT_BASE,
                 raise SwarmError(f"port plan: vehicle {v.sysid}'s {what} port {p} is "
                                  "outside 1..65535 (lower --port-base)")
             if p in taken:
+                hint = ("a --port-step of at least 2" if taken[p].startswith("vehicle")
+                        else "another --port-base")
                 raise SwarmError(f"port plan: vehicle {v.sysid}'s {what} port {p} overlaps "
-                                 f"{taken[p]} (choose another --port-base, or a "
-                                 f"--port-step of at least 2)")
+                                 f"{taken[p]} (choose {hint})")
             taken[p] = f"vehicle {v.sysid}'s {what} port"
     return plan
 
