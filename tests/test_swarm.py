@@ -9,6 +9,7 @@ act on it (they stay disarmed and on the ground while 2 climbs)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import random
@@ -127,6 +128,7 @@ def test_per_vehicle_file_names() -> None:
     assert vehicle_path(None, 1, 3) is None
 
 
+@pytest.mark.slow
 def test_swarm_lockstep_with_files(tmp_path: Path) -> None:
     """Three vehicles, two worker processes, lockstep, --takeoff: every vehicle climbs,
     and each has its own parameter file and tlog."""
@@ -212,6 +214,7 @@ class SharedLinkClient:
         return next(r for _s, c, r in self.acks[n0:] if c == cmd)
 
 
+@pytest.mark.slow
 def test_one_client_flies_three_vehicles_on_one_link() -> None:
     base = free_port_base(COUNT)
     with Emulator("--count", str(COUNT), "--port-base", str(base), speedup=2) as emu:
@@ -268,6 +271,7 @@ def test_one_client_flies_three_vehicles_on_one_link() -> None:
 # --------------------------------------------------------------------------- own ports
 
 
+@pytest.mark.slow
 def test_each_vehicle_alone_on_its_own_ports() -> None:
     """A pymavlink script on vehicle 2's own listen port hears only system 2."""
     base = free_port_base(COUNT)
@@ -294,3 +298,83 @@ def test_each_vehicle_alone_on_its_own_ports() -> None:
                     assert m.get_srcSystem() == 2, m
         finally:
             c.close()
+
+
+@pytest.mark.slow
+def test_three_mavsdk_clients_each_on_its_own_ports() -> None:
+    """Three MAVSDK instances, each listening on one vehicle's own out port, find that
+    vehicle alone; vehicle 2 taken off by its client leaves 1 and 3 on the ground (seen
+    by a pymavlink client on the shared link), then 1 and 3 take off too."""
+    pytest.importorskip("mavsdk", minversion="4.0")
+    import asyncio
+
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    base = free_port_base(COUNT)
+    with Emulator("--count", str(COUNT), "--port-base", str(base), speedup=2) as emu:
+        gcs = SharedLinkClient(emu.out_port)
+        loop = asyncio.new_event_loop()
+        sdks: list[Any] = []
+        plugins: list[Any] = []
+
+        async def connect(sysid: int) -> tuple[Any, Any, Any]:
+            cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+            sdk = Mavsdk(cfg)
+            sdks.append(sdk)
+            port = base + PORT_STEP * (sysid - 1)
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await sdk.first_autopilot(timeout_s=60.0)
+            assert system is not None, f"MAVSDK found no autopilot on {port}"
+            assert await system.get_system_id() == sysid
+            tel, action = TelemetryAsync(system), ActionAsync(system)
+            plugins.extend((tel, action))
+            return sdk, tel, action
+
+        async def armable(tel: Any) -> None:
+            async for h in tel.subscribe_health():
+                if h.is_global_position_ok and h.is_home_position_ok and h.is_armable:
+                    return
+
+        async def take_off(tel: Any, action: Any) -> None:
+            await asyncio.wait_for(armable(tel), 90)
+            await action.set_takeoff_altitude(5.0)
+            await action.arm()
+            await action.takeoff()
+
+        try:
+            async def connect_all() -> list[Any]:
+                return list(await asyncio.gather(*(connect(s) for s in (1, 2, 3))))
+
+            clients = loop.run_until_complete(asyncio.wait_for(connect_all(), 120))
+            time.sleep(2.0)
+            for sdk, _tel, _action in clients:  # each sees its own vehicle only
+                n = sdk.system_count()
+                n = loop.run_until_complete(n) if asyncio.iscoroutine(n) else n
+                assert n == 1
+            assert gcs.until(lambda: set(gcs.pos) == {1, 2, 3}, 60)
+            _sdk, tel2, action2 = clients[1]
+            loop.run_until_complete(asyncio.wait_for(take_off(tel2, action2), 120))
+            assert gcs.until(lambda: gcs.pos[2].relative_alt > 3000, 60), emu.log_tail()
+            gcs.pump(1.0)
+            for other in (1, 3):
+                assert not _armed(gcs.hb[other]) and abs(gcs.pos[other].relative_alt) < 500
+            assert {s for s, _c, _r in gcs.acks} <= {2}  # ACKs went to MAVSDK 2 only
+            async def both() -> None:
+                await asyncio.gather(take_off(*clients[0][1:]), take_off(*clients[2][1:]))
+
+            loop.run_until_complete(asyncio.wait_for(both(), 120))
+            assert gcs.until(lambda: all(gcs.pos[s].relative_alt > 3000 for s in (1, 2, 3)),
+                             60), emu.log_tail()
+        finally:
+            for p in plugins:
+                with contextlib.suppress(Exception):
+                    p.destroy()
+            for sdk in sdks:
+                with contextlib.suppress(Exception):
+                    sdk.destroy()
+            with contextlib.suppress(Exception):
+                loop.run_until_complete(loop.shutdown_default_executor())
+            loop.close()
+            gcs.c.close()
