@@ -13,6 +13,9 @@
   flood against an emulator process (``tools/bench_mavlink.py``).
 - ``memory``: resident memory after the first simulated minute and at the end of a long
   lockstep flight (``--memory-seconds``, e.g. 3600 for the one-hour check).
+- ``swarm``: many vehicles in one run (``mavquad run --count N``, ``tools/bench_swarm.py``):
+  lockstep vehicle-steps per second for N = 1, 10, 50, in one process and with worker
+  processes, and the largest N that holds real time at 400 Hz.
 - ``fuzz``: inputs per second of the MAVLink fuzzer (10,000 random and mutated packets of
   every handled message type, in-process over loopback UDP, lockstep;
   ``tools/bench_mavlink.py`` ``fuzz_figures``), the slowest tick and handler errors.
@@ -356,6 +359,15 @@ def main(args) -> int:
         return fuzz_figures(int(getattr(args, "fuzz_inputs", 10_000)))
 
     phases.append(("fuzz", "fuzz", fuzz))
+    sizes = tuple(getattr(args, "swarm_sizes", None) or ())
+    if sizes:
+        def swarm() -> dict[str, Any]:
+            from tools.bench_swarm import swarm_figures
+
+            return swarm_figures(sizes, args.swarm_workers, args.swarm_lockstep_seconds,
+                                 args.swarm_seconds)
+
+        phases.append(("swarm", "swarm", swarm))
     # one tick per phase (stderr, terminals only); the bar is idle while a phase runs, so
     # it does not disturb the pacing figures
     with progress_bar(len(phases), "bench", "phase") as bar:

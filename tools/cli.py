@@ -146,6 +146,14 @@ def _int_in(lo: int, hi: int | None, what: str) -> Callable[[str], int]:
     return parse
 
 
+def _sizes(text: str) -> tuple[int, ...]:
+    """``--swarm-sizes``: vehicle counts, comma-separated (or 'none')."""
+    if text.strip().lower() in ("none", "0", ""):
+        return ()
+    parse = _int_in(1, 255, "a number of vehicles")
+    return tuple(parse(t.strip()) for t in text.split(","))
+
+
 def _speedup(text: str) -> float | None:
     if text in ("max", "lockstep"):
         return None
@@ -415,6 +423,17 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--flood-rate", type=_positive("packets per second"), default=20000.0,
                    metavar="PER_S",
                    help="flood packets/s")
+    b.add_argument("--swarm-sizes", type=_sizes, default=(1, 10, 50), metavar="N,N,...",
+                   help="swarm figures: lockstep throughput for these vehicle counts, "
+                        "'none' to skip (default: 1,10,50)")
+    b.add_argument("--swarm-workers", type=_int_in(1, 64, "a number of processes"),
+                   default=2, metavar="K",
+                   help="swarm figures: also with K worker processes")
+    b.add_argument("--swarm-lockstep-seconds", type=_positive("seconds"), default=4.0,
+                   metavar="SECONDS", help="simulated seconds of each lockstep swarm run")
+    b.add_argument("--swarm-seconds", type=_positive("seconds"), default=10.0,
+                   metavar="SECONDS",
+                   help="wall seconds of each real-time trial of the largest swarm")
     b.add_argument("--out", type=_out_file, metavar="FILE",
                    help="also write the JSON here (default: stdout only)")
 

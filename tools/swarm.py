@@ -41,8 +41,9 @@ Workers (``--workers K``)
     common rate. K > 1: the vehicles are split over K worker processes (vehicle i to
     worker i mod K); the main process owns the shared links and routes (the one place
     that routes), each worker ticks its vehicles at the common rate (paced runs: each
-    worker keeps the wall-clock schedule itself; lockstep: every worker advances one
-    tick at a time when the main process says so, so all vehicles advance together).
+    worker keeps the wall-clock schedule itself; lockstep: every worker advances by the
+    same few ticks when the main process says so, so all vehicles advance together;
+    tools/swarm_workers.py).
 """
 
 from __future__ import annotations

@@ -13,8 +13,9 @@ Each side sends at most one batch per tick (a worker) or per poll of the shared 
 (the main process). Pacing: in a paced run every worker runs its own
 :class:`~tools.simulation.Runner` (absolute deadlines, so the workers stay together on
 the wall clock) and the main process only forwards; in lockstep the main process says
-"tick" to every worker, with the packets routed since the last tick, and waits for every
-worker's answer (the packets it sent), so every vehicle advances by one tick at a time.
+"tick" to every worker (:data:`LOCKSTEP_CHUNK` ticks), with the packets routed since the
+last exchange, and waits for every worker's answer (the packets it sent), so every
+vehicle advances by the same ticks, together.
 
 Workers are forked (the imports and parsed options are inherited, no start-up import);
 they ignore SIGINT/SIGTERM, which the main process turns into a stop for all, and stop
@@ -40,6 +41,13 @@ from tools.swarm import SwarmError, SwarmPlan, SwarmSim, Vehicle, build_vehicle
 REC = struct.Struct("<BBBHH")
 """One record: kind, shared link index, system id, address length, data length."""
 DELIVER, BOUNCE, SEND = 1, 2, 3
+
+LOCKSTEP_CHUNK = 8
+"""Lockstep with workers: ticks each worker runs between two exchanges with the main
+process (every vehicle still advances by the same ticks; what arrives on a shared link
+reaches its vehicle at the next exchange, within 8 ticks = 20 ms of simulated time at
+400 Hz, and what the vehicles send leaves at the exchange). One exchange per tick would
+make the run's speed that of the pipes' round trips on a loaded machine."""
 
 READY_TIMEOUT_S = 300.0
 """How long the main process waits for the workers to build their vehicles [s, wall]."""
@@ -248,8 +256,9 @@ def _lockstep(args: Any, plan: SwarmPlan, router: Any, workers: list[_Worker],
     while (n is None or k < n) and not stop["requested"]:
         if router is not None:
             router.poll()
+        chunk = LOCKSTEP_CHUNK if n is None else min(LOCKSTEP_CHUNK, n - k)
         for wk in workers:
-            wk.conn.send_bytes(b"T" + wk.take())
+            wk.conn.send_bytes(b"T" + chunk.to_bytes(2, "little") + wk.take())
         for wk in workers:
             try:
                 msg = wk.conn.recv_bytes()
@@ -257,7 +266,7 @@ def _lockstep(args: Any, plan: SwarmPlan, router: Any, workers: list[_Worker],
                 _fail(wk, "ended")
             if msg[:1] == b"D":
                 _forward(router, msg)
-        k += 1
+        k += chunk
     for wk in workers:
         wk.conn.send_bytes(b"Q")
     return k * dt
@@ -351,8 +360,8 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
         conn.send_bytes(b"E" + text.encode())
         return
 
-    def take_in(batch: bytes) -> None:
-        for kind, j, sysid, addr, data in _records(batch):
+    def take_in(batch: bytes, start: int = 1) -> None:
+        for kind, j, sysid, addr, data in _records(batch, start):
             view = views.get((j, sysid))
             if view is None:
                 continue
@@ -376,8 +385,9 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
                     break
                 if msg[:1] != b"T":
                     break
-                take_in(msg)
-                swarm.tick()
+                take_in(msg[3:], 0)
+                for _ in range(int.from_bytes(msg[1:3], "little")):
+                    swarm.tick()
                 conn.send_bytes(b"D" + bytes(out))
                 out.clear()
         finally:

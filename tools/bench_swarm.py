@@ -1,0 +1,173 @@
+"""``mavquad bench``'s ``swarm`` figures: many vehicles in one run (tools/swarm.py).
+
+Every figure comes from ``mavquad run --count N`` itself, started as a process with the
+swarm's links as a user would have them: the shared links (two ``--out`` ports, where
+sockets of this process are bound and never read, as a ground station that is not
+looking; one ``--listen``), and each vehicle's own two ports (nobody on them).
+
+- ``lockstep``: for N = 1, 10, 50 (``--swarm-sizes``): vehicle-steps per wall second and
+  the speed of each vehicle against real time (simulated seconds per wall second), one
+  process and ``--workers K`` processes;
+- ``realtime``: the largest N that holds real time at 400 Hz (missed deadlines ≤ 0.5 %
+  of the ticks) in one process and with K workers, found by a search started from the
+  lockstep cost (each trial a ``--speedup 1`` run of ``--swarm-seconds`` wall seconds);
+- ``tick_us_per_vehicle``: the lockstep cost of one vehicle's tick inside a swarm (one
+  process), and ``load_average``: the machine's 1-minute load when the phase started
+  (other work on the machine shows in every figure here).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+MISSED_LIMIT = 0.005
+"""Real time holds when at most this fraction of the ticks missed its deadline."""
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _free_base(count: int, step: int = 10) -> int:
+    """A port base whose whole plan is free now (each port bound once to check)."""
+    import random
+
+    rng = random.Random()
+    for _ in range(500):
+        base = rng.randrange(20000, 60000 - step * count - 10, step)
+        socks: list[socket.socket] = []
+        try:
+            for i in range(count):
+                for off in (0, 1):
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    socks.append(s)
+                    s.bind(("127.0.0.1", base + step * i + off))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free range of ports for the swarm")
+
+
+def swarm_run(count: int, workers: int, speedup: str, seconds: float,
+              timeout_s: float = 900.0) -> dict[str, Any]:
+    """One ``mavquad run --count N`` (``--takeoff 5``): its JSON summary."""
+    sinks = []
+    try:
+        for _ in range(2):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            sinks.append(s)
+        listen = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        listen.bind(("127.0.0.1", 0))
+        listen_port = listen.getsockname()[1]
+        listen.close()
+        cmd = [sys.executable, "-m", "tools.cli", "run", "--speedup", speedup,
+               "--duration", f"{seconds:g}", "--takeoff", "5", "--quiet",
+               "--listen", f"udp:127.0.0.1:{listen_port}"]
+        if count > 1:  # one vehicle: the plain `mavquad run` (no own ports)
+            cmd += ["--count", str(count), "--workers", str(workers),
+                    "--port-base", str(_free_base(count))]
+        for s in sinks:
+            cmd += ["--out", f"udp:127.0.0.1:{s.getsockname()[1]}"]
+        r = subprocess.run(cmd, capture_output=True, text=True, env=_env(),
+                           timeout=timeout_s)
+        if r.returncode != 0:
+            raise RuntimeError(f"mavquad run --count {count} failed: {r.stderr[-2000:]}")
+        return json.loads(r.stdout)
+    finally:
+        for s in sinks:
+            s.close()
+
+
+def lockstep(count: int, workers: int, seconds: float) -> dict[str, Any]:
+    out = swarm_run(count, workers, "max", seconds)
+    wall = max(1e-9, out["wall_s"])
+    steps = round(out["sim_s"] * 400.0)
+    return {"n": count, "workers": workers, "sim_s": out["sim_s"], "wall_s": wall,
+            "vehicle_steps_per_s": round(count * steps / wall),
+            "x_realtime_per_vehicle": round(out["sim_s"] / wall, 2),
+            "tick_us_per_vehicle": round(wall / (count * steps) * 1e6, 1)}
+
+
+def holds_realtime(count: int, workers: int, seconds: float) -> dict[str, Any]:
+    out = swarm_run(count, workers, "1", seconds)
+    p = out.get("pacing", {})
+    frac = float(p.get("missed_fraction", 1.0))
+    return {"n": count, "workers": workers, "missed_fraction": round(frac, 5),
+            "lateness_p99_us": round(float(p.get("lateness_p99_us", -1)), 1),
+            "ok": frac <= MISSED_LIMIT}
+
+
+def largest_realtime(workers: int, first_guess: int, seconds: float,
+                     cap: int = 100) -> dict[str, Any]:
+    """The largest N that holds real time: up from ``first_guess`` while it holds, down
+    while it does not (steps of about 20 %, then 1)."""
+    trials: list[dict[str, Any]] = []
+    results: dict[int, bool] = {}
+
+    def ok(n: int) -> bool:
+        if n not in results:
+            t = holds_realtime(n, workers, seconds)
+            trials.append(t)
+            results[n] = t["ok"]
+        return results[n]
+
+    n = max(1, min(cap, first_guess))
+    if ok(n):
+        while n < cap:
+            nxt = min(cap, max(n + 1, round(n * 1.2)))
+            if not ok(nxt):
+                for m in range(n + 1, nxt):
+                    if not ok(m):
+                        break
+                    n = m
+                break
+            n = nxt
+        best = n
+    else:
+        best = 0
+        while n > 1:
+            nxt = max(1, min(n - 1, round(n / 1.2)))
+            if ok(nxt):
+                best = nxt
+                for m in range(nxt + 1, n):
+                    if not ok(m):
+                        break
+                    best = m
+                break
+            n = nxt
+    return {"largest_n": best, "trials": trials}
+
+
+def swarm_figures(sizes: tuple[int, ...] = (1, 10, 50), workers: int = 2,
+                  lockstep_s: float = 4.0, realtime_s: float = 10.0) -> dict[str, Any]:
+    """The phase's figures (module docstring)."""
+    out: dict[str, Any] = {"load_average": round(os.getloadavg()[0], 2)}
+    rows = []
+    for n in sizes:
+        rows.append(lockstep(n, 1, lockstep_s))
+        if workers > 1 and n >= workers:
+            rows.append(lockstep(n, workers, lockstep_s))
+    out["lockstep"] = rows
+    one = [r for r in rows if r["workers"] == 1]
+    cost_s = max(r["tick_us_per_vehicle"] for r in one) * 1e-6
+    out["tick_us_per_vehicle"] = round(cost_s * 1e6, 1)
+    guess = max(1, int(0.7 * (1 / 400.0) / cost_s))
+    out["realtime"] = {"missed_limit": MISSED_LIMIT, "seconds": realtime_s,
+                       "one_process": largest_realtime(1, guess, realtime_s)}
+    if workers > 1:
+        out["realtime"][f"workers_{workers}"] = largest_realtime(
+            workers, guess * min(workers, os.cpu_count() or 1), realtime_s)
+    return out
