@@ -66,6 +66,7 @@ class RoutedLink(Link):
         if hasattr(os, "eventfd"):
             self._efd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
         self._signalled = False
+        self._tcp = shared.kind == "tcpin"
         target = getattr(shared, "target", None)
         if target is not None:  # a udpout link: its ground station is a peer from the start
             self.peers[target] = None
@@ -83,6 +84,8 @@ class RoutedLink(Link):
 
     def deliver(self, data: bytes, addr: Addr) -> None:
         """From the router: one packet for this vehicle."""
+        if self._tcp and addr not in self.peers:
+            self._seen(addr)  # a TCP client is a peer from its connection on (links.py)
         self.inbox.append((data, addr))
         if not self._signalled and self._efd >= 0:
             self._signalled = True

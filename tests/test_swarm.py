@@ -378,3 +378,49 @@ def test_three_mavsdk_clients_each_on_its_own_ports() -> None:
                 loop.run_until_complete(loop.shutdown_default_executor())
             loop.close()
             gcs.c.close()
+
+
+def test_router_routes_by_target_system() -> None:
+    """The router alone (real UDP on loopback): a packet with a target reaches that
+    system only, one without (HEARTBEAT) or with target 0 reaches all, an unknown target
+    and garbage are dropped and counted."""
+    from mavlink_bridge.router import Router
+
+    class Sink:
+        def __init__(self) -> None:
+            self.got: list[int] = []
+
+        def deliver(self, data: bytes, addr: Any) -> None:
+            self.got.append(data[7] if data[0] == 0xFD else data[5])  # message id (low)
+
+        def _bounced(self, addr: Any) -> None:
+            pass
+
+    router = Router(["udpin:127.0.0.1:0"])
+    port = router.shared[0].link.local_port
+    sinks = {s: Sink() for s in (1, 2, 3)}
+    for s, sink in sinks.items():
+        router.attach(0, s, sink)
+    mav = mavutil.mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        def send(msg: Any) -> None:
+            tx.sendto(msg.pack(mav), ("127.0.0.1", port))
+
+        send(M.MAVLink_command_long_message(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        send(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        send(M.MAVLink_param_request_list_message(0, 0))
+        send(M.MAVLink_command_long_message(9, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        tx.sendto(b"\xfd\x09garbage!!", ("127.0.0.1", port))
+        end = time.monotonic() + 10
+        while time.monotonic() < end and router.summary()["dropped_unknown_target"] < 1:
+            router.poll(0.1)
+        cmd, hb, prl = (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_HEARTBEAT,
+                        M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST)
+        assert sinks[2].got == [cmd, hb, prl]
+        assert sinks[1].got == sinks[3].got == [hb, prl]
+        assert router.summary()["routed"] == 1 and router.summary()["broadcast"] == 2
+        assert router.summary()["dropped_unknown_target"] == 1
+    finally:
+        tx.close()
+        router.close()

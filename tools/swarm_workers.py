@@ -185,7 +185,9 @@ def run_workers(args: Any, plan: SwarmPlan, log: Callable[[str], None]) -> dict[
     vehicles: list[dict[str, Any]] = []
     pacing = []
     for wk in workers:
-        assert wk.summary is not None
+        if wk.summary is None:
+            raise RuntimeError(f"worker {wk.proc.name} ended without a summary (exit "
+                               f"status {wk.proc.exitcode})")
         vehicles += wk.summary["vehicles"]
         if "pacing" in wk.summary:
             pacing.append(wk.summary["pacing"])
