@@ -66,7 +66,6 @@ class RoutedLink(Link):
         if hasattr(os, "eventfd"):
             self._efd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
         self._signalled = False
-        self._tcp = shared.kind == "tcpin"
         target = getattr(shared, "target", None)
         if target is not None:  # a udpout link: its ground station is a peer from the start
             self.peers[target] = None
@@ -84,12 +83,18 @@ class RoutedLink(Link):
 
     def deliver(self, data: bytes, addr: Addr) -> None:
         """From the router: one packet for this vehicle."""
-        if self._tcp and addr not in self.peers:
-            self._seen(addr)  # a TCP client is a peer from its connection on (links.py)
         self.inbox.append((data, addr))
         if not self._signalled and self._efd >= 0:
             self._signalled = True
             os.eventfd_write(self._efd, 1)
+
+    def peer_joined(self, addr: Addr) -> None:
+        """From the router: a TCP client connected (a peer at once, as in links.py)."""
+        self._seen(addr)
+
+    def peer_left(self, addr: Addr) -> None:
+        """From the router: a TCP client went away."""
+        self.peers.pop(addr, None)
 
     def fds(self) -> list[int]:
         return [self._efd] if self._efd >= 0 and not self.closed else []
@@ -136,14 +141,17 @@ class RoutedLink(Link):
 class _Shared:
     """A shared link, its parsers (one per peer address) and its vehicles' views."""
 
-    __slots__ = ("link", "views", "parsers", "fds")
+    __slots__ = ("link", "views", "parsers", "fds", "clients")
 
     def __init__(self, link: Link) -> None:
         self.link = link
         self.views: dict[int, Any] = {}
-        """System id → the view (or a worker's stand-in with ``deliver``/``_bounced``)."""
+        """System id → the view (or a worker's stand-in with the same
+        ``deliver``, ``_bounced``, ``peer_joined``, ``peer_left``)."""
         self.parsers: dict[Addr, Any] = {}
         self.fds: list[int] = []
+        self.clients: set[Addr] = set()
+        """A TCP link's connected clients, as last told to the views."""
 
 
 class Router:
@@ -251,8 +259,24 @@ class Router:
         if link.changed:
             if link.closed:
                 self.log(f"mavlink: link {link.url} closed: {link.last_error}")
+            self._clients_changed(sh)
             self._watch(sh)
         return n
+
+    def _clients_changed(self, sh: _Shared) -> None:
+        """TCP clients that came or went: peers of every view from their connection on,
+        as of a TCP link of one vehicle (links.py)."""
+        clients = getattr(sh.link, "clients", None)
+        if clients is None:
+            return
+        now = set(clients)
+        for cid in now - sh.clients:
+            for view in sh.views.values():
+                view.peer_joined(cid)
+        for cid in sh.clients - now:
+            for view in sh.views.values():
+                view.peer_left(cid)
+        sh.clients = now
 
     def _route(self, sh: _Shared, data: bytes, addr: Addr) -> int:
         parser = sh.parsers.get(addr)

@@ -40,7 +40,7 @@ from tools.swarm import SwarmError, SwarmPlan, SwarmSim, Vehicle, build_vehicle
 
 REC = struct.Struct("<BBBHH")
 """One record: kind, shared link index, system id, address length, data length."""
-DELIVER, BOUNCE, SEND = 1, 2, 3
+DELIVER, BOUNCE, SEND, JOINED, LEFT = 1, 2, 3, 4, 5
 
 LOCKSTEP_CHUNK = 8
 """Lockstep with workers: ticks each worker runs between two exchanges with the main
@@ -114,6 +114,12 @@ class _WorkerSink:
 
     def _bounced(self, addr: Addr) -> None:
         _put(self.buf, BOUNCE, self.link, self.sysid, addr, b"")
+
+    def peer_joined(self, addr: Addr) -> None:
+        _put(self.buf, JOINED, self.link, self.sysid, addr, b"")
+
+    def peer_left(self, addr: Addr) -> None:
+        _put(self.buf, LEFT, self.link, self.sysid, addr, b"")
 
 
 class _Worker:
@@ -371,6 +377,10 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
                 view.deliver(data, addr)
             elif kind == BOUNCE:
                 view._bounced(addr)
+            elif kind == JOINED:
+                view.peer_joined(addr)
+            elif kind == LEFT:
+                view.peer_left(addr)
 
     conn.send_bytes(b"R")
     if conn.recv_bytes()[:1] != b"G":
