@@ -365,7 +365,7 @@ def main(args) -> int:
             from tools.bench_swarm import swarm_figures
 
             return swarm_figures(sizes, args.swarm_workers, args.swarm_lockstep_seconds,
-                                 args.swarm_seconds)
+                                 args.swarm_seconds, args.swarm_max)
 
         phases.append(("swarm", "swarm", swarm))
     # one tick per phase (stderr, terminals only); the bar is idle while a phase runs, so

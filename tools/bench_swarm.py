@@ -152,7 +152,8 @@ def largest_realtime(workers: int, first_guess: int, seconds: float,
 
 
 def swarm_figures(sizes: tuple[int, ...] = (1, 10, 50), workers: int = 2,
-                  lockstep_s: float = 4.0, realtime_s: float = 10.0) -> dict[str, Any]:
+                  lockstep_s: float = 4.0, realtime_s: float = 10.0, cap: int = 100
+                  ) -> dict[str, Any]:
     """The phase's figures (module docstring)."""
     out: dict[str, Any] = {"load_average": round(os.getloadavg()[0], 2)}
     rows = []
@@ -166,8 +167,8 @@ def swarm_figures(sizes: tuple[int, ...] = (1, 10, 50), workers: int = 2,
     out["tick_us_per_vehicle"] = round(cost_s * 1e6, 1)
     guess = max(1, int(0.7 * (1 / 400.0) / cost_s))
     out["realtime"] = {"missed_limit": MISSED_LIMIT, "seconds": realtime_s,
-                       "one_process": largest_realtime(1, guess, realtime_s)}
+                       "one_process": largest_realtime(1, guess, realtime_s, cap)}
     if workers > 1:
         out["realtime"][f"workers_{workers}"] = largest_realtime(
-            workers, guess * min(workers, os.cpu_count() or 1), realtime_s)
+            workers, guess * min(workers, os.cpu_count() or 1), realtime_s, cap)
     return out

@@ -431,6 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="swarm figures: also with K worker processes")
     b.add_argument("--swarm-lockstep-seconds", type=_positive("seconds"), default=4.0,
                    metavar="SECONDS", help="simulated seconds of each lockstep swarm run")
+    b.add_argument("--swarm-max", type=_int_in(1, 255, "a number of vehicles"), default=100,
+                   metavar="N", help="swarm figures: the real-time search stops at N vehicles")
     b.add_argument("--swarm-seconds", type=_positive("seconds"), default=10.0,
                    metavar="SECONDS",
                    help="wall seconds of each real-time trial of the largest swarm")
