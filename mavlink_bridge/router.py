@@ -288,16 +288,16 @@ class Router:
             sh.parsers[addr] = parser
         try:
             msgs = parser.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001  (MAVError and friends on bad input)
+        except Exception as exc:  # noqa: BLE001  (MAVError and friends on bad input)
             parser.buf = bytearray()
             parser.buf_index = 0
-            self.dropped_garbage += 1
+            self._garbage(sh, addr, str(exc))
             return 0
         n = 0
         views = sh.views
         for msg in msgs:
             if msg.get_msgId() == M.MAVLINK_MSG_ID_BAD_DATA:
-                self.dropped_garbage += 1
+                self._garbage(sh, addr, str(getattr(msg, "reason", "bad data")))
                 continue
             buf = bytes(msg.get_msgbuf())
             target = target_system_of(msg)
@@ -315,6 +315,14 @@ class Router:
             view.deliver(buf, addr)
             n += 1
         return n
+
+    def _garbage(self, sh: _Shared, addr: Addr, reason: str) -> None:
+        """Bytes that are no MAVLink packet: dropped, counted, said (the first time and
+        every 1000th, so a flood costs no log flood)."""
+        self.dropped_garbage += 1
+        if self.dropped_garbage == 1 or self.dropped_garbage % 1000 == 0:
+            self.log(f"mavlink: router: garbage on {sh.link.url} from {addr}: {reason} "
+                     f"({self.dropped_garbage} dropped so far)")
 
     def _bounced(self, sh: _Shared, addr: Addr) -> None:
         for view in sh.views.values():
