@@ -71,9 +71,8 @@ def test_params_file_is_loaded_and_errors_reported(tmp_path) -> None:
 
 def test_bench_prints_its_figures() -> None:
     r = _mavquad("bench", "--lockstep-seconds", "2", "--pacing-seconds", "1",
-                 "--flood-seconds", "2", "--flood-rate", "2000", "--swarm-sizes", "2",
-                 "--swarm-lockstep-seconds", "1", "--swarm-seconds", "1", "--swarm-max", "2",
-                 timeout=400)
+                 "--flood-seconds", "2", "--flood-rate", "2000", "--swarm-sizes", "none",
+                 timeout=300)  # the swarm phase: tests/test_swarm.py
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
     assert report["lockstep"]["no_mavlink_x"] > 1.0
@@ -84,7 +83,3 @@ def test_bench_prints_its_figures() -> None:
     assert mav["first_heartbeat_s"] is not None and mav["params_received"] == mav["param_count"]
     assert mav["command_ack_ms"]["samples"] == 300
     assert mav["flood"]["attitude_per_s_min"] > 0  # telemetry kept flowing
-    swarm = report["swarm"]
-    assert [(r["n"], r["workers"]) for r in swarm["lockstep"]] == [(2, 1), (2, 2)]
-    assert all(r["vehicle_steps_per_s"] > 0 for r in swarm["lockstep"])
-    assert 0 <= swarm["realtime"]["one_process"]["largest_n"] <= 2

@@ -424,3 +424,17 @@ def test_router_routes_by_target_system() -> None:
     finally:
         tx.close()
         router.close()
+
+
+@pytest.mark.slow
+def test_bench_swarm_figures() -> None:
+    """The bench's swarm phase, small: a lockstep run with two workers and a real-time
+    trial, each a real ``mavquad run --count 2``."""
+    from tools.bench_swarm import holds_realtime, lockstep
+
+    row = lockstep(2, 2, 1.0)
+    assert row["n"] == 2 and row["workers"] == 2 and row["sim_s"] == pytest.approx(1.0)
+    assert row["vehicle_steps_per_s"] > 0 and row["x_realtime_per_vehicle"] > 0
+    trial = holds_realtime(2, 1, 1.0)
+    assert 0.0 <= trial["missed_fraction"] <= 1.0
+    assert trial["ok"] == (trial["missed_fraction"] <= 0.005)
