@@ -438,3 +438,27 @@ def test_bench_swarm_figures() -> None:
     trial = holds_realtime(2, 1, 1.0)
     assert 0.0 <= trial["missed_fraction"] <= 1.0
     assert trial["ok"] == (trial["missed_fraction"] <= 0.005)
+
+
+@pytest.mark.slow
+def test_a_worker_that_cannot_open_its_port_stops_the_run_with_one_error() -> None:
+    """Vehicle 2's own listen port is taken: the run ends (no worker left behind) with
+    the one-line error of a link that cannot be opened."""
+    base = free_port_base(COUNT)
+    shared = free_port_base(1)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", base + PORT_STEP + 1))
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "tools.cli", "run", "--count", str(COUNT), "--workers",
+             "2", "--port-base", str(base), "--out", f"udp:127.0.0.1:{shared}",
+             "--listen", f"udp:127.0.0.1:{shared + 1}", "--duration", "2",
+             "--speedup", "max", "--quiet"],
+            cwd=REPO, env=child_env(), capture_output=True, text=True, timeout=180)
+    finally:
+        taken.close()
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines() == [
+        f"mavquad: error: udpin:127.0.0.1:{base + PORT_STEP + 1}: port {base + PORT_STEP + 1}"
+        " is already in use (another emulator or program listens there); choose another "
+        "port"], r.stderr

@@ -157,8 +157,12 @@ def run_workers(args: Any, plan: SwarmPlan, log: Callable[[str], None]) -> dict[
         for w in range(k):
             indices = [i for i in range(plan.count) if i % k == w]
             parent, child = ctx.Pipe(duplex=True)
+            # the worker closes the main process's ends it inherits (its own and those of
+            # the workers before it), so that it sees its pipe end when the main one goes
+            inherited = [wk.conn for wk in workers] + [parent]
             proc = ctx.Process(target=_worker_main, name=f"mavquad-worker-{w}",
-                               args=(args, plan, indices, router, child, log), daemon=True)
+                               args=(args, plan, indices, router, child, log, inherited),
+                               daemon=True)
             proc.start()
             child.close()
             wk = _Worker(proc, parent)
@@ -182,9 +186,11 @@ def run_workers(args: Any, plan: SwarmPlan, log: Callable[[str], None]) -> dict[
         _collect(workers)
     finally:
         for wk in workers:
+            wk.conn.close()  # a worker still waiting ends at once (its pipe ended)
+        for wk in workers:
             wk.proc.join(timeout=30)
-            if wk.proc.is_alive():
-                wk.proc.terminate()
+            if wk.proc.is_alive():  # it ignores SIGTERM (module docstring)
+                wk.proc.kill()
                 wk.proc.join(timeout=5)
         if router is not None:
             router.close()
@@ -339,10 +345,12 @@ def _collect(workers: list[_Worker]) -> None:
 
 
 def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, conn: Any,
-                 log: Callable[[str], None]) -> None:
+                 log: Callable[[str], None], inherited: list[Any]) -> None:
     """A worker process: build its vehicles, then fly them until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for c in inherited:
+        c.close()
     from mavlink_bridge.router import RoutedLink
 
     out = bytearray()
@@ -382,8 +390,14 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
             elif kind == LEFT:
                 view.peer_left(addr)
 
-    conn.send_bytes(b"R")
-    if conn.recv_bytes()[:1] != b"G":
+    try:
+        conn.send_bytes(b"R")
+        if conn.recv_bytes()[:1] != b"G":
+            return
+    except (EOFError, OSError):  # the main process gave up (another worker failed)
+        for v in vehicles:
+            if v.sim.bridge is not None:
+                v.sim.bridge.close()
         return
     lockstep = args.speedup is None
     if lockstep:
