@@ -11,9 +11,12 @@ looking; one ``--listen``), and each vehicle's own two ports (nobody on them).
 - ``realtime``: the largest N that holds real time at 400 Hz (missed deadlines ≤ 0.5 %
   of the ticks) in one process and with K workers, found by a search started from the
   lockstep cost (each trial a ``--speedup 1`` run of ``--swarm-seconds`` wall seconds);
-- ``tick_us_per_vehicle``: the lockstep cost of one vehicle's tick inside a swarm (one
-  process), and ``load_average``: the machine's 1-minute load when the phase started
-  (other work on the machine shows in every figure here).
+- ``tick_us_per_vehicle``: the lockstep wall time of one vehicle's tick inside a swarm
+  (one process, the largest N), ``cpu_us_per_vehicle_tick`` its CPU time, and from that
+  ``cpu_bound_n_one_core`` / ``_all_cores``: how many vehicles 400 Hz leaves room for
+  on one core / on all of this machine's, with nothing else running;
+- ``load_average``: the machine's 1-minute load when the phase started (other work on
+  the machine shows in every wall-clock figure here).
 """
 
 from __future__ import annotations
@@ -95,10 +98,13 @@ def lockstep(count: int, workers: int, seconds: float) -> dict[str, Any]:
     out = swarm_run(count, workers, "max", seconds)
     wall = max(1e-9, out["wall_s"])
     steps = round(out["sim_s"] * 400.0)
-    return {"n": count, "workers": workers, "sim_s": out["sim_s"], "wall_s": wall,
-            "vehicle_steps_per_s": round(count * steps / wall),
-            "x_realtime_per_vehicle": round(out["sim_s"] / wall, 2),
-            "tick_us_per_vehicle": round(wall / (count * steps) * 1e6, 1)}
+    row = {"n": count, "workers": workers, "sim_s": out["sim_s"], "wall_s": wall,
+           "vehicle_steps_per_s": round(count * steps / wall),
+           "x_realtime_per_vehicle": round(out["sim_s"] / wall, 2),
+           "tick_us_per_vehicle": round(wall / (count * steps) * 1e6, 1)}
+    if "cpu_s" in out:  # the swarm's own figure (one vehicle: the plain run has none)
+        row["cpu_us_per_vehicle_tick"] = round(out["cpu_s"] / (count * steps) * 1e6, 1)
+    return row
 
 
 def holds_realtime(count: int, workers: int, seconds: float) -> dict[str, Any]:
@@ -163,8 +169,16 @@ def swarm_figures(sizes: tuple[int, ...] = (1, 10, 50), workers: int = 2,
             rows.append(lockstep(n, workers, lockstep_s))
     out["lockstep"] = rows
     one = [r for r in rows if r["workers"] == 1]
-    cost_s = max(r["tick_us_per_vehicle"] for r in one) * 1e-6
+    big = max(one, key=lambda r: r["n"])  # the most vehicles: start-up costs amortised
+    cost_s = big["tick_us_per_vehicle"] * 1e-6
     out["tick_us_per_vehicle"] = round(cost_s * 1e6, 1)
+    if "cpu_us_per_vehicle_tick" in big:
+        # CPU time, unlike wall time, hardly depends on what else the machine runs: the
+        # N that this machine's cores could hold with nothing else running
+        cpu = big["cpu_us_per_vehicle_tick"] * 1e-6
+        out["cpu_us_per_vehicle_tick"] = round(cpu * 1e6, 1)
+        out["cpu_bound_n_one_core"] = int((1 / 400.0) / cpu)
+        out["cpu_bound_n_all_cores"] = int((os.cpu_count() or 1) / 400.0 / cpu)
     guess = max(1, int(0.7 * (1 / 400.0) / cost_s))
     out["realtime"] = {"missed_limit": MISSED_LIMIT, "seconds": realtime_s,
                        "one_process": largest_realtime(1, guess, realtime_s, cap)}

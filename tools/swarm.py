@@ -408,9 +408,10 @@ def _run_in_process(args: Any, plan: SwarmPlan, log: Callable[[str], None]
             runner.stop_requested = True
 
         _stop_on_signals(stop)
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         runner.run(args.duration)
         wall = time.perf_counter() - wall0
+        cpu = time.process_time() - cpu0
     finally:
         if swarm is not None:
             swarm.close()
@@ -423,7 +424,7 @@ def _run_in_process(args: Any, plan: SwarmPlan, log: Callable[[str], None]
     for v in vehicles:
         v.report.finish()
     out: dict[str, Any] = {"sim_s": round(swarm.t_s, 3), "wall_s": round(wall, 3),
-                           "count": plan.count, "workers": 1,
+                           "cpu_s": round(cpu, 3), "count": plan.count, "workers": 1,
                            "vehicles": [v.summary() for v in vehicles]}
     if router is not None:
         out["router"] = router.summary()

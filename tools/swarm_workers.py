@@ -174,7 +174,7 @@ def run_workers(args: Any, plan: SwarmPlan, log: Callable[[str], None]) -> dict[
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
         _wait_ready(workers)
-        wall0 = time.perf_counter()
+        wall0, cpu0 = time.perf_counter(), time.process_time()
         for wk in workers:
             wk.conn.send_bytes(b"G")
         if args.speedup is None:
@@ -183,6 +183,7 @@ def run_workers(args: Any, plan: SwarmPlan, log: Callable[[str], None]) -> dict[
             _paced(router, workers, stop)
             sim_s = None
         wall = time.perf_counter() - wall0
+        cpu = time.process_time() - cpu0
         _collect(workers)
     finally:
         for wk in workers:
@@ -206,8 +207,10 @@ def run_workers(args: Any, plan: SwarmPlan, log: Callable[[str], None]) -> dict[
     vehicles.sort(key=lambda v: v["sysid"])
     if sim_s is None:
         sim_s = min(w.summary["sim_s"] for w in workers if w.summary is not None)
+    cpu += sum(float(w.summary.get("cpu_s", 0.0)) for w in workers if w.summary)
     out: dict[str, Any] = {"sim_s": round(sim_s, 3), "wall_s": round(wall, 3),
-                           "count": plan.count, "workers": k, "vehicles": vehicles}
+                           "cpu_s": round(cpu, 3), "count": plan.count, "workers": k,
+                           "vehicles": vehicles}
     if router is not None:
         out["router"] = router.summary()
     if pacing:
@@ -399,6 +402,7 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
             if v.sim.bridge is not None:
                 v.sim.bridge.close()
         return
+    cpu0 = time.process_time()
     lockstep = args.speedup is None
     if lockstep:
         swarm = SwarmSim(vehicles)
@@ -418,7 +422,7 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
                 out.clear()
         finally:
             swarm.close()
-        _finish(conn, swarm, vehicles, None)
+        _finish(conn, swarm, vehicles, None, time.process_time() - cpu0)
         return
     from tools.simulation import Runner
 
@@ -449,13 +453,15 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
         runner.run(args.duration)
     finally:
         swarm.close()
-    _finish(conn, swarm, vehicles, runner)
+    _finish(conn, swarm, vehicles, runner, time.process_time() - cpu0)
 
 
-def _finish(conn: Any, swarm: SwarmSim, vehicles: list[Vehicle], runner: Any) -> None:
+def _finish(conn: Any, swarm: SwarmSim, vehicles: list[Vehicle], runner: Any,
+            cpu_s: float) -> None:
     for v in vehicles:
         v.report.finish()
-    summary: dict[str, Any] = {"sim_s": swarm.t_s, "vehicles": [v.summary() for v in vehicles]}
+    summary: dict[str, Any] = {"sim_s": swarm.t_s, "cpu_s": cpu_s,
+                               "vehicles": [v.summary() for v in vehicles]}
     if runner is not None:
         summary["pacing"] = runner.pacing()
     try:
