@@ -3,7 +3,9 @@
 Vehicles
     System ids ``sysid, sysid+1, ..., sysid+N-1`` (``--sysid``, default 1). Vehicle ``i``
     (0-based) is an independent :class:`~tools.simulation.Simulation` with its own
-    bridge; the vehicles do not see each other (no collisions, no wake).
+    bridge; the vehicles do not see each other (no collisions, no wake). Vehicle ``i``
+    flies with seed ``--seed + i`` (its own sensor noise and gusts); every other option
+    (controller, gains, ``--param``, ``--takeoff``, rate, sensors) is the same for all.
 
 Homes
     A grid around ``--home`` (:func:`grid_homes`): ``ceil(sqrt(N))`` vehicles a row,
