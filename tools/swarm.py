@@ -243,6 +243,7 @@ def build_vehicle(args: Any, plan: SwarmPlan, i: int, shared: list[Any],
     from mavlink_bridge.bridge import Bridge
     from mavlink_bridge.signing import Signing, default_state_file, read_key_file
     from tools.cli import AutoTakeoff
+    from tools.onboard_log import onboard_log_dir
     from tools.report import RunReport
     from tools.simulation import SimConfig, Simulation
 
@@ -253,11 +254,16 @@ def build_vehicle(args: Any, plan: SwarmPlan, i: int, shared: list[Any],
         log(f"[{sysid}] {text}")
 
     params = vehicle_path(args.params, sysid, n)
+    # onboard logs: DIR/SYSID of --log-dir, else logs/SYSID beside --params
+    log_dir = vehicle_path(onboard_log_dir(getattr(args, "log_dir", None), args.params),
+                           sysid, n)
     sim = Simulation(SimConfig(
         loop_rate_hz=args.rate, controller=args.controller, gains=args.gains,
         sensors=args.sensors, seed=args.seed + i, vehicle_file=args.vehicle,
-        params_file=params, param_overrides=tuple(args.param),
+        params_file=params, param_overrides=tuple(args.param), log_dir=log_dir,
     ))
+    if sim.onboard_log is not None:
+        sim.onboard_log.log = vlog
     for err in sim.params.load_errors:
         vlog(f"parameters: {err}")
     if not args.no_mavlink:
@@ -341,6 +347,7 @@ class SwarmSim:
         for s in self.sims:
             if s.bridge is not None:
                 s.bridge.close()
+            s.close()  # the onboard log's last bytes
 
 
 # --------------------------------------------------------------------------- running
@@ -421,6 +428,7 @@ def _run_in_process(args: Any, plan: SwarmPlan, log: Callable[[str], None]
             for v in vehicles:
                 if v.sim.bridge is not None:
                     v.sim.bridge.close()
+                v.sim.close()
         if router is not None:
             router.close()
     for v in vehicles:
