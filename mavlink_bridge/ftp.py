@@ -294,8 +294,10 @@ def pack_params(store: Any, *, with_defaults: bool = False, start: int = 0,
 
 def unpack_params(data: bytes) -> tuple[int, int, int, list[PackedParam]]:
     """Decode a param.pck file: (magic, num_params, total_params, entries), the way
-    MAVProxy's param_ftp.ftp_param_decode and QGroundControl's _parseParamFile read it.
-    Raises ValueError on a malformed file."""
+    MAVProxy's param_ftp.ftp_param_decode reads it. Raises ValueError on a malformed
+    file. QGroundControl's ParameterManager::_parseParamFile is stricter: it also refuses
+    a file whose num_params differs from total_params (a ``?start=``/``?count=`` slice)
+    and one with entries past num_params (tests/test_qgc_connect.py replays it)."""
     if len(data) < 6:
         raise ValueError("shorter than the header")
     magic, num, total = struct.unpack_from("<HHH", data)
