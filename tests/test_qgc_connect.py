@@ -45,7 +45,9 @@ What is replayed, from QGroundControl's source (mavlink/qgroundcontrol, master):
   index for what is missing) is taken at once on a "File Not Found" NAK, otherwise when
   a second FTP attempt (5 s later) fails or the file does not parse. The emulator serves
   the file, so QGC never takes it; it is replayed after the connect sequence to check
-  that it gives the same names, values and types.
+  that it gives the same names, values and types. Last, Parameters > Refresh (FTP again)
+  with two burst packets lost on purpose replays QGC's recovery: ReadFile for the hole,
+  a new burst after the out-of-sequence EndOfFile NAK.
 - src/FirmwarePlugin/FirmwarePlugin.cc, _versionFileDownloadFinished: "Vehicle is not
   running latest stable firmware!" is shown only for FIRMWARE_VERSION_TYPE_OFFICIAL.
 - src/FirmwarePlugin/APM/ArduCopterFirmwarePlugin.cc: remapV4_7, the 4.7 names QGC uses
@@ -200,6 +202,8 @@ class Qgc:
         self._next_hb = 0.0
         self.ftp_expected = 0
         """FTPManager::_expectedIncomingSeqNumber (kept across downloads, as QGC does)."""
+        self.ftp_file_size = 0
+        """The size OpenFileRO gave for the last download [bytes]."""
         self.ftp_log: list[str] = []
         """What the FTP download did, one line per request (for a failure's message)."""
 
@@ -303,12 +307,14 @@ class Qgc:
                              "tried again after 5 s, then PARAM_REQUEST_LIST)\n  "
                              + "\n  ".join(self.ftp_log[-12:]))
 
-    def ftp_download(self, path: str) -> bytes | None:
+    def ftp_download(self, path: str, lose: frozenset[int] = frozenset()) -> bytes | None:
         """FTPManager::download(MAV_COMP_ID_AUTOPILOT1, path, checksize=false): OpenFileRO,
         bursts, ReadFile per hole, ResetSessions. Every timeout, retry, hole or refusal
         is noted as a warning (QGC copes with some silently, but none should happen
         against the emulator on loopback); returns the file, or None when QGC's download
-        would fail."""
+        would fail. ``lose``: offsets of burst packets to treat as lost on the link
+        (once each), to replay QGC's recovery."""
+        lost: set[int] = set()
         name = path.encode()
         # _openFileROBegin / _openFileROAckOrNak (no retry on a timeout)
         self._ftp_send(F.OP_OPEN_FILE_RO, size=len(name), data=name)
@@ -327,6 +333,7 @@ class Qgc:
             return None
         session = r["session"]
         (file_size,) = struct.unpack("<I", r["data"])
+        self.ftp_file_size = file_size
         buf = bytearray()
         missing: list[tuple[int, int]] = []
         expected_offset, retries = 0, 0
@@ -353,6 +360,10 @@ class Qgc:
                 burst(repeat=True)
                 continue
             if r["req_opcode"] != F.OP_BURST_READ_FILE or r["session"] != session:
+                continue
+            if r["opcode"] == F.OP_ACK and r["offset"] in lose - lost:
+                lost.add(r["offset"])
+                self.ftp_log[-1] += " (lost on purpose)"
                 continue
             if r["opcode"] == F.OP_ACK:
                 if r["seq"] < self.ftp_expected:
@@ -634,6 +645,19 @@ def test_qgroundcontrol_connects_with_every_request_answered_and_no_warning(conn
     assert not qgc.unanswered, "\n".join(qgc.unanswered) + "\n" + v.log_text()[-3000:]
     assert not qgc.warnings, "\n".join(qgc.warnings)
     assert connect_s < 60.0, connect_s
+
+    # Parameters > Refresh (refreshAllParameters: MAVFTP again) on a lossy link: a packet
+    # lost inside the burst is read again with ReadFile; losing the last one makes the
+    # EndOfFile NAK arrive out of sequence and QGC bursts again from where it is. The
+    # same file, and nothing worse than those two recoveries.
+    last_offset = (qgc.ftp_file_size - 1) // F.DATA_MAX * F.DATA_MAX
+    again = qgc.ftp_download("@PARAM/param.pck", lose=frozenset({F.DATA_MAX, last_offset}))
+    assert again is not None, "\n".join(qgc.warnings)
+    assert qgc_parse_param_file(again).keys() == typed.keys()
+    kinds = sorted({w.split(" (")[0].split(" with sequence")[0] for w in qgc.warnings})
+    assert kinds == ["MAVFTP: EndOfFile NAK", f"MAVFTP: the bursts left holes "
+                     f"[({F.DATA_MAX}, {F.DATA_MAX})]"], "\n".join(qgc.warnings
+                                                               + qgc.ftp_log[-30:])
 
 
 def test_the_emulators_param_files_pass_qgcs_parser() -> None:
