@@ -81,8 +81,9 @@ def test_a_refused_command_repeated_after_the_cause_is_fixed_is_judged_afresh() 
     """Arming refused on a low pack, the pack restored, the same ARM (confirmation 0)
     again within the duplicate window: carried out, not answered from the cache. The
     emulator runs at a tenth of real time so both commands fall inside the 1 s window."""
-    from bridge_harness import free_udp_port
     from pymavlink import mavutil
+
+    from tools.pytest_plugin import free_udp_port
 
     port = free_udp_port()
     emu = Emulator(SimConfig(sensors="perfect"), speedup=0.1, links=[f"udpin:127.0.0.1:{port}"])

@@ -8,7 +8,8 @@ import socket
 import time
 
 import pytest
-from bridge_harness import M, Vehicle, command, drain, set_mode, wait_for
+
+from tools.pytest_plugin import M, Vehicle, command, drain, set_mode, wait_for
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,9 @@ import math
 import time
 
 import pytest
-from bridge_harness import M, Vehicle, arm_and_takeoff, command, drain, set_mode, wait_for
 
 from mavlink_bridge import frames
+from tools.pytest_plugin import M, Vehicle, arm_and_takeoff, command, drain, set_mode, wait_for
 
 SPEEDUP = "4"
 

@@ -10,9 +10,10 @@ import subprocess
 import sys
 import time
 
-from bridge_harness import REPO, M, Vehicle, command, wait_for
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+from tools.pytest_plugin import REPO, M, Vehicle, command, wait_for
 
 
 def _free_tcp_port() -> int:

@@ -19,7 +19,8 @@ import time
 from typing import Any
 
 import pytest
-from interop_util import (
+
+from tools.pytest_plugin import (
     EXAMPLES,
     Emulator,
     M,

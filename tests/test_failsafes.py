@@ -10,8 +10,8 @@ import math
 import time
 
 import pytest
-from bridge_harness import M, Vehicle, arm_and_takeoff, command, set_mode, wait_for
 
+from tools.pytest_plugin import M, Vehicle, arm_and_takeoff, command, set_mode, wait_for
 from tools.simulation import SimConfig, Simulation
 
 LAND, RTL, GUIDED = 9, 6, 4

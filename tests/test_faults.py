@@ -20,8 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from bridge_harness import M, Vehicle, command, set_mode, wait_for
 
+from tools.pytest_plugin import M, Vehicle, command, set_mode, wait_for
 from tools.simulation import SimConfig, Simulation
 
 SPEEDUP = "2"
@@ -190,11 +190,12 @@ def test_mavsdk_failure_plugin_gps_off_lands() -> None:
     pytest.importorskip("mavsdk", minversion="4.0")
     import asyncio
 
-    from interop_util import Emulator, Monitor
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit
     from mavsdk.asyncio.plugins.param import ParamAsync
+
+    from tools.pytest_plugin import Emulator, Monitor
 
     emu = Emulator(speedup=SPEEDUP, n_out=2)
     emu.start()
@@ -245,7 +246,7 @@ def test_mavsdk_failure_plugin_gps_off_lands() -> None:
 def test_mavproxy_sets_sim_parameters() -> None:
     import tempfile
 
-    from interop_util import Emulator, LineProcess, Monitor, child_env, which
+    from tools.pytest_plugin import Emulator, LineProcess, Monitor, child_env, which
 
     mavproxy = which("mavproxy.py")
     if mavproxy is None:

@@ -7,7 +7,9 @@ from __future__ import annotations
 import math
 
 import pytest
-from bridge_harness import (
+
+from flightcore import fence as F
+from tools.pytest_plugin import (
     M,
     Vehicle,
     arm_and_takeoff,
@@ -17,8 +19,6 @@ from bridge_harness import (
     wait_armable,
     wait_for,
 )
-
-from flightcore import fence as F
 
 HOME = (47.397742, 8.545594, 488.0)
 M_PER_DEG_LAT = 111319.49

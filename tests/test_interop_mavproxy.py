@@ -20,7 +20,8 @@ import time
 from pathlib import Path
 
 import pytest
-from interop_util import (
+
+from tools.pytest_plugin import (
     Emulator,
     LineProcess,
     M,

@@ -29,7 +29,8 @@ from collections.abc import AsyncIterator, Callable, Coroutine
 from typing import Any
 
 import pytest
-from interop_util import Emulator, M, Monitor
+
+from tools.pytest_plugin import Emulator, M, Monitor
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.bridge_harness import REPO, Vehicle, set_mode, wait_armable, wait_for
 from tools.plot import plot, read_flight, title_of
+from tools.pytest_plugin import REPO, Vehicle, set_mode, wait_armable, wait_for
 from tools.simulation import Runner, SimConfig, Simulation
 from tools.step import (
     DURATION_S,

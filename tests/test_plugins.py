@@ -294,7 +294,7 @@ def test_entry_point_plugins_load_at_start(tmp_path: Path) -> None:
 
 
 def test_plugin_parameters_over_mavlink() -> None:
-    from tests.bridge_harness import M, Vehicle, drain, wait_for
+    from tools.pytest_plugin import M, Vehicle, drain, wait_for
 
     with Vehicle("--plugin", "examples/pd_controller.py", "--controller", "pd") as v:
         gcs = v.connect()

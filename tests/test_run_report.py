@@ -178,7 +178,7 @@ def test_health_verdict_with_nothing_armed() -> None:
 
 
 def test_the_same_events_reach_a_ground_station_as_statustext() -> None:
-    from bridge_harness import Vehicle, wait_for
+    from tools.pytest_plugin import Vehicle, wait_for
 
     with Vehicle("--gains", "thesis", "--controller", "pid", "--takeoff", "5",
                  speedup="4") as vehicle:

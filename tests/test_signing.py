@@ -10,11 +10,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from bridge_harness import M, Vehicle, arm_and_takeoff, drain, wait_for
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge.signing import key_from_text, wall_timestamp
+from tools.pytest_plugin import M, Vehicle, arm_and_takeoff, drain, wait_for
 
 PASSPHRASE = "correct horse battery staple"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()

@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 
 import pytest
-from bridge_harness import M, Vehicle, drain, wait_for
 
 from flightcore.failsafe import SUP_TILT_MARGIN_RAD
 from flightcore.flight_controller import all_param_defs
+from tools.pytest_plugin import M, Vehicle, drain, wait_for
 
 STORM = ("WPNAV_SPEED", "LAND_SPEED", "PID_RLL_P", "PID_PIT_D", "SMC_X_ETA", "ANGLE_MAX")
 DEFAULTS = {d.name: d.default for d in all_param_defs()}

@@ -1,0 +1,28 @@
+"""The project's own test set-up.
+
+- MAVLink 2 for every pymavlink connection the tests make themselves (the emulator speaks
+  MAVLink 2; signing needs it). Set here, for this test suite only: the pytest plugin
+  (tools/pytest_plugin.py) never sets it, as it is loaded in users' projects too.
+- The plugin (fixtures ``mavquad_vehicle``/``mavquad_factory``, the ``mavquad`` marker and
+  the helpers the tests import from it) is loaded by its ``pytest11`` entry point once the
+  package is installed; when it is not (a source checkout whose installed metadata predates
+  the entry point, or PYTEST_DISABLE_PLUGIN_AUTOLOAD), it is loaded from here instead, never
+  twice.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import metadata
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported anywhere
+
+
+def _autoloaded() -> bool:
+    if os.environ.get("PYTEST_DISABLE_PLUGIN_AUTOLOAD"):
+        return False
+    return any(ep.value == "tools.pytest_plugin"
+               for ep in metadata.entry_points(group="pytest11"))
+
+
+pytest_plugins = [] if _autoloaded() else ["tools.pytest_plugin"]
