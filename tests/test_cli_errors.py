@@ -2,10 +2,16 @@
 exit (2 for a bad option or input file), never a traceback; Ctrl-C stops every command
 cleanly; --controller/--gains/--param are per-run overrides the parameter file never sees.
 
-Each case runs ``python -m tools.cli`` in its own process, as a user would."""
+Most cases call ``tools.cli.main([...])`` in this process (stdout and stderr captured,
+argparse's SystemExit taken as the exit status): the same code path as the console script,
+without a Python start-up per case. The cases that are about the process itself run
+``python -m tools.cli`` as a user would: exit statuses, Ctrl-C, links and busy ports, the
+version, a real flight's tlog."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import signal
@@ -16,7 +22,8 @@ import time
 from pathlib import Path
 
 import pytest
-from bridge_harness import M, Vehicle, free_udp_port, wait_for
+
+from tools.pytest_plugin import M, Vehicle, free_udp_port, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -29,6 +36,26 @@ def _mavquad(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "tools.cli", *args], capture_output=True,
                           text=True, timeout=timeout, env=_env(), cwd=ROOT,
                           stdin=subprocess.DEVNULL)
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    """``tools.cli.main(args)`` in this process, as a CompletedProcess (exit status,
+    stdout, stderr). The signal handlers ``run`` installs are put back afterwards."""
+    from tools.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(list(args))
+            except SystemExit as exc:  # argparse's errors, --help, --version
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None
+                                                                    else 1)
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
 
 
 def _refused(r: subprocess.CompletedProcess, *fragments: str, code: int = 2) -> str:
@@ -108,11 +135,22 @@ BAD_OPTIONS = [
 @pytest.mark.parametrize(("args", "fragments"), BAD_OPTIONS,
                          ids=[" ".join(a) or "no-command" for a, _ in BAD_OPTIONS])
 def test_a_bad_option_is_one_line_and_exit_2(args, fragments) -> None:
-    _refused(_mavquad(*args, timeout=30), *fragments)
+    _refused(_cli(*args), *fragments)
+
+
+@pytest.mark.parametrize(("args", "fragment", "code"), [
+    (("run", "--rate", "0"), "--rate", 2),
+    ((), "a command is required", 2),
+    (("run", "--no-mavlink", "--duration", "1", "--speedup", "max", "--vehicle",
+      str(ROOT / "pyproject.toml")), "pyproject.toml", 2),
+])
+def test_the_exit_status_of_a_real_process(args, fragment, code) -> None:
+    """The in-process cases above, checked once through a real ``python -m tools.cli``."""
+    _refused(_mavquad(*args, timeout=60), fragment, code=code)
 
 
 def test_a_bad_takeoff_never_arms() -> None:
-    r = _mavquad("run", *RUN_QUICK, "--takeoff", "-3")
+    r = _cli("run", *RUN_QUICK, "--takeoff", "-3")
     _refused(r, "--takeoff")
     assert r.stdout == ""  # no summary: it never flew
 
@@ -148,7 +186,7 @@ VEHICLE_FILES = [
 def test_a_bad_vehicle_file_names_file_section_and_key(tmp_path, text, fragment) -> None:
     vf = tmp_path / "vehicle.toml"
     vf.write_text(text)
-    line = _refused(_mavquad("run", *RUN_QUICK, "--vehicle", str(vf)), fragment)
+    line = _refused(_cli("run", *RUN_QUICK, "--vehicle", str(vf)), fragment)
     assert f"{vf}: " in line
 
 
@@ -156,42 +194,43 @@ def test_a_good_vehicle_file_still_flies(tmp_path) -> None:
     vf = tmp_path / "vehicle.toml"
     vf.write_text("[airframe]\nmass_kg = 0.7\n[motors]\nmodel = 'ideal'\n"
                   "time_constant_s = 0\n")
-    r = _mavquad("run", *RUN_QUICK, "--vehicle", str(vf), "--quiet")
+    r = _cli("run", *RUN_QUICK, "--vehicle", str(vf), "--quiet")
     assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["sim_s"] == 1.0
 
 
 def test_a_missing_or_unreadable_vehicle_file(tmp_path) -> None:
-    _refused(_mavquad("run", *RUN_QUICK, "--vehicle", str(tmp_path / "nope.toml")),
+    _refused(_cli("run", *RUN_QUICK, "--vehicle", str(tmp_path / "nope.toml")),
              "nope.toml: no such file")
-    _refused(_mavquad("run", *RUN_QUICK, "--vehicle", str(tmp_path)), "is a directory")
+    _refused(_cli("run", *RUN_QUICK, "--vehicle", str(tmp_path)), "is a directory")
 
 
 def test_an_unusable_parameter_file_is_refused(tmp_path) -> None:
     p = tmp_path / "p.json"
     p.write_text('{"PID_RLL_P": 4.5, ')
-    _refused(_mavquad("run", *RUN_QUICK, "--params", str(p)), "p.json: not valid JSON")
+    _refused(_cli("run", *RUN_QUICK, "--params", str(p)), "p.json: not valid JSON")
     p.write_text("[1, 2, 3]")
-    _refused(_mavquad("run", *RUN_QUICK, "--params", str(p)), "p.json: must be a JSON object")
+    _refused(_cli("run", *RUN_QUICK, "--params", str(p)), "p.json: must be a JSON object")
     for extra in ((), ("--gains", "thesis"), ("--controller", "smc")):
-        _refused(_mavquad("run", *RUN_QUICK, "--params", str(tmp_path), *extra),
+        _refused(_cli("run", *RUN_QUICK, "--params", str(tmp_path), *extra),
                  "--params", "is a directory")
     blocker = tmp_path / "afile"
     blocker.write_text("")
-    _refused(_mavquad("run", *RUN_QUICK, "--params", str(blocker / "p.json")),
+    _refused(_cli("run", *RUN_QUICK, "--params", str(blocker / "p.json")),
              "--params", "is not a directory")
 
 
 def test_bad_output_paths_are_refused_before_any_work(tmp_path) -> None:
     afile = tmp_path / "afile.png"
     afile.write_text("")
-    _refused(_mavquad("step", "--plot", str(afile)), "--plot", "is a file")
-    _refused(_mavquad("step", "--json", str(tmp_path)), "--json", "is a directory")
-    _refused(_mavquad("bench", "--out", str(tmp_path)), "--out", "is a directory")
-    _refused(_mavquad("run", "--tlog", str(tmp_path)), "--tlog", "is a directory")
-    _refused(_mavquad("run", "--mission-file", str(tmp_path)), "--mission-file")
-    _refused(_mavquad("plot", str(tmp_path / "none.tlog")), "none.tlog: no such file")
-    _refused(_mavquad("plot", str(tmp_path)), "is a directory")
-    _refused(_mavquad("plot", str(afile)), "no vehicle messages")
+    _refused(_cli("step", "--plot", str(afile)), "--plot", "is a file")
+    _refused(_cli("step", "--json", str(tmp_path)), "--json", "is a directory")
+    _refused(_cli("bench", "--out", str(tmp_path)), "--out", "is a directory")
+    _refused(_cli("run", "--tlog", str(tmp_path)), "--tlog", "is a directory")
+    _refused(_cli("run", "--mission-file", str(tmp_path)), "--mission-file")
+    _refused(_cli("plot", str(tmp_path / "none.tlog")), "none.tlog: no such file")
+    _refused(_cli("plot", str(tmp_path)), "is a directory")
+    _refused(_cli("plot", str(afile)), "no vehicle messages")
 
 
 @pytest.fixture(scope="module")
@@ -207,7 +246,7 @@ def flight_tlog(tmp_path_factory) -> Path:
 
 def test_plot_into_a_missing_directory_makes_it(tmp_path, flight_tlog) -> None:
     out = tmp_path / "new" / "dir" / "f.png"
-    r = _mavquad("plot", str(flight_tlog), "--out", str(out))
+    r = _cli("plot", str(flight_tlog), "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert out.stat().st_size > 1000
     assert [p.name for p in out.parent.iterdir()] == ["f.png"]  # no temporary left
@@ -217,25 +256,26 @@ def test_plot_into_a_missing_directory_makes_it(tmp_path, flight_tlog) -> None:
 
 
 def test_links_that_cannot_be_opened() -> None:
-    _refused(_mavquad("run", *RUN_QUICK[1:], "--out", "udp:no.such.host.invalid:31550"),
+    _refused(_cli("run", *RUN_QUICK[1:], "--out", "udp:no.such.host.invalid:31550"),
              "--out", "cannot resolve host 'no.such.host.invalid'")
-    _refused(_mavquad("run", *RUN_QUICK[1:], "--listen", "udp:999.0.0.1:30951"),
+    _refused(_cli("run", *RUN_QUICK[1:], "--listen", "udp:999.0.0.1:30951"),
              "--listen", "cannot resolve host '999.0.0.1'")
-    _refused(_mavquad("run", *RUN_QUICK[1:], "--serial", "/dev/nonexistent"),
+    _refused(_cli("run", *RUN_QUICK[1:], "--serial", "/dev/nonexistent"),
              "--serial", "/dev/nonexistent", "No such file or directory")
 
 
 def test_a_port_in_use_is_refused() -> None:
+    """(In this process; a real process refused a busy port: see the overrides test.)"""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as tcp:
         tcp.bind(("127.0.0.1", 0))
         tcp.listen()
         port = tcp.getsockname()[1]
-        _refused(_mavquad("run", *RUN_QUICK[1:], "--tcp", f"127.0.0.1:{port}"),
+        _refused(_cli("run", *RUN_QUICK[1:], "--tcp", f"127.0.0.1:{port}"),
                  f"--tcp: tcpin:127.0.0.1:{port}", f"port {port} is already in use")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
         udp.bind(("127.0.0.1", 0))
         port = udp.getsockname()[1]
-        _refused(_mavquad("run", *RUN_QUICK[1:], "--listen", f"udp:127.0.0.1:{port}"),
+        _refused(_cli("run", *RUN_QUICK[1:], "--listen", f"udp:127.0.0.1:{port}"),
                  "--listen", f"port {port} is already in use")
 
 
@@ -346,7 +386,7 @@ def test_version_and_help_for_every_option() -> None:
                 assert "default" in (sp._get_formatter()._get_help_string(action) or ""), \
                     (name, action.dest)
         assert "--help" in text
-    run_help = _mavquad("run", "--help").stdout
+    run_help = _cli("run", "--help").stdout
     assert "until Ctrl-C" in run_help
     assert "per-run overrides" in run_help and "not written to the --params" in run_help
     for option in ("--seed", "--sysid", "--serial", "--quiet", "--param"):
