@@ -20,7 +20,7 @@ Options (:data:`OPTIONS`): ``speedup`` (1 = real time, X, or "max" for lockstep)
 ``controller``, ``sensors``, ``seed``, ``params`` ({NAME: value}, each a ``--param``),
 ``params_file``, ``mission`` (a mission store file, copied), ``count`` (vehicles, needs
 ``mavquad run --count``), ``sysid``, ``home``, ``rate``, ``outs`` (``--out`` ports), ``args``
-(more ``mavquad run`` arguments), ``tlog``, ``connect``, ``timeout``.
+(more ``mavquad run`` arguments), ``tlog``, ``connect``, ``armable``, ``timeout``.
 
 When a test fails, the report gets each vehicle's last log lines (its stderr) and the path
 of its tlog, which is kept (the tlogs of passing tests are deleted unless
@@ -710,6 +710,8 @@ OPTIONS: dict[str, str] = {
     "args": "more mavquad run arguments, a list of strings",
     "tlog": "record a tlog (default True; kept when the test fails)",
     "connect": "make the ready pymavlink connection .mav (default True)",
+    "armable": "also wait until SYS_STATUS says the pre-arm checks pass and the position "
+               "estimate is ready, so GUIDED and arming are accepted (default False)",
     "timeout": "wall seconds to wait for the first heartbeat (default 60)",
 }
 """The options of a plugin vehicle (marker and factory keyword arguments)."""
@@ -792,6 +794,8 @@ class _Factory:
             v.mav = v.connect(timeout=float(o.get("timeout", 60.0)))
             if v.sysids is not None and len(v.sysids) > 1:
                 _wait_all(v, v.mav, float(o.get("timeout", 60.0)))
+            if o.get("armable") and not wait_armable(v.mav, float(o.get("timeout", 60.0))):
+                raise TimeoutError("the vehicle never became armable:\n" + v.log_tail())
         return v
 
     def finish(self) -> None:
