@@ -327,11 +327,22 @@ def test_overrides_are_not_saved_but_a_ground_station_set_is(tmp_path) -> None:
 # --------------------------------------------------------------------------- Ctrl-C
 
 
+READY = "import sys, tools.cli; print('ready', file=sys.stderr, flush=True); " \
+        "sys.exit(tools.cli.main(sys.argv[1:]))"
+"""``python -m tools.cli`` that says when its imports are done: the Ctrl-C tests count
+their delay from there, so a loaded machine's slow start does not move the interrupt
+into the interpreter's imports."""
+
+
 def _interrupt(args: list[str], after_s: float, timeout: float = 60.0
                ) -> subprocess.CompletedProcess:
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=ROOT,
+    """SIGINT ``after_s`` [s] after the command's imports are done."""
+    proc = subprocess.Popen([sys.executable, "-c", READY, *args], cwd=ROOT,
                             env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             stdin=subprocess.DEVNULL, text=True)
+    assert proc.stderr is not None
+    first = proc.stderr.readline()
+    assert first == "ready\n", first + proc.communicate(timeout=timeout)[1]
     time.sleep(after_s)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=timeout)

@@ -9,7 +9,6 @@ import threading
 import time
 from typing import Any
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge import links
@@ -18,16 +17,7 @@ from tools.pytest_plugin import M, Vehicle, wait_for
 
 
 def _client(v: Vehicle, sysid: int, timeout: float = 90.0) -> Any:
-    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{v.listen_port}", source_system=sysid,
-                                   source_component=190, dialect="ardupilotmega")
-    v.clients.append(c)
-    c.target_system, c.target_component = 1, 1
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        c.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        if c.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3) is not None:
-            return c
-    raise TimeoutError(v.log_text())
+    return v.connect(source_system=sysid, timeout=timeout)
 
 
 def _count(c: Any, kind: str, seconds: float) -> list[int]:

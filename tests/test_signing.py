@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge.signing import key_from_text, wall_timestamp
@@ -30,21 +29,9 @@ def test_key_file_text() -> None:
 
 def _client(v: Vehicle, key: bytes | None, sysid: int = 255, timeout: float = 90.0) -> Any:
     """A pymavlink udpout client on the vehicle's listen port, signing with ``key``; it
-    waits for the vehicle's HEARTBEAT (which unsigned clients can parse too)."""
-    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{v.listen_port}", source_system=sysid,
-                                   source_component=190, dialect="ardupilotmega")
-    v.clients.append(c)
-    if key is not None:
-        c.setup_signing(key, sign_outgoing=True)
-    c.target_system, c.target_component = 1, 1
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        c.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        if c.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3) is not None:
-            return c
-        if v.proc is not None and v.proc.poll() is not None:
-            raise RuntimeError("vehicle exited:\n" + v.log_text())
-    return c
+    waits for the vehicle's HEARTBEAT (which unsigned clients can parse too), and is
+    returned after ``timeout`` [s] without one too (a client the vehicle ignores)."""
+    return v.connect(source_system=sysid, timeout=timeout, signing_key=key, require=False)
 
 
 def _param(c: Any, name: str, timeout: float = 5.0) -> float | None:

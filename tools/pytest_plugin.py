@@ -343,14 +343,19 @@ class Vehicle:
 
     # ------------------------------------------------------------------ pymavlink clients
     def connect(self, index: int = 0, source_system: int = 255, source_component: int = 190,
-                timeout: float = 40.0) -> Any:
+                timeout: float = 40.0, signing_key: bytes | None = None,
+                require: bool = True) -> Any:
         """A pymavlink client in ``udpout`` mode to ``--listen`` port ``index`` (how a
         script connects), once the vehicle's HEARTBEAT came back: it speaks first (a
         HEARTBEAT every 0.3 s) so the vehicle learns its address. Its target is the
-        vehicle that answered."""
+        vehicle that answered (else system 1). With ``signing_key`` it signs what it sends
+        (MAVLink 2 signing); with ``require=False`` it is returned on time-out too."""
         c = mavlink_connection(f"udpout:127.0.0.1:{self.listen_ports[index]}",
                                source_system=source_system, source_component=source_component)
         self.clients.append(c)
+        if signing_key is not None:
+            c.setup_signing(signing_key, sign_outgoing=True)
+        c.target_system, c.target_component = 1, 1
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             c.mav.heartbeat_send(_m().MAV_TYPE_GCS, _m().MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -360,6 +365,8 @@ class Vehicle:
                 return c
             if self.proc is not None and self.proc.poll() is not None:
                 raise RuntimeError("vehicle exited:\n" + self.log_tail())
+        if not require:
+            return c
         raise TimeoutError("no heartbeat from the vehicle:\n" + self.log_tail())
 
     def script_client(self, index: int = 0, source_system: int = 255,
