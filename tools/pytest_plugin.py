@@ -747,8 +747,8 @@ def vehicle_args(options: Mapping[str, Any], workdir: Path) -> tuple[list[str], 
     ``workdir``), and the keyword arguments of :class:`Vehicle` they give."""
     unknown = set(options) - set(OPTIONS)
     if unknown:
-        raise pytest.UsageError(f"mavquad: unknown option(s) {', '.join(sorted(unknown))}; "
-                                f"known: {', '.join(OPTIONS)}")
+        raise TypeError(f"mavquad: unknown option(s) {', '.join(sorted(unknown))}; "
+                        f"known: {', '.join(OPTIONS)}")
     o = dict(options)
     args: list[str] = []
     for key in ("controller", "sensors", "seed", "sysid", "count", "rate"):
@@ -853,8 +853,10 @@ def mavquad_vehicle(mavquad_factory: Callable[..., Vehicle]) -> Vehicle:
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Any:
     """On a failure, add each vehicle's last log lines and its tlog's path to the report."""
     rep = yield
+    vehicles = item.stash.get(_VEHICLES, None)
+    if vehicles is None:  # a test without mavquad vehicles: nothing to do
+        return rep
     item.stash.setdefault(_REPORTS, {})[rep.when] = rep
-    vehicles = item.stash.get(_VEHICLES, [])
     if rep.failed and vehicles:
         for i, v in enumerate(vehicles, 1):
             state = "running" if v.alive() else f"exited {v.proc.returncode if v.proc else '-'}"
