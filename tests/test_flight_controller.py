@@ -181,6 +181,7 @@ def test_speedup_mode_flies_the_same_as_lockstep() -> None:
     assert lock.plant.state.tolist() == paced.plant.state.tolist()
 
 
+@pytest.mark.quiet
 def test_real_time_runner_keeps_absolute_deadlines() -> None:
     sim = Simulation(SimConfig(sensors="perfect"))
     runner = Runner(sim, 1.0)

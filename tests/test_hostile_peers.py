@@ -9,6 +9,7 @@ import threading
 import time
 from typing import Any
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge import links
@@ -45,6 +46,7 @@ def _summary(v: Vehicle) -> dict[str, Any]:
     return json.loads(lines[-1])
 
 
+@pytest.mark.quiet
 def test_command_long_flood_keeps_telemetry_and_clock() -> None:
     with Vehicle() as v:
         watcher = v.listen(timeout=90)
