@@ -113,7 +113,9 @@ def test_example_square() -> None:
                    corner.format(0, 0), r"^returning to launch$")
     for m, (n, e) in zip(found[2:6], ((10, 0), (10, 10), (0, 10), (0, 0)), strict=True):
         x, y, z = (float(v) for v in m.groups())
-        assert math.dist((x, y, z), (n, e, -5.0)) < 0.5
+        # the example prints a corner once within 0.5 m, with each coordinate rounded to
+        # 1 cm: the printed point may be up to √3 × 0.005 m farther
+        assert math.dist((x, y, z), (n, e, -5.0)) < 0.5 + 0.009
 
 
 def test_example_attitude() -> None:
