@@ -342,8 +342,8 @@ class Vehicle:
         return "\n".join(self.log_text().splitlines()[-n:])
 
     # ------------------------------------------------------------------ pymavlink clients
-    def connect(self, index: int = 0, source_system: int = 255, source_component: int = 190,
-                timeout: float = 40.0, signing_key: bytes | None = None,
+    def connect(self, source_system: int = 255, source_component: int = 190,
+                timeout: float = 40.0, *, index: int = 0, signing_key: bytes | None = None,
                 require: bool = True) -> Any:
         """A pymavlink client in ``udpout`` mode to ``--listen`` port ``index`` (how a
         script connects), once the vehicle's HEARTBEAT came back: it speaks first (a
@@ -372,10 +372,10 @@ class Vehicle:
     def script_client(self, index: int = 0, source_system: int = 255,
                       source_component: int = 0, timeout: float = 30.0) -> Any:
         """:meth:`connect` with component id 0 by default."""
-        return self.connect(index, source_system, source_component, timeout)
+        return self.connect(source_system, source_component, timeout, index=index)
 
-    def listen(self, index: int = 0, source_system: int = 255, source_component: int = 191,
-               timeout: float = 40.0) -> Any:
+    def listen(self, timeout: float = 40.0, *, index: int = 0, source_system: int = 255,
+               source_component: int = 191) -> Any:
         """A pymavlink client in ``udpin`` mode on ``--out`` port ``index`` (the way
         QGroundControl or MAVSDK listen), once the vehicle's first HEARTBEAT has arrived."""
         c = mavlink_connection(self.listen_url(index), source_system=source_system,
@@ -391,7 +391,8 @@ class Vehicle:
     def listener(self, index: int = 0, source_system: int = 255, source_component: int = 190,
                  timeout: float = 30.0) -> Any:
         """:meth:`listen` with component id 190 by default."""
-        return self.listen(index, source_system, source_component, timeout)
+        return self.listen(timeout, index=index, source_system=source_system,
+                           source_component=source_component)
 
     def _is_vehicle(self, hb: Any) -> bool:
         return hb.get_srcComponent() == 1 and (self.sysids is None
