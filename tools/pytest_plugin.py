@@ -26,14 +26,15 @@ When a test fails, the report gets each vehicle's last log lines (its stderr) an
 of its tlog, which is kept (the tlogs of passing tests are deleted unless
 ``--mavquad-keep``).
 
-Loading the plugin has no side effects: it imports neither pymavlink nor the emulator, and
-it never sets ``MAVLINK20`` or pymavlink's global dialect. The emulator speaks MAVLink 2;
-the connections made here use pymavlink's MAVLink 2 ``ardupilotmega`` dialect explicitly
-(:func:`mavlink_connection`), whatever ``MAVLINK20`` says, and with pymavlink's automatic
-protocol switch turned off (it would set ``MAVLINK20`` for the whole process on the first
-MAVLink 2 packet). A connection you make yourself with ``mavutil.mavlink_connection`` follows
-your ``MAVLINK20`` as always (pymavlink switches it to MAVLink 2 on the vehicle's first
-packet). The child processes get ``MAVLINK20=1`` in their environment only.
+It needs pytest 7 or later. Loading the plugin has no side effects: it imports neither
+pymavlink nor the emulator, and it never sets ``MAVLINK20`` or pymavlink's global dialect.
+The emulator speaks MAVLink 2; the connections made here use pymavlink's MAVLink 2
+``ardupilotmega`` dialect explicitly (:func:`mavlink_connection`), whatever ``MAVLINK20``
+says, and with pymavlink's automatic protocol switch turned off (it would set ``MAVLINK20``
+for the whole process on the first MAVLink 2 packet). A connection you make yourself with
+``mavutil.mavlink_connection`` follows your ``MAVLINK20`` as always (pymavlink switches it
+to MAVLink 2 on the vehicle's first packet). The child processes get ``MAVLINK20=1`` in
+their environment only.
 
 The helpers (:class:`Vehicle`, :class:`Emulator`, :class:`Monitor`, :class:`LineProcess`,
 :func:`wait_for`, :func:`command`, :func:`set_mode`, ...) are the project's own test harness
@@ -850,13 +851,14 @@ def mavquad_vehicle(mavquad_factory: Callable[..., Vehicle]) -> Vehicle:
     return mavquad_factory()
 
 
-@pytest.hookimpl(wrapper=True)
-def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Any:
+@pytest.hookimpl(hookwrapper=True)  # (not wrapper=True: that needs pytest 8)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Iterator[None]:
     """On a failure, add each vehicle's last log lines and its tlog's path to the report."""
-    rep = yield
+    outcome = yield
+    rep = outcome.get_result()
     vehicles = item.stash.get(_VEHICLES, None)
     if vehicles is None:  # a test without mavquad vehicles: nothing to do
-        return rep
+        return
     item.stash.setdefault(_REPORTS, {})[rep.when] = rep
     if rep.failed and vehicles:
         for i, v in enumerate(vehicles, 1):
@@ -864,4 +866,3 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Any:
             head = (f"mavquad vehicle {i} ({state}; {v.url}; log {v.log_path}"
                     + (f"; tlog {v.tlog_path}" if v.tlog_path is not None else "") + ")")
             rep.sections.append((head, v.log_tail(60) or "(no log lines)"))
-    return rep
