@@ -191,7 +191,7 @@ class Vehicle:
         self.log_path = self.workdir / (log_name or f"vehicle-{self.listen_port}.log")
         self.tlog_path: Path | None = (self.workdir / f"vehicle-{self.listen_port}.tlog"
                                        if tlog else None)
-        self.speedup = math.inf if speedup in (None, "max") else float(speedup)
+        self.speedup = math.inf if speedup in (None, "max", "lockstep") else float(speedup)
         self.args = [sys.executable, "-m", "tools.cli", "run",
                      "--speedup", "max" if speedup is None else str(speedup)]
         for p in self.listen_ports:
