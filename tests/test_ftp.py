@@ -542,9 +542,8 @@ def live(tmp_path_factory):
     """A vehicle flown in real time in a thread of this process (tools.emulator), its log
     directory served, sending to three ground-station ports (MAVProxy's, MAVSDK's and
     pymavlink's)."""
-    from interop_util import free_udp_ports
-
     from tools.emulator import Emulator
+    from tools.pytest_plugin import free_udp_ports
 
     tmp = tmp_path_factory.mktemp("ftp-live")
     logs = tmp / "logs"
@@ -564,7 +563,7 @@ def live(tmp_path_factory):
 
 @pytest.mark.slow
 def test_mavproxy_ftp_list_get_crc_and_param_ftp(live) -> None:
-    from interop_util import LineProcess, child_env, which
+    from tools.pytest_plugin import LineProcess, child_env, which
 
     mavproxy = which("mavproxy.py")
     if mavproxy is None:

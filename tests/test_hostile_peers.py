@@ -9,25 +9,16 @@ import threading
 import time
 from typing import Any
 
-from bridge_harness import M, Vehicle, wait_for
-from pymavlink import mavutil
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge import links
 from mavlink_bridge.links import open_link
+from tools.pytest_plugin import M, Vehicle, wait_for
 
 
 def _client(v: Vehicle, sysid: int, timeout: float = 90.0) -> Any:
-    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{v.listen_port}", source_system=sysid,
-                                   source_component=190, dialect="ardupilotmega")
-    v.clients.append(c)
-    c.target_system, c.target_component = 1, 1
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        c.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        if c.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3) is not None:
-            return c
-    raise TimeoutError(v.log_text())
+    return v.connect(source_system=sysid, timeout=timeout)
 
 
 def _count(c: Any, kind: str, seconds: float) -> list[int]:
@@ -55,6 +46,7 @@ def _summary(v: Vehicle) -> dict[str, Any]:
     return json.loads(lines[-1])
 
 
+@pytest.mark.quiet
 def test_command_long_flood_keeps_telemetry_and_clock() -> None:
     with Vehicle() as v:
         watcher = v.listen(timeout=90)

@@ -32,7 +32,8 @@ import time as _wall
 from typing import Any
 
 import pytest
-from interop_util import Emulator, Monitor
+
+from tools.pytest_plugin import Emulator, Monitor
 
 if not hasattr(collections, "MutableMapping"):  # DroneKit 2.9.2 on Python >= 3.10
     collections.MutableMapping = collections.abc.MutableMapping  # type: ignore[attr-defined]

@@ -14,11 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from interop_util import Emulator as EmulatorProcess
-from interop_util import LineProcess, child_env, free_udp_port, which
 from pymavlink import DFReader, mavutil
 
 from tools.emulator import Emulator
+from tools.pytest_plugin import Emulator as EmulatorProcess
+from tools.pytest_plugin import LineProcess, child_env, free_udp_port, which
 from tools.simulation import SimConfig, Simulation
 
 M = mavutil.mavlink

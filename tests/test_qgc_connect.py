@@ -72,10 +72,10 @@ import time
 from typing import Any
 
 import pytest
-from bridge_harness import M, Vehicle, free_udp_port
 from pymavlink import mavutil
 
 from mavlink_bridge import ftp as F
+from tools.pytest_plugin import M, Vehicle, free_udp_port
 
 QGC_SYSID, QGC_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER  # MAVLinkProtocol's defaults
 COMPONENT_METADATA_ID = 397

@@ -299,7 +299,7 @@ def test_pymavlink_rate_stream_and_acro_rc_override() -> None:
     0.1 s to the times). Bad rates are refused with a STATUSTEXT and it keeps flying.
     Then ACRO (custom_mode 1) with RC_CHANNELS_OVERRIDE sticks: mid throttle hovers, roll
     stick 0.2 gives ACRO_RP_RATE·expo(0.2)."""
-    from interop_util import Emulator, M, Monitor, command, guided_takeoff, wait_for
+    from tools.pytest_plugin import Emulator, M, Monitor, command, guided_takeoff, wait_for
 
     with Emulator(speedup=SPEEDUP, n_out=1) as emu:
         c = emu.script_client()
@@ -365,11 +365,12 @@ def test_mavsdk_offboard_attitude_rate() -> None:
     import contextlib
 
     pytest.importorskip("mavsdk", minversion="4.0")
-    from interop_util import Emulator, Monitor
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.offboard import AttitudeRate, OffboardAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    from tools.pytest_plugin import Emulator, Monitor
 
     emu = Emulator(speedup=SPEEDUP, n_out=2)
     emu.start()

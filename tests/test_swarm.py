@@ -21,9 +21,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from interop_util import REPO, Emulator, M, child_env, wait_for
 from pymavlink import mavutil
 
+from tools.pytest_plugin import REPO, Emulator, M, child_env, wait_for
 from tools.swarm import (
     PORT_STEP,
     SwarmError,
