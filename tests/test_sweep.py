@@ -17,8 +17,8 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from tests.interop_util import child_env, stop_process
 from tools.cli import main as cli_main
+from tools.pytest_plugin import child_env, stop_process
 from tools.simulation import SimConfig, Simulation
 from tools.sweep import (
     SpecError,
