@@ -49,6 +49,27 @@ def test_options_reach_the_vehicle(mavquad_vehicle, mavquad_factory):
     assert other.tlog_path is None
 
 
+@pytest.mark.mavquad(count=2, sysid=4, tlog=False)
+def test_two_vehicles_on_one_link(mavquad_vehicle):
+    mav = mavquad_vehicle.mav  # waited for both vehicles' heartbeats
+    seen = set()
+    for _ in range(50):
+        hb = mav.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        if hb is not None:
+            seen.add(hb.get_srcSystem())
+        if seen == {4, 5}:
+            break
+    assert seen == {4, 5}, seen
+    while mav.recv_match(blocking=False) is not None:
+        pass
+    mav.mav.command_long_send(5, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                              mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                              0, 0, 0, 0, 0, 0)
+    ack = mav.recv_match(type="COMMAND_ACK", blocking=True, timeout=20)
+    assert ack is not None and ack.get_srcSystem() == 5, ack
+    assert mav.recv_match(type="COMMAND_ACK", blocking=True, timeout=2) is None
+
+
 @pytest.mark.mavquad(connect=False)
 def test_fails_on_purpose(mavquad_vehicle):
     v = mavquad_vehicle
@@ -116,7 +137,7 @@ def test_a_users_project(tmp_path: Path) -> None:
     r = subprocess.run(args, env=env, cwd=tmp_path, capture_output=True, text=True,
                        timeout=600)
     out = r.stdout + r.stderr
-    assert re.search(r"\b1 failed, 2 passed\b", out), out
+    assert re.search(r"\b1 failed, 3 passed\b", out), out
     assert "failed on purpose" in out
     # the failing test's report: a section per vehicle with its log lines and its tlog
     section = re.search(r"-+ mavquad vehicle 1 \(running; udpout:127\.0\.0\.1:\d+; log (\S+);"

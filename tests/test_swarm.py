@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import random
 import socket
 import subprocess
 import sys
@@ -24,6 +23,7 @@ import pytest
 from pymavlink import mavutil
 
 from tools.pytest_plugin import REPO, Emulator, M, child_env, wait_for
+from tools.pytest_plugin import free_port_base as plugin_free_port_base
 from tools.swarm import (
     PORT_STEP,
     SwarmError,
@@ -36,26 +36,9 @@ from tools.swarm import (
 COUNT = 3
 
 
-def free_port_base(count: int, step: int = PORT_STEP, tries: int = 200) -> int:
-    """A base port whose whole plan (``count`` vehicles, ``step`` apart, out and listen)
-    is free on 127.0.0.1 now (tested by binding every port)."""
-    rng = random.Random()
-    for _ in range(tries):
-        base = rng.randrange(20000, 60000 - step * count, step)
-        socks = []
-        try:
-            for i in range(count):
-                for off in (0, 1):
-                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    socks.append(s)
-                    s.bind(("127.0.0.1", base + step * i + off))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
+def free_port_base(count: int, step: int = PORT_STEP) -> int:
+    """A base port whose whole plan is free now (the plugin's helper)."""
+    return plugin_free_port_base(count, step)
 
 
 # --------------------------------------------------------------------------- the plan

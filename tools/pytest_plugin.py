@@ -85,6 +85,31 @@ def __getattr__(name: str) -> Any:
 # --------------------------------------------------------------------------- ports, processes
 
 
+def free_port_base(count: int, step: int = 10, tries: int = 200) -> int:
+    """A ``mavquad run --count`` port base whose whole plan (``count`` vehicles ``step``
+    apart, each with an out and a listen port) is free on 127.0.0.1 now (every port is
+    bound to test it)."""
+    import random
+
+    rng = random.Random()
+    for _ in range(tries):
+        base = rng.randrange(20000, 60000 - step * count, step)
+        socks = []
+        try:
+            for i in range(count):
+                for off in (0, 1):
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    socks.append(s)
+                    s.bind(("127.0.0.1", base + step * i + off))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range for the vehicles' own ports")
+
+
 def free_udp_ports(n: int) -> list[int]:
     """``n`` distinct UDP ports nobody uses now on 127.0.0.1 (all held open while picking,
     so they differ; a tiny race with other processes remains, as always)."""
@@ -756,6 +781,8 @@ def vehicle_args(options: Mapping[str, Any], workdir: Path) -> tuple[list[str], 
     for key in ("controller", "sensors", "seed", "sysid", "count", "rate"):
         if o.get(key) is not None:
             args += [f"--{key}", str(o[key])]
+    if int(o.get("count") or 1) > 1:  # the vehicles' own ports, on free ones
+        args += ["--port-base", str(free_port_base(int(o["count"])))]
     for name, value in dict(o.get("params") or {}).items():
         args += ["--param", f"{name}={value}"]
     for key, option in (("params_file", "--params"), ("mission", "--mission-file")):
