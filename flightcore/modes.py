@@ -162,8 +162,13 @@ class StabilizeMode(Mode):
     def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
         roll, pitch = self.manual_attitude(fc, est, dt)
         thrust = fc.throttle_to_thrust(fc.sticks.throttle if fc.sticks.present else 0.0)
-        if fc.landed and thrust < fc.idle_thrust_n:
-            thrust = fc.idle_thrust_n
+        if fc.landed:
+            # flying once the thrust could lift it (the land detector's threshold, as in
+            # ACRO), so the supervisor and the land detector watch a stick-flown flight
+            if thrust > 0.75 * fc.model.hover_thrust_n:
+                fc.mark_flying()
+            elif thrust < fc.idle_thrust_n:
+                thrust = fc.idle_thrust_n
         return Reference(roll_rad=roll, pitch_rad=pitch, yaw_rad=fc.pilot_yaw_rad,
                          thrust_n=thrust)
 

@@ -216,3 +216,25 @@ def test_yaw_stick_right_turns_clockwise() -> None:
         sim.tick()
     assert sim.plant.truth().euler_rad[2] < psi0 - 0.5
     assert sim.plant.truth().pos_nwu_m[2] == pytest.approx(5.0, abs=0.2)
+
+
+def test_a_stick_flown_stabilize_flight_is_watched() -> None:
+    """Throttle up in STABILIZE from the ground: the vehicle counts as flying (as in ACRO),
+    so the land detector disarms it after it is brought down again (DISARM_DELAY)."""
+    sim = Simulation(SimConfig(sensors="perfect"))
+    sim.run_for(0.2)
+    sim.fc.set_manual(0.0, 0.0, 0.0, 0.0)
+    assert sim.fc.set_mode("STABILIZE").ok
+    assert sim.fc.arm().ok
+    for _ in range(int(2.0 / sim.dt_s)):  # full throttle: it climbs
+        sim.fc.set_manual(0.0, 0.0, 0.0, 0.8)
+        sim.tick()
+    assert not sim.fc.landed
+    assert sim.plant.truth().pos_nwu_m[2] > 1.0
+    for _ in range(int(30.0 / sim.dt_s)):  # a little under hover: it sinks and lands
+        sim.fc.set_manual(0.0, 0.0, 0.0, 0.42)
+        sim.tick()
+        if not sim.fc.armed:
+            break
+    assert sim.plant.truth().pos_nwu_m[2] < 0.2
+    assert not sim.fc.armed  # the land detector ran
