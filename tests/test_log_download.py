@@ -299,12 +299,25 @@ def test_mavsdk_log_files(tmp_path) -> None:
     assert {"ATT", "PARM", "GPS"} <= dfreader_types(out)
 
 
-def test_mavftp_serves_the_same_logs_as_apm_logs(vehicle) -> None:
+def test_mavftp_serves_the_same_logs_as_apm_logs(tmp_path) -> None:
     """The onboard logs a vehicle writes are what MAVFTP lists under /APM/LOGS (the
     Simulation hands its log directory to the bridge's FTP server)."""
     from mavlink_bridge import ftp as F
 
-    _emu, client, _d, files = vehicle
+    files = make_logs(tmp_path, flights=1)
+    port = free_udp_port()
+    emu = Emulator(SimConfig(log_dir=tmp_path, sensors="perfect", battery="ideal"),
+                   speedup=1.0, links=[f"udpin:127.0.0.1:{port}"])
+    emu.start()
+    client = Client(port)
+    try:
+        _list_apm_logs(client, files, F)
+    finally:
+        client.c.close()
+        emu.stop()
+
+
+def _list_apm_logs(client: Client, files: list[Path], F: Any) -> None:
     client.drain()
     payload = F.HEADER.pack(1, 0, F.OP_LIST_DIRECTORY, len(b"/APM/LOGS"), 0, 0, 0, 0)
     payload += b"/APM/LOGS"
