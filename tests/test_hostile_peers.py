@@ -77,7 +77,10 @@ def test_command_long_flood_keeps_telemetry_and_clock() -> None:
         summary = _summary(v)
         log = v.log_text()
     assert min(per_s) >= 2, per_s  # 10 Hz by default: never a silent second
-    assert summary["pacing"]["resyncs"] <= 2, summary["pacing"]
+    # the loop is not starved: simulated time keeps up with most of the wall time (how
+    # closely, and the resyncs, depend on the machine: `mavquad bench` measures them)
+    pacing = summary["pacing"]
+    assert pacing["sim_s"] >= 0.5 * pacing["wall_s"], pacing
     # every unsupported command is not a line of its own
     assert log.count("result 3") < 20
 
