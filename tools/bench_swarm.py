@@ -41,26 +41,10 @@ def _env() -> dict[str, str]:
 
 
 def _free_base(count: int, step: int = 10) -> int:
-    """A port base whose whole plan is free now (each port bound once to check)."""
-    import random
+    """A port base whose whole plan is free now (:func:`tools.swarm.free_port_base`)."""
+    from tools.swarm import free_port_base
 
-    rng = random.Random()
-    for _ in range(500):
-        base = rng.randrange(20000, 60000 - step * count - 10, step)
-        socks: list[socket.socket] = []
-        try:
-            for i in range(count):
-                for off in (0, 1):
-                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    socks.append(s)
-                    s.bind(("127.0.0.1", base + step * i + off))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free range of ports for the swarm")
+    return free_port_base(count, step)
 
 
 def swarm_run(count: int, workers: int, speedup: str, seconds: float,

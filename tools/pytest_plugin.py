@@ -85,29 +85,12 @@ def __getattr__(name: str) -> Any:
 # --------------------------------------------------------------------------- ports, processes
 
 
-def free_port_base(count: int, step: int = 10, tries: int = 200) -> int:
-    """A ``mavquad run --count`` port base whose whole plan (``count`` vehicles ``step``
-    apart, each with an out and a listen port) is free on 127.0.0.1 now (every port is
-    bound to test it)."""
-    import random
+def free_port_base(count: int, step: int = 10) -> int:
+    """A ``mavquad run --count`` port base whose whole plan is free on 127.0.0.1 now
+    (:func:`tools.swarm.free_port_base`)."""
+    from tools.swarm import free_port_base as free
 
-    rng = random.Random()
-    for _ in range(tries):
-        base = rng.randrange(20000, 60000 - step * count, step)
-        socks = []
-        try:
-            for i in range(count):
-                for off in (0, 1):
-                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    socks.append(s)
-                    s.bind(("127.0.0.1", base + step * i + off))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range for the vehicles' own ports")
+    return free(count, step)
 
 
 def free_udp_ports(n: int) -> list[int]:

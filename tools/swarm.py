@@ -88,6 +88,32 @@ def vehicle_path(base: Path | None, sysid: int, count: int) -> Path | None:
     return base / str(sysid)
 
 
+def free_port_base(count: int, step: int = PORT_STEP, tries: int = 500) -> int:
+    """A ``--port-base`` whose whole plan (``count`` vehicles ``step`` apart, each with an
+    out and a listen port) is free on 127.0.0.1 now (every port is bound once to check):
+    for tests and the bench, which start swarms beside other programs."""
+    import random
+    import socket
+
+    rng = random.Random()
+    for _ in range(tries):
+        base = rng.randrange(20000, 60000 - step * count, step)
+        socks: list[socket.socket] = []
+        try:
+            for i in range(count):
+                for off in (0, 1):
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    socks.append(s)
+                    s.bind(("127.0.0.1", base + step * i + off))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free range of ports for the vehicles' own ports")
+
+
 # --------------------------------------------------------------------------- homes
 
 
