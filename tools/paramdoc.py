@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from flightcore.controllers.base import REGISTRY
-from flightcore.flight_controller import PRESETS, all_param_defs
+from flightcore.flight_controller import PRESETS
 from flightcore.renames import RENAMED, UNIT_CHANGED
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
@@ -30,7 +30,11 @@ def render() -> str:
         "| name | default | thesis preset | range | unit | description |",
         "|---|---|---|---|---|---|",
     ]
-    for d in all_param_defs():
+    from tools.simulation import simulation_param_defs
+
+    # every parameter a vehicle serves: the flight core's, the controllers', the
+    # simulator's own (SIM_*, SYS_FAILURE_EN) and the onboard log's (LOG_*)
+    for d in simulation_param_defs():
         th = thesis.get(d.name)
         th_text = "" if th is None or th == d.default else f"{th:g}"
         kind = " (integer)" if d.is_int else ""
