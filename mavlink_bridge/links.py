@@ -359,21 +359,10 @@ class _UdpLink(Link):
     def write(self, data: bytes, addr: Addr) -> None:
         if addr not in self.peers and not self._budget_ok(addr, len(data)):
             return
-        for attempt in (0, 1):
-            try:
-                self._sendto(data, addr)  # type: ignore[arg-type]
-                self.tx_bytes += len(data)
-                return
-            except OSError as exc:
-                # an earlier packet's ICMP error is reported here: read it, send again
-                if attempt == 0 and self._errqueue and self._drain_errors():
-                    continue
-                self.tx_dropped += 1
-                self.last_error = str(exc)
-                return
+        self.send_raw(data, addr)
 
     def send_raw(self, data: bytes, addr: Addr) -> None:
-        # write() without the peer check, kept apart so that write stays one call
+        # write() without the peer check (one Python call beside a sendto syscall)
         for attempt in (0, 1):
             try:
                 self._sendto(data, addr)  # type: ignore[arg-type]
