@@ -179,7 +179,9 @@ def test_erase(vehicle) -> None:
     _emu, client, d, _files = vehicle
     client.c.mav.log_erase_send(1, 1)
     deadline = time.monotonic() + 10.0
-    while list(d.glob("*.BIN")) and time.monotonic() < deadline:
+    # the BINs go first, then LASTLOG.TXT: wait for both
+    while (list(d.glob("*.BIN")) or (d / "LASTLOG.TXT").exists()) \
+            and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not list(d.glob("*.BIN")) and not (d / "LASTLOG.TXT").exists()
     (e,) = client.list_logs()
