@@ -16,6 +16,9 @@ does under a radio failsafe) and says "EKF Failsafe: changed to LAND Mode". LAND
 goes on without horizontal position control (level, the pilot's sticks if any). While
 the failsafe is in force, modes that need a position are refused ("need position
 estimate"); it does not switch back by itself once cleared ("EKF Failsafe Cleared").
+
+Each time the estimate starts using GPS (its position becomes absolute) it says "EKF3
+IMU0 is using GPS" (INFO), as ArduPilot's EKF3 does: clients wait for it before GUIDED.
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ def ekf_param_defs() -> list[ParamDef]:
 class EkfCheck:
     """The failsafe's state; :meth:`update` is called by the flight core every tick."""
 
-    __slots__ = ("fail_count", "bad_variance", "failsafe", "_next_t", "_acted")
+    __slots__ = ("fail_count", "bad_variance", "failsafe", "_next_t", "_acted", "aiding")
 
     def __init__(self) -> None:
         self.fail_count = 0
@@ -59,6 +62,8 @@ class EkfCheck:
         """True from tripping until cleared: position modes are refused meanwhile."""
         self._next_t = 0.0
         self._acted = False
+        self.aiding = False
+        """The estimate is using GPS (its position is absolute), as last announced."""
 
     def update(self, fc: FlightController, est: StateEstimate) -> None:
         """One tick: cheap unless a 10 Hz check is due."""
@@ -66,6 +71,13 @@ class EkfCheck:
         if t < self._next_t:
             return
         self._next_t = t + CHECK_PERIOD_S
+        if est.position_ok != self.aiding:
+            self.aiding = est.position_ok
+            if self.aiding:
+                # what ArduPilot's EKF3 says when it starts aiding with GPS
+                # (AP_NavEKF3_Control.cpp, setAidingMode): ground stations and scripts
+                # wait for it before they ask for GUIDED or AUTO
+                fc.event(6, "EKF3 IMU0 is using GPS")
         thresh = fc.p("FS_EKF_THRESH")
         if not fc.armed or thresh <= 0.0:
             self.fail_count = 0

@@ -159,6 +159,10 @@ def test_mavproxy_wp_load_and_list(session: Session) -> None:
 
 
 def test_mavproxy_guided_arm_takeoff_5m(session: Session) -> None:
+    # as a MAVProxy user does (and ArduPilot's autotest, wait_ready_to_arm): GUIDED needs
+    # the position estimate, announced as with ArduCopter's EKF3
+    assert session.mp.wait_line(r"EKF3 IMU0 is using GPS", 60.0) is not None, \
+        "no 'is using GPS'" + session.explain()
     session.command("mode guided", r"DO_SET_MODE: ACCEPTED")
     assert session.monitor.wait("HEARTBEAT", lambda m: m.custom_mode == 4, 10.0), \
         session.explain()

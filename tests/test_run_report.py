@@ -144,6 +144,9 @@ def test_supervisor_stop_and_crash_are_in_the_verdict() -> None:
 
 def test_one_fan_out_stamps_events_and_leaves_them_queued_without_subscribers() -> None:
     sim = _armable(sensors="perfect")
+    assert sim.run_until(lambda s: s.fc.est.position_ok, 10.0)
+    sim.run_for(0.2)
+    assert "EKF3 IMU0 is using GPS" in [e.text for e in sim.fc.drain_events()]
     sim.fc.set_mode("GUIDED")
     sim.run_for(0.1)  # nobody subscribed: the events wait in the flight core
     assert [e.text for e in sim.fc.drain_events()] == ["Mode GUIDED"]
