@@ -34,9 +34,25 @@ Inputs from rotor speeds (eq. 2.52 with U3's sign fixed, SPEC §7.1)::
 
 The rotor speeds follow a first-order lag toward their (held) command, integrated exactly
 (Ω(t) = Ωc + (Ω0 − Ωc)·e^(−t/τ)) and sampled at the RK4 stage times, so the rotor model
-costs nothing in accuracy. This module is hand-written scalar Python rather than numpy:
-on 12-element vectors numpy's per-call overhead is ~10× the arithmetic (measured by
-``mavquad bench``'s per-stage figures).
+costs nothing in accuracy.
+
+One source for one vehicle and for many: the functions below are the plant, written once
+as plain Python over floats (``math`` only; no numpy calls, classes, closures or globals
+but module constants). They read their arguments by index, so the same function takes
+Python lists or tuples (the plain path) or numpy float64 arrays (the compiled path), and
+``sim_plant.fast_dynamics`` compiles these very functions with ``numba.njit`` (no second
+copy; ``tests/test_plant.py`` checks plain = compiled bit for bit). Intermediate stage
+states and derivatives are tuples, not arrays: numba keeps them in registers, Python builds
+them cheaply. Scalar Python rather than numpy for the plain path: on 12-element vectors
+numpy's per-call overhead is ~10× the arithmetic.
+
+Arguments of the kernels (all indexable, float):
+
+- ``c``: the coefficient vector of :func:`pack_coefficients` (``C_*`` indices, N_COEFFS),
+- ``s``: the state X (12), ``omega``: rotor speeds Ω1..Ω4 [rad/s], ``cmd``: their commands,
+- ``eff``: per-motor efficiencies e_i ∈ [0, 1] (1 healthy, 0 failed; scales thrust and
+  torque), ``ext``: (Fx, Fy, Fz) NWU [N] and (τx, τy, τz) [N m],
+- ``tau``: the rotor time constant [s] (0 = no lag), ``h``: the step [s].
 """
 
 from __future__ import annotations
@@ -44,10 +60,19 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from sim_plant.vehicle import Airframe
 
 N_STATES = 12
 IX, IXD, IY, IYD, IZ, IZD, IPHI, IPHID, ITH, ITHD, IPSI, IPSID = range(N_STATES)
+
+# layout of the coefficient vector (see pack_coefficients)
+C_M, C_G, C_B, C_D, C_KX, C_KY, C_KZ, C_KPHI, C_KTH, C_KPSI = range(10)
+C_A1, C_A2, C_A3, C_A4, C_A5, C_B1, C_B2, C_B3, C_IXX, C_IYY, C_IZZ = range(10, 21)
+N_COEFFS = 21
+N_OUTPUTS = 9
+"""Length of ``accel_out`` of :func:`rk4_step_arrays`."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,34 +128,42 @@ class ModelCoefficients:
         )
 
 
-def rotor_inputs(
-    c: ModelCoefficients, w1: float, w2: float, w3: float, w4: float,
-    e1: float = 1.0, e2: float = 1.0, e3: float = 1.0, e4: float = 1.0,
-) -> tuple[float, float, float, float, float]:
-    """(U1, U2, U3, U4, Ω̄) of eq. 2.52 from rotor speeds [rad/s] and per-motor
-    efficiencies e_i ∈ [0, 1] (1 healthy, 0 failed; scales thrust and torque)."""
-    f1 = e1 * w1 * w1
-    f2 = e2 * w2 * w2
-    f3 = e3 * w3 * w3
-    f4 = e4 * w4 * w4
-    b = c.b
+def pack_coefficients(c: ModelCoefficients) -> np.ndarray:
+    """ModelCoefficients → the float64 vector the kernels read (``C_*`` order)."""
+    return np.array(
+        [c.m, c.g, c.b, c.d, c.kx, c.ky, c.kz, c.kphi, c.ktheta, c.kpsi, c.a1, c.a2, c.a3,
+         c.a4, c.a5, c.b1, c.b2, c.b3, c.ixx, c.iyy, c.izz],
+        dtype=np.float64,
+    )
+
+
+# ----------------------------------------------------------------------------- kernels
+# Plain Python over floats, compiled unchanged by sim_plant.fast_dynamics: keep to math,
+# indexing, tuples and module constants (see the module docstring).
+
+
+def rotor_inputs(c, w1: float, w2: float, w3: float, w4: float,
+                 eff) -> tuple[float, float, float, float, float]:
+    """(U1, U2, U3, U4, Ω̄) of eq. 2.52 from rotor speeds [rad/s] and the per-motor
+    efficiencies ``eff`` (U1..U3 [N], U4 [N m], Ω̄ [rad/s])."""
+    f1 = eff[0] * w1 * w1
+    f2 = eff[1] * w2 * w2
+    f3 = eff[2] * w3 * w3
+    f4 = eff[3] * w4 * w4
+    b = c[C_B]
     return (
         b * (f1 + f2 + f3 + f4),
         b * (f4 - f2),
         b * (f3 - f1),
-        c.d * (-f1 + f2 - f3 + f4),
+        c[C_D] * (-f1 + f2 - f3 + f4),
         w1 + w3 - w2 - w4,
     )
 
 
-def derivative(
-    c: ModelCoefficients,
-    s: list[float],
-    u1: float, u2: float, u3: float, u4: float, wbar: float,
-    fx: float, fy: float, fz: float, tx: float, ty: float, tz: float,
-) -> list[float]:
-    """dX/dt of eq. 2.50 / 2.56 for state ``s`` (thesis order), inputs U and Ω̄,
-    external force (fx, fy, fz) NWU [N] and torque (tx, ty, tz) [N m]."""
+def derivative(c, s, w1: float, w2: float, w3: float, w4: float, eff, ext) -> tuple:
+    """dX/dt of eq. 2.50 / 2.56 (12 floats, thesis order) for state ``s`` with rotor
+    speeds Ω1..Ω4 [rad/s], efficiencies ``eff`` and external force/torque ``ext``."""
+    u1, u2, u3, u4, wbar = rotor_inputs(c, w1, w2, w3, w4, eff)
     xd = s[1]
     yd = s[3]
     zd = s[5]
@@ -146,71 +179,132 @@ def derivative(
     sth = math.sin(th)
     cps = math.cos(psi)
     sps = math.sin(psi)
-    m = c.m
+    m = c[C_M]
     a_t = u1 / m
-    return [
+    return (
         xd,
-        (cps * sth * cph + sps * sph) * a_t - c.kx * abs(xd) * xd + fx / m,
+        (cps * sth * cph + sps * sph) * a_t - c[C_KX] * abs(xd) * xd + ext[0] / m,
         yd,
-        (sps * sth * cph - cps * sph) * a_t - c.ky * abs(yd) * yd + fy / m,
+        (sps * sth * cph - cps * sph) * a_t - c[C_KY] * abs(yd) * yd + ext[1] / m,
         zd,
-        (cth * cph) * a_t - c.g - c.kz * abs(zd) * zd + fz / m,
+        (cth * cph) * a_t - c[C_G] - c[C_KZ] * abs(zd) * zd + ext[2] / m,
         phid,
-        c.a1 * thd * psid + c.a2 * wbar * thd - c.kphi * abs(phid) * phid + c.b1 * u2
-        + tx / c.ixx,
+        (c[C_A1] * thd * psid + c[C_A2] * wbar * thd - c[C_KPHI] * abs(phid) * phid
+         + c[C_B1] * u2 + ext[3] / c[C_IXX]),
         thd,
-        c.a3 * phid * psid + c.a4 * wbar * phid - c.ktheta * abs(thd) * thd + c.b2 * u3
-        + ty / c.iyy,
+        (c[C_A3] * phid * psid + c[C_A4] * wbar * phid - c[C_KTH] * abs(thd) * thd
+         + c[C_B2] * u3 + ext[4] / c[C_IYY]),
         psid,
-        c.a5 * phid * thd - c.kpsi * abs(psid) * psid + c.b3 * u4 + tz / c.izz,
-    ]
+        c[C_A5] * phid * thd - c[C_KPSI] * abs(psid) * psid + c[C_B3] * u4 + ext[5] / c[C_IZZ],
+    )
 
 
-def rk4_step(
-    c: ModelCoefficients,
-    s: list[float],
-    omega: list[float],
-    omega_cmd: tuple[float, float, float, float],
-    tau_s: float,
-    h: float,
-    eff: tuple[float, float, float, float],
-    force_nwu_n: tuple[float, float, float],
-    torque_n: tuple[float, float, float],
-) -> tuple[list[float], list[float]]:
-    """Advance state ``s`` and rotor speeds ``omega`` by ``h`` seconds (classic RK4).
+def derivative_into(c, s, w1: float, w2: float, w3: float, w4: float, eff, ext,
+                    out) -> None:
+    """:func:`derivative` written into ``out`` (12)."""
+    d = derivative(c, s, w1, w2, w3, w4, eff, ext)
+    for i in range(12):
+        out[i] = d[i]
 
-    The rotor command is held over the step; the rotor speed is the exact solution of the
-    first-order lag with time constant ``tau_s`` (0 = no lag). Returns (new state, new Ω).
+
+def _stage(s, a: float, k) -> tuple:
+    """The RK4 stage state s + a·k (12 floats)."""
+    return (
+        s[0] + a * k[0], s[1] + a * k[1], s[2] + a * k[2], s[3] + a * k[3],
+        s[4] + a * k[4], s[5] + a * k[5], s[6] + a * k[6], s[7] + a * k[7],
+        s[8] + a * k[8], s[9] + a * k[9], s[10] + a * k[10], s[11] + a * k[11],
+    )
+
+
+def body_rates(cph: float, sph: float, cth: float, sth: float, phid: float, thd: float,
+               psid: float) -> tuple[float, float, float]:
+    """Body angular rate (p, q, r) FLU [rad/s] from the Euler rates (ZYX kinematics),
+    given cos/sin of φ and ϑ."""
+    return (
+        phid - sth * psid,
+        cph * thd + sph * cth * psid,
+        -sph * thd + cph * cth * psid,
+    )
+
+
+def earth_to_body_cs(cph: float, sph: float, cth: float, sth: float, cps: float, sps: float,
+                     x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Cᵀ·v with C = Rz(ψ)·Ry(ϑ)·Rx(φ) (eq. 2.4), given cos/sin of φ, ϑ, ψ: an NWU
+    vector in body FLU."""
+    # rows of Cᵀ are the columns of C
+    return (
+        cth * cps * x + cth * sps * y - sth * z,
+        (sph * sth * cps - cph * sps) * x + (sph * sth * sps + cph * cps) * y + sph * cth * z,
+        (cph * sth * cps + sph * sps) * x + (cph * sth * sps - sph * cps) * y + cph * cth * z,
+    )
+
+
+def earth_to_body(phi: float, th: float, psi: float, v) -> tuple[float, float, float]:
+    """Cᵀ·v with C = Rz(ψ)·Ry(ϑ)·Rx(φ) (eq. 2.4): an NWU vector in body FLU."""
+    return earth_to_body_cs(math.cos(phi), math.sin(phi), math.cos(th), math.sin(th),
+                            math.cos(psi), math.sin(psi), v[0], v[1], v[2])
+
+
+def rk4_step_arrays(c, s, omega, cmd, tau: float, h: float, eff, ext, accel_out) -> None:
+    """In place: advance state ``s`` (12) and rotor speeds ``omega`` (4) by ``h`` seconds
+    (classic RK4), the rotor command ``cmd`` held over the step, the rotor speed the exact
+    solution of the first-order lag with time constant ``tau`` (0 = no lag).
+
+    Writes into ``accel_out`` (9) what the IMU model reads at the end of the step: the
+    kinematic acceleration NWU [m/s²], the body rates FLU [rad/s] and the specific force
+    Cᵀ·(a − g_vec) FLU [m/s²].
     """
-    if tau_s > 0.0:
-        k_half = math.exp(-0.5 * h / tau_s)
-        k_full = k_half * k_half
+    if tau > 0.0:
+        kh = math.exp(-0.5 * h / tau)
     else:
-        k_half = k_full = 0.0
-    w_half = [wc + (w0 - wc) * k_half for w0, wc in zip(omega, omega_cmd, strict=True)]
-    w_full = [wc + (w0 - wc) * k_full for w0, wc in zip(omega, omega_cmd, strict=True)]
-    e1, e2, e3, e4 = eff
-    fx, fy, fz = force_nwu_n
-    tx, ty, tz = torque_n
-
-    u0 = rotor_inputs(c, omega[0], omega[1], omega[2], omega[3], e1, e2, e3, e4)
-    uh = rotor_inputs(c, w_half[0], w_half[1], w_half[2], w_half[3], e1, e2, e3, e4)
-    uf = rotor_inputs(c, w_full[0], w_full[1], w_full[2], w_full[3], e1, e2, e3, e4)
-
-    k1 = derivative(c, s, *u0, fx, fy, fz, tx, ty, tz)
-    hh = 0.5 * h
-    s2 = [a + hh * k for a, k in zip(s, k1, strict=True)]
-    k2 = derivative(c, s2, *uh, fx, fy, fz, tx, ty, tz)
-    s3 = [a + hh * k for a, k in zip(s, k2, strict=True)]
-    k3 = derivative(c, s3, *uh, fx, fy, fz, tx, ty, tz)
-    s4 = [a + h * k for a, k in zip(s, k3, strict=True)]
-    k4 = derivative(c, s4, *uf, fx, fy, fz, tx, ty, tz)
+        kh = 0.0
+    kf = kh * kh
+    wh1 = cmd[0] + (omega[0] - cmd[0]) * kh
+    wh2 = cmd[1] + (omega[1] - cmd[1]) * kh
+    wh3 = cmd[2] + (omega[2] - cmd[2]) * kh
+    wh4 = cmd[3] + (omega[3] - cmd[3]) * kh
+    wf1 = cmd[0] + (omega[0] - cmd[0]) * kf
+    wf2 = cmd[1] + (omega[1] - cmd[1]) * kf
+    wf3 = cmd[2] + (omega[2] - cmd[2]) * kf
+    wf4 = cmd[3] + (omega[3] - cmd[3]) * kf
+    k1 = derivative(c, s, omega[0], omega[1], omega[2], omega[3], eff, ext)
+    k2 = derivative(c, _stage(s, 0.5 * h, k1), wh1, wh2, wh3, wh4, eff, ext)
+    k3 = derivative(c, _stage(s, 0.5 * h, k2), wh1, wh2, wh3, wh4, eff, ext)
+    k4 = derivative(c, _stage(s, h, k3), wf1, wf2, wf3, wf4, eff, ext)
     h6 = h / 6.0
-    new = [
-        a + h6 * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
-        for a, q1, q2, q3, q4 in zip(s, k1, k2, k3, k4, strict=True)
-    ]
-    return new, w_full
+    for i in range(12):
+        s[i] = s[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    omega[0] = wf1
+    omega[1] = wf2
+    omega[2] = wf3
+    omega[3] = wf4
+    d = derivative(c, s, wf1, wf2, wf3, wf4, eff, ext)
+    ax = d[1]
+    ay = d[3]
+    az = d[5]
+    accel_out[0] = ax
+    accel_out[1] = ay
+    accel_out[2] = az
+    phi = s[6]
+    th = s[8]
+    psi = s[10]
+    cph = math.cos(phi)
+    sph = math.sin(phi)
+    cth = math.cos(th)
+    sth = math.sin(th)
+    cps = math.cos(psi)
+    sps = math.sin(psi)
+    p, q, r = body_rates(cph, sph, cth, sth, s[7], s[9], s[11])
+    accel_out[3] = p
+    accel_out[4] = q
+    accel_out[5] = r
+    fx, fy, fz = earth_to_body_cs(cph, sph, cth, sth, cps, sps, ax, ay, az + c[C_G])
+    accel_out[6] = fx
+    accel_out[7] = fy
+    accel_out[8] = fz
+
+
+# ----------------------------------------------------------------------------- reference
 
 
 def continuous_rhs(
@@ -223,16 +317,17 @@ def continuous_rhs(
 ):
     """The same model as a 16-state ODE right-hand side (12 body states + 4 rotor
     speeds) for scipy's ``solve_ivp``: the reference the integrator is checked against."""
+    cv = pack_coefficients(c).tolist()
+    ext = tuple(force_nwu_n) + tuple(torque_n)
 
-    def rhs(_t: float, y: list[float]) -> list[float]:
-        s = list(y[:N_STATES])
+    def rhs(_t: float, y) -> list[float]:
+        y = list(y)
         w = y[N_STATES:]
-        u = rotor_inputs(c, w[0], w[1], w[2], w[3], *eff)
-        ds = derivative(c, s, *u, *force_nwu_n, *torque_n)
+        ds = derivative(cv, y, w[0], w[1], w[2], w[3], eff, ext)
         if tau_s > 0.0:
             dw = [(wc - wi) / tau_s for wi, wc in zip(w, omega_cmd, strict=True)]
         else:
             dw = [0.0, 0.0, 0.0, 0.0]
-        return ds + dw
+        return list(ds) + dw
 
     return rhs

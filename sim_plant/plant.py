@@ -2,6 +2,10 @@
 
 The flight controller never sees this object; the sensor models read it, and the
 wiring in ``tools.simulation`` hands the sensors' samples to the flight controller.
+
+The equations are ``sim_plant.dynamics``'s, one source: by default their numba compilation
+(``sim_plant.fast_dynamics``) runs on the plant's numpy arrays; with ``compiled=False`` the
+very same plain-Python functions run on Python lists (the reference, bit-identical).
 """
 
 from __future__ import annotations
@@ -27,14 +31,16 @@ from sim_plant.dynamics import (
     IYD,
     IZ,
     IZD,
+    N_OUTPUTS,
     N_STATES,
     ModelCoefficients,
-    derivative,
-    rk4_step,
-    rotor_inputs,
+    body_rates,
+    earth_to_body,
+    pack_coefficients,
+    rk4_step_arrays,
 )
 from sim_plant.environment import NO_DISTURBANCE, Disturbance, Environment
-from sim_plant.fast_dynamics import HAVE_NUMBA, pack_coefficients, rk4_step_fast, warm_up
+from sim_plant.fast_dynamics import HAVE_NUMBA, rk4_step_fast, warm_up
 from sim_plant.vehicle import Vehicle
 
 
@@ -69,8 +75,10 @@ class Plant:
         self.vehicle = vehicle
         self.coeffs = ModelCoefficients.from_airframe(vehicle.airframe)
         self._packed = pack_coefficients(self.coeffs)
+        self._packed_list = self._packed.tolist()
         self.compiled = compiled and HAVE_NUMBA
-        """Use the numba kernel (fast_dynamics) rather than the reference Python RK4."""
+        """Run the numba compilation of ``dynamics.rk4_step_arrays`` (fast_dynamics) rather
+        than the plain function itself (the same arithmetic, bit for bit, ~15× slower)."""
         if self.compiled:
             warm_up()
         self.environment = environment or Environment()
@@ -86,8 +94,13 @@ class Plant:
         self._cmd = np.zeros(4)
         self._eff = np.ones(4)
         self._ext = np.zeros(6)
-        self._acc = np.zeros(9)
-        """Kernel output: accel NWU, body rates FLU, specific force FLU (see fast_dynamics)."""
+        self._acc = np.zeros(N_OUTPUTS)
+        """Kernel output: accel NWU, body rates FLU, specific force FLU (see
+        ``dynamics.rk4_step_arrays``)."""
+        self._acc_list = [0.0] * N_OUTPUTS
+        self._eff_t: Vec4 = (1.0, 1.0, 1.0, 1.0)
+        self._ext_t: tuple[float, ...] = (0.0,) * 6
+        """The plain path's copies of ``_eff`` and ``_ext`` (tuples: cheap to index)."""
         self._rates: Vec3 = (0.0, 0.0, 0.0)
         self._sf: Vec3 = (0.0, 0.0, 0.0)
         self._truth: TruthSample | None = None
@@ -163,6 +176,8 @@ class Plant:
                 self._eff[:] = dist.motor_eff
                 self._ext[:3] = dist.force_nwu_n
                 self._ext[3:] = dist.torque_n
+                self._eff_t = dist.motor_eff
+                self._ext_t = tuple(dist.force_nwu_n) + tuple(dist.torque_n)
             if self.crashed:
                 # a crashed vehicle lies where it fell; rotors spin down
                 self.set_motor_commands((0.0, 0.0, 0.0, 0.0))
@@ -170,13 +185,13 @@ class Plant:
                 rk4_step_fast(self._packed, s, self.omega_rads, self._cmd, self.tau_s, h,
                               self._eff, self._ext, self._acc)
             else:
-                new_s, new_w = rk4_step(
-                    self.coeffs, s.tolist(), self.omega_rads.tolist(), self.omega_cmd_rads,
-                    self.tau_s, h, dist.motor_eff, dist.force_nwu_n, dist.torque_n,
-                )
-                s[:] = new_s
-                self.omega_rads[:] = new_w
-                self._acc[:3] = self._python_accel()
+                # the same function, uncompiled, on Python floats
+                s_l, w_l, acc = s.tolist(), self.omega_rads.tolist(), self._acc_list
+                rk4_step_arrays(self._packed_list, s_l, w_l, self.omega_cmd_rads, self.tau_s, h,
+                                self._eff_t, self._ext_t, acc)
+                s[:] = s_l
+                self.omega_rads[:] = w_l
+                self._acc[:] = acc
             if self.on_ground:
                 self._ground_step()
             elif s[IZ] < 0.0:
@@ -189,10 +204,10 @@ class Plant:
             self.battery.step(self._battery_dt_s, self.omega_rads.tolist())
             self._battery_dt_s = 0.0
         self._truth = None
-        if self.on_ground or not self.compiled:
-            if self.on_ground:
-                self._acc[:3] = self._impact
-                self._impact = (0.0, 0.0, 0.0)
+        if self.on_ground:
+            # the ground moved the state after the kernel's outputs: recompute them
+            self._acc[:3] = self._impact
+            self._impact = (0.0, 0.0, 0.0)
             ax, ay, az = self._acc[:3].tolist()
             self._accel_nwu = (ax, ay, az)
             self._rates = self._python_body_rates()
@@ -235,12 +250,6 @@ class Plant:
         s[IPHID] = s[ITHD] = s[IPSID] = 0.0
 
     # ------------------------------------------------------------------ outputs
-    def _python_accel(self) -> Vec3:
-        d = self._last_disturbance
-        u = rotor_inputs(self.coeffs, *self.omega_rads.tolist(), *d.motor_eff)
-        ds = derivative(self.coeffs, self.state.tolist(), *u, *d.force_nwu_n, *d.torque_n)
-        return (ds[IXD], ds[IYD], ds[IZD])
-
     @property
     def accel_nwu_mss(self) -> Vec3:
         """Kinematic acceleration of the body in the earth frame at the end of the last
@@ -275,14 +284,8 @@ class Plant:
         """Body angular rate (p, q, r) from the Euler rates (ZYX kinematics)."""
         s = self.state.tolist()
         phi, th = s[IPHI], s[ITH]
-        phid, thd, psid = s[IPHID], s[ITHD], s[IPSID]
-        cph, sph = math.cos(phi), math.sin(phi)
-        cth, sth = math.cos(th), math.sin(th)
-        return (
-            phid - sth * psid,
-            cph * thd + sph * cth * psid,
-            -sph * thd + cph * cth * psid,
-        )
+        return body_rates(math.cos(phi), math.sin(phi), math.cos(th), math.sin(th),
+                          s[IPHID], s[ITHD], s[IPSID])
 
     def _python_specific_force(self) -> Vec3:
         ax, ay, az = self._accel_nwu
@@ -297,17 +300,3 @@ def wrap_pi(a: float) -> float:
     if a <= 0.0:
         a += 2.0 * math.pi
     return a - math.pi
-
-
-def earth_to_body(phi: float, th: float, psi: float, v: Vec3) -> Vec3:
-    """Cᵀ·v with C = Rz(ψ)·Ry(ϑ)·Rx(φ) (eq. 2.4): an NWU vector in body FLU."""
-    cph, sph = math.cos(phi), math.sin(phi)
-    cth, sth = math.cos(th), math.sin(th)
-    cps, sps = math.cos(psi), math.sin(psi)
-    x, y, z = v
-    # rows of Cᵀ are the columns of C
-    return (
-        cth * cps * x + cth * sps * y - sth * z,
-        (sph * sth * cps - cph * sps) * x + (sph * sth * sps + cph * cps) * y + sph * cth * z,
-        (cph * sth * cps + sph * sps) * x + (cph * sth * sps - sph * cps) * y + cph * cth * z,
-    )

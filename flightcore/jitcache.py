@@ -1,0 +1,124 @@
+"""Compile plain-Python functions with numba, unchanged, with a disk cache keyed on source.
+
+The plain function stays the reference; :func:`njit_functions` returns ``numba.njit`` of
+the very same code (``dispatcher.py_func.__code__ is f.__code__``). Calls between the
+functions it is given are compiled too: each gets a copy of its module's globals in which
+the other functions are replaced by their dispatchers (numba cannot call a plain Python
+function from compiled code). Module constants are read at compile time, as numba always
+does.
+
+Why not plain ``njit(cache=True)``: numba keys a cached function's index on the
+modification time and size of the file that *defines* it, and on its own bytecode only.
+Measured with numba 0.68.1: (1) a kernel cached in one file that calls a function of
+another file keeps the old callee after that file is edited (a stale result); (2) a
+function defined in ``a.py`` and jitted in ``b.py`` is cached beside ``a.py`` and keyed on
+``a.py`` alone: changing the jit options in ``b.py`` (``fastmath=True``) still loads the
+old machine code. So here the cache index is stamped with :func:`source_key`: a SHA-256 of
+the *contents* of every source file the functions come from, of the caller's extra
+dependencies (``deps``: the file that does the jitting, files of laws it calls) and of the
+jit options. Any edit there recompiles on the next start; ``touch`` or a checkout that
+changes only mtimes does not. The stamp is set through numba's cache internals
+(``Dispatcher._cache._cache_file._source_stamp``, numba 0.5x-0.68); if they move, a
+warning says so and the dispatcher falls back to numba's own mtime stamp.
+``tests/test_plant.py`` checks that an edit to a dependency is picked up.
+
+The cache files live where numba puts them for the defining file (``__pycache__`` beside
+it, ``<module>.<function>-<line>.py3X.nbi/.nbc``); jitting the same function elsewhere
+with plain ``cache=True`` would share (and keep invalidating) that index.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import types
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+try:  # pragma: no cover - exercised by whichever is installed
+    import numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover
+    numba = None  # type: ignore[assignment]
+    HAVE_NUMBA = False
+
+Source = str | Path | types.ModuleType | Callable[..., Any]
+
+
+def _source_file(item: Source) -> Path:
+    if isinstance(item, Path | str):
+        return Path(item)
+    return Path(inspect.getfile(item))
+
+
+def source_key(sources: Iterable[Source], extra: str = "") -> str:
+    """SHA-256 (hex) of the contents of the files ``sources`` name (paths, modules or
+    functions, deduplicated, order-independent) and of ``extra``."""
+    h = hashlib.sha256()
+    for path in sorted({_source_file(s).resolve() for s in sources}):
+        h.update(str(path.name).encode())
+        h.update(path.read_bytes())
+    h.update(extra.encode())
+    return h.hexdigest()
+
+
+def _clone(f: types.FunctionType, g: dict[str, Any]) -> types.FunctionType:
+    """The same code object with globals ``g``."""
+    fn = types.FunctionType(f.__code__, g, f.__name__, f.__defaults__, f.__closure__)
+    fn.__kwdefaults__ = f.__kwdefaults__
+    fn.__qualname__ = f.__qualname__
+    fn.__module__ = f.__module__
+    fn.__doc__ = f.__doc__
+    return fn
+
+
+def _stamp_cache(dispatcher: Any, key: str) -> bool:
+    """Turn on ``dispatcher``'s disk cache with its index stamped by ``key``."""
+    dispatcher.enable_caching()
+    try:
+        cache_file = dispatcher._cache._cache_file
+        if not hasattr(cache_file, "_source_stamp"):
+            raise AttributeError("_source_stamp")
+        cache_file._source_stamp = ("mavquad-source-sha256", key)
+    except AttributeError as e:  # pragma: no cover - another numba's internals
+        warnings.warn(f"numba cache internals changed ({e}); the cache of "
+                      f"{dispatcher.py_func.__qualname__} is keyed on its file's mtime only",
+                      RuntimeWarning, stacklevel=3)
+        return False
+    return True
+
+
+def njit_functions(funcs: Sequence[Callable[..., Any]], *, deps: Iterable[Source] = (),
+                   cache: bool = True, **options: Any) -> dict[str, Any]:
+    """``numba.njit(**options)`` of each plain function in ``funcs``, by name.
+
+    Calls among ``funcs`` (by a global name bound to one of them) call the compiled
+    versions. With ``cache``, each is cached on disk under :func:`source_key` of the files
+    defining ``funcs``, of ``deps`` and of ``options``. Without numba, the plain functions
+    are returned unchanged.
+    """
+    if not HAVE_NUMBA:
+        return {f.__name__: f for f in funcs}
+    originals = {id(f): f for f in funcs}
+    for f in funcs:
+        if not isinstance(f, types.FunctionType):
+            raise TypeError(f"{f!r} is not a plain Python function")
+    key = source_key([*funcs, *deps], extra=repr(sorted(options.items())))
+    module_globals: dict[int, dict[str, Any]] = {}
+    dispatchers: dict[int, Any] = {}
+    for f in funcs:
+        g = module_globals.setdefault(id(f.__globals__), dict(f.__globals__))
+        dispatchers[id(f)] = numba.njit(**options)(_clone(f, g))  # type: ignore[union-attr]
+    # compiled code calls compiled code: bind the names to the dispatchers (compilation is
+    # lazy, so this happens before numba reads these globals)
+    for g in module_globals.values():
+        for name, value in g.items():
+            if id(value) in originals and originals[id(value)] is value:
+                g[name] = dispatchers[id(value)]
+    if cache:
+        for d in dispatchers.values():
+            _stamp_cache(d, key)
+    return {f.__name__: dispatchers[id(f)] for f in funcs}
