@@ -98,9 +98,6 @@ class Plant:
         """Kernel output: accel NWU, body rates FLU, specific force FLU (see
         ``dynamics.rk4_step_arrays``)."""
         self._acc_list = [0.0] * N_OUTPUTS
-        self._eff_t: Vec4 = (1.0, 1.0, 1.0, 1.0)
-        self._ext_t: tuple[float, ...] = (0.0,) * 6
-        """The plain path's copies of ``_eff`` and ``_ext`` (tuples: cheap to index)."""
         self._rates: Vec3 = (0.0, 0.0, 0.0)
         self._sf: Vec3 = (0.0, 0.0, 0.0)
         self._truth: TruthSample | None = None
@@ -176,8 +173,6 @@ class Plant:
                 self._eff[:] = dist.motor_eff
                 self._ext[:3] = dist.force_nwu_n
                 self._ext[3:] = dist.torque_n
-                self._eff_t = dist.motor_eff
-                self._ext_t = tuple(dist.force_nwu_n) + tuple(dist.torque_n)
             if self.crashed:
                 # a crashed vehicle lies where it fell; rotors spin down
                 self.set_motor_commands((0.0, 0.0, 0.0, 0.0))
@@ -187,8 +182,9 @@ class Plant:
             else:
                 # the same function, uncompiled, on Python floats
                 s_l, w_l, acc = s.tolist(), self.omega_rads.tolist(), self._acc_list
+                d = self._last_disturbance
                 rk4_step_arrays(self._packed_list, s_l, w_l, self.omega_cmd_rads, self.tau_s, h,
-                                self._eff_t, self._ext_t, acc)
+                                d.motor_eff, (*d.force_nwu_n, *d.torque_n), acc)
                 s[:] = s_l
                 self.omega_rads[:] = w_l
                 self._acc[:] = acc

@@ -45,20 +45,98 @@ def test_rk4_at_loop_rate_matches_scipy_reference(compiled: bool) -> None:
     assert worst < 1e-6
 
 
-def test_compiled_kernel_equals_reference_python() -> None:
-    a, b = Plant(VEHICLE, compiled=True), Plant(VEHICLE, compiled=False)
+def _random_inputs(rng: np.random.Generator, k: int):
+    """A random state, rotor speeds and commands, lag (none, nominal or random),
+    efficiencies (one motor sometimes failed) and external force/torque."""
+    s = rng.normal(size=12) * np.array([50, 5, 50, 5, 50, 5, 1, 3, 1, 3, 4, 3])
+    w = rng.uniform(0.0, 400.0, 4)
+    cmd = rng.uniform(0.0, 400.0, 4)
+    tau = (0.0, VEHICLE.motors.time_constant_s, float(rng.uniform(1e-3, 0.1)))[k % 3]
+    eff = rng.uniform(0.0, 1.0, 4)
+    if k % 5 == 0:
+        eff[k % 4] = 0.0
+    ext = rng.normal(size=6) * np.array([3, 3, 3, 0.2, 0.2, 0.05])
+    h = (DT, DT / 4, float(rng.uniform(1e-4, 0.01)))[k % 3]
+    return s, w, cmd, tau, h, eff, ext
+
+
+def test_compiled_kernel_is_njit_of_the_plain_functions_and_equal_bit_for_bit() -> None:
+    """One source: fast_dynamics' kernels run dynamics' code objects, and compiled =
+    plain-on-lists = plain-on-numpy exactly (fastmath off) over random inputs."""
+    from sim_plant import dynamics, fast_dynamics
+
+    if not fast_dynamics.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    assert fast_dynamics.rk4_step_fast.py_func.__code__ is dynamics.rk4_step_arrays.__code__
+    assert fast_dynamics._deriv.py_func.__code__ is dynamics.derivative_into.__code__
+    assert not fast_dynamics.rk4_step_fast.targetoptions.get("fastmath")
+    c = dynamics.pack_coefficients(Plant(VEHICLE).coeffs)
+    rng = np.random.default_rng(7)
+    for k in range(300):
+        s, w, cmd, tau, h, eff, ext = _random_inputs(rng, k)
+        runs = []
+        for step, conv in ((fast_dynamics.rk4_step_fast, np.array),
+                           (dynamics.rk4_step_arrays, list),
+                           (fast_dynamics.rk4_step_fast.py_func, np.array)):
+            ss, ww, acc = conv(s.tolist()), conv(w.tolist()), conv([0.0] * 9)
+            step(conv(c.tolist()), ss, ww, conv(cmd.tolist()), tau, h, conv(eff.tolist()),
+                 conv(ext.tolist()), acc)
+            runs.append(np.concatenate([np.asarray(ss, float), np.asarray(ww, float),
+                                        np.asarray(acc, float)]))
+        assert np.all(np.isfinite(runs[0]))
+        assert np.array_equal(runs[0], runs[1]), k
+        assert np.array_equal(runs[0], runs[2]), k
+        # the derivative alone, as the batch engine may call it
+        out = np.empty(12)
+        fast_dynamics._deriv(c, s, w[0], w[1], w[2], w[3], eff, ext, out)
+        plain = dynamics.derivative(c.tolist(), s.tolist(), *w.tolist(), eff.tolist(),
+                                    ext.tolist())
+        assert out.tolist() == list(plain), k
+        assert fast_dynamics.derivative_fast(c, s, w[0], w[1], w[2], w[3], eff, ext) == plain
+
+
+def test_compiled_plant_equals_plain_plant_bit_for_bit() -> None:
+    """Whole plants, compiled and plain, from the ground through a take-off into a
+    tumbling flight in wind, with a torque impulse and a weakened motor: the same states,
+    rotor speeds and IMU readings to the last bit."""
+    def env() -> Environment:
+        return Environment(wind_speed_ms=6.0, wind_turb_ms=1.0, gust_peak_n=1.0, seed=5,
+                           impulses=[Impulse(t_s=0.6, duration_s=0.1, torque_n=(0.05, -0.03,
+                                                                                0.01))],
+                           motor_faults=[MotorFault(t_s=1.0, motor=2, efficiency=0.7)])
+
+    a, b = Plant(VEHICLE, env(), compiled=True), Plant(VEHICLE, env(), compiled=False)
     for p in (a, b):
-        p.reset(pos_nwu_m=(0.0, 0.0, 100.0))
+        p.reset()
+    peak_rate = 0.0
     for k in range(800):
         for p in (a, b):
-            p.set_motor_commands(_commands(k))
+            p.set_motor_commands((0.9 * W0,) * 4 if k < 40 else (1.2 * W0,) * 4 if k < 400
+                                 else _commands(k))
             p.step(DT)
-    assert np.max(np.abs(a.state - b.state)) < 1e-12
-    assert np.max(np.abs(a.omega_rads - b.omega_rads)) < 1e-12
-    # what the IMU model reads: computed in the kernel, and in Python on the other path
-    assert a.body_rate_flu_rads() == pytest.approx(b.body_rate_flu_rads(), abs=1e-12)
-    assert a.specific_force_flu_mss() == pytest.approx(b.specific_force_flu_mss(), abs=1e-9)
-    assert abs(a.body_rate_flu_rads()[0]) > 0.01  # a non-trivial flight
+        assert np.array_equal(a.state, b.state), k
+        assert np.array_equal(a.omega_rads, b.omega_rads)
+        assert a.body_rate_flu_rads() == b.body_rate_flu_rads()
+        assert a.specific_force_flu_mss() == b.specific_force_flu_mss()
+        assert a.accel_nwu_mss == b.accel_nwu_mss
+        peak_rate = max(peak_rate, abs(a.body_rate_flu_rads()[0]))
+    assert [e.kind for e in a.events] == [e.kind for e in b.events]
+    assert a.events[0].kind == "takeoff" and peak_rate > 0.1  # a non-trivial flight
+
+
+def test_compiled_plant_cache_is_keyed_on_the_sources() -> None:
+    """The kernel loaded in this process carries the stamp of today's sources (an edit
+    to dynamics.py or fast_dynamics.py recompiles; see test_jit_cache for the mechanism)."""
+    from flightcore.jitcache import source_key
+    from sim_plant import fast_dynamics
+
+    if not fast_dynamics.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    fast_dynamics.warm_up()
+    key = source_key([*fast_dynamics.KERNELS, *fast_dynamics.SOURCES],
+                     extra=repr([("fastmath", False)]))
+    stamp = fast_dynamics.rk4_step_fast._cache._cache_file._source_stamp
+    assert stamp == ("mavquad-source-sha256", key)
 
 
 def test_hover_equilibrium() -> None:

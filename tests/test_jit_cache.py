@@ -1,0 +1,111 @@
+"""flightcore.jitcache: njit of the same functions, with a disk cache that sees edits.
+
+Each step runs a fresh interpreter (a cache is only read at start-up) over a small
+package in a temporary directory: plain functions in ``laws.py``, compiled in
+``fast.py``, and a kernel in ``kernel.py`` (another file) that calls the compiled ones.
+numba's own ``cache=True`` keys on the defining file's mtime and size and would miss
+every edit made here (same size, mtime put back).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("numba")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+LAWS = """\
+K = 1.0
+
+
+def gain(x):
+    return x + K
+
+
+def law(x):
+    return 2.0 * gain(x)
+"""
+
+FAST = """\
+import laws
+from flightcore.jitcache import njit_functions
+
+_c = njit_functions([laws.gain, laws.law], deps=[__file__], fastmath=False)
+law_fast = _c["law"]
+"""
+
+KERNEL = """\
+import fast
+from flightcore.jitcache import njit_functions
+from fast import law_fast
+
+
+def kernel(x):
+    return 10.0 * law_fast(x)
+
+
+kernel_fast = njit_functions([kernel], deps=[__file__, fast.__file__, fast.laws.__file__])[
+    "kernel"]
+"""
+
+RUN = """\
+import json
+import fast, kernel, laws
+print(json.dumps({
+    "law": fast.law_fast(1.0), "kernel": kernel.kernel_fast(1.0),
+    "plain": laws.law(1.0),
+    "same_code": fast.law_fast.py_func.__code__ is laws.law.__code__,
+    "law_hits": sum(fast.law_fast.stats.cache_hits.values()),
+    "kernel_hits": sum(kernel.kernel_fast.stats.cache_hits.values()),
+}))
+"""
+
+
+def _run(d: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(d), str(ROOT)]))
+    env.pop("NUMBA_CACHE_DIR", None)
+    out = subprocess.run([sys.executable, "run.py"], cwd=d, env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _edit_keeping_stamp(path: Path, old: str, new: str) -> None:
+    """Replace text by text of the same length and put the mtime back: invisible to a
+    cache keyed on mtime and size."""
+    assert len(old) == len(new)
+    st = path.stat()
+    path.write_text(path.read_text().replace(old, new))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
+def test_cache_is_used_and_every_edit_recompiles(tmp_path: Path) -> None:
+    for name, text in (("laws.py", LAWS), ("fast.py", FAST), ("kernel.py", KERNEL),
+                       ("run.py", RUN)):
+        (tmp_path / name).write_text(textwrap.dedent(text))
+
+    cold = _run(tmp_path)
+    assert cold == {"law": 4.0, "kernel": 40.0, "plain": 4.0, "same_code": True,
+                    "law_hits": 0, "kernel_hits": 0}
+    warm = _run(tmp_path)
+    assert warm["law_hits"] == 1 and warm["kernel_hits"] == 1  # loaded, not compiled
+    assert warm["kernel"] == 40.0
+
+    # an edit to the laws (a module constant): the law and the kernel in another file
+    # both recompile
+    _edit_keeping_stamp(tmp_path / "laws.py", "K = 1.0", "K = 3.0")
+    edited = _run(tmp_path)
+    assert (edited["law"], edited["kernel"], edited["plain"]) == (8.0, 80.0, 8.0)
+    assert edited["law_hits"] == 0 and edited["kernel_hits"] == 0
+
+    # an edit to the file that compiles (its jit options), not to the laws
+    _edit_keeping_stamp(tmp_path / "fast.py", "fastmath=False", "fastmath=True ")
+    assert _run(tmp_path)["law_hits"] == 0
