@@ -7,9 +7,10 @@ call (``derivative``, ``rotor_inputs``, ...) by :func:`flightcore.jitcache.njit_
 The plain functions are the tested reference: ``tests/test_plant.py`` checks plain =
 compiled bit for bit (``fastmath`` stays off) and both against scipy's ``solve_ivp``.
 
-Why compile: the plain-Python RK4 costs ~15 µs per 400 Hz step on a quiet machine, more
-than half of the tick budget for 100× real time; compiled, a call costs ~1 µs, most of it
-numba's argument dispatch.
+Why compile: the plain function costs about 13× the compiled call (on Python lists; on
+numpy arrays, whose element reads box floats, ~50×), more than half of the tick budget for
+100× real time; compiled, a call costs ~1 µs on a quiet machine, most of it numba's argument
+dispatch (the arithmetic alone, called from compiled code, ~0.8 µs).
 
 Cache: compiled code is cached on disk, so a warm start costs only the load (~0.3 s, done by
 :func:`warm_up` before the first HEARTBEAT). numba would key the cache on

@@ -78,7 +78,7 @@ class Plant:
         self._packed_list = self._packed.tolist()
         self.compiled = compiled and HAVE_NUMBA
         """Run the numba compilation of ``dynamics.rk4_step_arrays`` (fast_dynamics) rather
-        than the plain function itself (the same arithmetic, bit for bit, ~15× slower)."""
+        than the plain function itself (the same arithmetic, bit for bit, ~13× slower)."""
         if self.compiled:
             warm_up()
         self.environment = environment or Environment()
