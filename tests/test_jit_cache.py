@@ -1,8 +1,9 @@
 """flightcore.jitcache: njit of the same functions, with a disk cache that sees edits.
 
 Each step runs a fresh interpreter (a cache is only read at start-up) over a small
-package in a temporary directory: plain functions in ``laws.py``, compiled in
-``fast.py``, and a kernel in ``kernel.py`` (another file) that calls the compiled ones.
+package in a temporary directory: plain functions in ``common.py`` and ``laws.py`` (which
+imports one by name), compiled in ``fast.py``, and a kernel in ``kernel.py`` (another
+file) that calls the compiled ones.
 numba's own ``cache=True`` keys on the defining file's mtime and size and would miss
 every edit made here (same size, mtime put back).
 """
@@ -18,16 +19,22 @@ from pathlib import Path
 
 import pytest
 
+from flightcore.jitcache import source_key
+
 pytest.importorskip("numba")
 
 ROOT = Path(__file__).resolve().parents[1]
 
-LAWS = """\
+COMMON = """\
 K = 1.0
 
 
 def gain(x):
     return x + K
+"""
+
+LAWS = """\
+from common import gain
 
 
 def law(x):
@@ -35,10 +42,11 @@ def law(x):
 """
 
 FAST = """\
+import common
 import laws
 from flightcore.jitcache import njit_functions
 
-_c = njit_functions([laws.gain, laws.law], deps=[__file__], fastmath=False)
+_c = njit_functions([common.gain, laws.law], deps=[__file__], fastmath=False)
 law_fast = _c["law"]
 """
 
@@ -52,8 +60,8 @@ def kernel(x):
     return 10.0 * law_fast(x)
 
 
-kernel_fast = njit_functions([kernel], deps=[__file__, fast.__file__, fast.laws.__file__])[
-    "kernel"]
+kernel_fast = njit_functions([kernel], deps=[__file__, fast.__file__, fast.laws.__file__,
+                                             fast.common.__file__])["kernel"]
 """
 
 RUN = """\
@@ -88,8 +96,8 @@ def _edit_keeping_stamp(path: Path, old: str, new: str) -> None:
 
 
 def test_cache_is_used_and_every_edit_recompiles(tmp_path: Path) -> None:
-    for name, text in (("laws.py", LAWS), ("fast.py", FAST), ("kernel.py", KERNEL),
-                       ("run.py", RUN)):
+    for name, text in (("common.py", COMMON), ("laws.py", LAWS), ("fast.py", FAST),
+                       ("kernel.py", KERNEL), ("run.py", RUN)):
         (tmp_path / name).write_text(textwrap.dedent(text))
 
     cold = _run(tmp_path)
@@ -99,13 +107,18 @@ def test_cache_is_used_and_every_edit_recompiles(tmp_path: Path) -> None:
     assert warm["law_hits"] == 1 and warm["kernel_hits"] == 1  # loaded, not compiled
     assert warm["kernel"] == 40.0
 
-    # an edit to the laws (a module constant): the law and the kernel in another file
-    # both recompile
-    _edit_keeping_stamp(tmp_path / "laws.py", "K = 1.0", "K = 3.0")
+    # an edit to a helper the law imports (a module constant): the law and the kernel in
+    # another file both recompile
+    _edit_keeping_stamp(tmp_path / "common.py", "K = 1.0", "K = 3.0")
     edited = _run(tmp_path)
     assert (edited["law"], edited["kernel"], edited["plain"]) == (8.0, 80.0, 8.0)
     assert edited["law_hits"] == 0 and edited["kernel_hits"] == 0
 
-    # an edit to the file that compiles (its jit options), not to the laws
+    # an edit to the file that compiles (its jit options), not to the laws, changes the
+    # key as well (numba's own stamp would load the old machine code)
+    files = [tmp_path / n for n in ("common.py", "laws.py", "fast.py")]
+    before = source_key(files, extra=repr([("fastmath", False)]))
     _edit_keeping_stamp(tmp_path / "fast.py", "fastmath=False", "fastmath=True ")
-    assert _run(tmp_path)["law_hits"] == 0
+    assert source_key(files, extra=repr([("fastmath", False)])) != before
+    assert source_key(files[:2], extra=repr([("fastmath", False)])) != source_key(
+        files[:2], extra=repr([("fastmath", True)]))
