@@ -20,7 +20,7 @@ jit options. Any edit there recompiles on the next start; ``touch`` or a checkou
 changes only mtimes does not. The stamp is set through numba's cache internals
 (``Dispatcher._cache._cache_file._source_stamp``, numba 0.5x-0.68); if they move, a
 warning says so and the dispatcher falls back to numba's own mtime stamp.
-``tests/test_plant.py`` checks that an edit to a dependency is picked up.
+``tests/test_jit_cache.py`` checks that edits are picked up.
 
 The cache files live where numba puts them for the defining file (``__pycache__`` beside
 it, ``<module>.<function>-<line>.py3X.nbi/.nbc``); jitting the same function elsewhere

@@ -53,6 +53,9 @@ Arguments of the kernels (all indexable, float):
 - ``eff``: per-motor efficiencies e_i ∈ [0, 1] (1 healthy, 0 failed; scales thrust and
   torque), ``ext``: (Fx, Fy, Fz) NWU [N] and (τx, τy, τz) [N m],
 - ``tau``: the rotor time constant [s] (0 = no lag), ``h``: the step [s].
+
+Any edit to this file recompiles the kernel at the next start (~5–10 s once): its disk
+cache is keyed on a hash of this file's contents (see ``sim_plant.fast_dynamics``).
 """
 
 from __future__ import annotations
