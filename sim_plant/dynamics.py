@@ -54,7 +54,7 @@ Arguments of the kernels (all indexable, float):
   torque), ``ext``: (Fx, Fy, Fz) NWU [N] and (τx, τy, τz) [N m],
 - ``tau``: the rotor time constant [s] (0 = no lag), ``h``: the step [s].
 
-Any edit to this file recompiles the kernel at the next start (~5–10 s once): its disk
+Any edit to this file recompiles the kernel at the next start (several seconds, once): its disk
 cache is keyed on a hash of this file's contents (see ``sim_plant.fast_dynamics``).
 """
 
