@@ -1,0 +1,121 @@
+"""Layouts the laws index by: the estimate ``x`` (12 floats), the reference ``r``
+(16 floats), and the numpy structured dtypes of the nominal model, of each law's gains
+and of each law's state, with helpers that fill a dict (the plain path) or a record (the
+batch) from a ``PlantModel`` or from the controller's parameter values.
+
+The estimate layout is the plant's state layout (``sim_plant/dynamics.py``, eq. 2.53)::
+
+    X = (x, ẋ, y, ẏ, z, ż, φ, φ̇, ϑ, ϑ̇, ψ, ψ̇)   NWU [m, m/s], thesis Euler angles [rad, rad/s]
+
+so perfect sensing hands the plant state over unchanged (the constants are defined again
+here because flightcore does not import sim_plant; ``tests/test_laws.py`` checks that they
+are equal).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+N_X = 12
+IX, IXD, IY, IYD, IZ, IZD, IPHI, IPHID, ITH, ITHD, IPSI, IPSID = range(N_X)
+
+N_R = 16
+(R_X, R_Y, R_Z, R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ, R_YAW, R_YAW_RATE, R_ROLL, R_PITCH,
+ R_THRUST, R_ZPOS, R_XYPOS) = range(N_R)
+"""Reference: position NWU [m], velocity [m/s], acceleration [m/s²], yaw [rad], yaw rate
+[rad/s], roll/pitch setpoints [rad] (attitude mode), thrust U1 [N] (thrust mode),
+R_ZPOS = 1.0 for z position control (0.0: thrust), R_XYPOS = 1.0 for x/y position
+control (0.0: attitude setpoints)."""
+
+# ------------------------------------------------------------------ the nominal model
+
+MODEL_FIELDS = ("m", "g", "l", "b", "d", "ixx", "iyy", "izz", "ir", "kx", "ky", "kz", "kphi",
+                "ktheta", "kpsi", "omega_max_rads", "a1", "a2", "a3", "a4", "a5", "b1", "b2",
+                "b3", "hover_thrust_n", "max_thrust_n")
+"""``flightcore.controllers.base.PlantModel``'s fields, the derived ones included."""
+MODEL_DTYPE = np.dtype([(f, np.float64) for f in MODEL_FIELDS])
+
+# ------------------------------------------------------------------ gains and states
+# (field, parameter name) pairs: the gains as the laws read them, from the parameters
+
+PID_PARAMS = (
+    ("rp", "PID_RLL_P"), ("ri", "PID_RLL_I"), ("rd", "PID_RLL_D"),
+    ("pp", "PID_PIT_P"), ("pi", "PID_PIT_I"), ("pd", "PID_PIT_D"),
+    ("yp", "PID_YAW_P"), ("yi", "PID_YAW_I"), ("yd", "PID_YAW_D"),
+    ("zp", "PID_Z_P"), ("zi", "PID_Z_I"), ("zd", "PID_Z_D"),
+    ("xp", "PID_XY_P"), ("xi", "PID_XY_I"), ("xd", "PID_XY_D"),
+    ("imax_att", "PID_ATT_IMAX"), ("imax_z", "PID_Z_IMAX"), ("imax_xy", "PID_XY_IMAX"),
+)
+PID_GAINS = np.dtype([(f, np.float64) for f, _ in PID_PARAMS])
+PID_STATE = np.dtype([(f, np.float64) for f in
+                      ("i_roll", "i_pitch", "i_yaw", "i_z", "i_x", "i_y")])
+"""The PID integrators ∫ξ dt per loop [m s or rad s]."""
+
+# the six axes of the model-inversion laws: (field prefix, parameter axis name)
+AXES = (("x", "X"), ("y", "Y"), ("z", "Z"), ("roll", "RLL"), ("pitch", "PIT"), ("yaw", "YAW"))
+_BS_K = {"X": ("K1", "K2"), "Y": ("K3", "K4"), "Z": ("K5", "K6"), "RLL": ("K7", "K8"),
+         "PIT": ("K9", "K10"), "YAW": ("K11", "K12")}
+BS_PARAMS = tuple(
+    pair for f, a in AXES for pair in (
+        (f"{f}_ka", f"BS_{a}_{_BS_K[a][0]}"), (f"{f}_kb", f"BS_{a}_{_BS_K[a][1]}"),
+        (f"{f}_lam", f"BS_{a}_LAM"))
+)
+BS_GAINS = np.dtype([(f, np.float64) for f, _ in BS_PARAMS])
+BS_STATE = np.dtype([(f"{f}_chi", np.float64) for f, _ in AXES])
+"""The integral backstepping integrators χ = ∫ε dt per axis [m s or rad s]."""
+
+_SMC_Z = {"X": ("ZETA1", "ZETA2"), "Y": ("ZETA3", "ZETA4"), "Z": ("ZETA5", "ZETA6"),
+          "RLL": ("ZETA7", "ZETA8"), "PIT": ("ZETA9", "ZETA10"), "YAW": ("ZETA11", "ZETA12")}
+SMC_PARAMS = tuple(
+    pair for f, a in AXES for pair in (
+        (f"{f}_zsw", f"SMC_{a}_{_SMC_Z[a][0]}"), (f"{f}_zlin", f"SMC_{a}_{_SMC_Z[a][1]}"),
+        (f"{f}_eta", f"SMC_{a}_ETA"), (f"{f}_phi", f"SMC_{a}_PHI"))
+)
+SMC_GAINS = np.dtype([(f, np.float64) for f, _ in SMC_PARAMS])
+SMC_STATE = np.dtype([("unused", np.float64)])
+"""Sliding mode keeps no memory; one placeholder field keeps the record well formed."""
+
+LAW_PARAMS = {"pid": PID_PARAMS, "backstepping": BS_PARAMS, "smc": SMC_PARAMS}
+LAW_GAINS = {"pid": PID_GAINS, "backstepping": BS_GAINS, "smc": SMC_GAINS}
+LAW_STATE = {"pid": PID_STATE, "backstepping": BS_STATE, "smc": SMC_STATE}
+
+# ------------------------------------------------------------------ fillers
+
+
+def model_dict(model: Any) -> dict[str, float]:
+    """The nominal model as the plain path passes it: ``PlantModel`` → {field: float}."""
+    return {f: float(getattr(model, f)) for f in MODEL_FIELDS}
+
+
+def gains_dict(law: str, params: Mapping[str, float]) -> dict[str, float]:
+    """Law ``law``'s gains ("pid", "backstepping", "smc") from parameter values (a
+    ``ParamStore`` or any name → value mapping)."""
+    return {f: float(params[p]) for f, p in LAW_PARAMS[law]}
+
+
+def state_dict(law: str) -> dict[str, float]:
+    """A zeroed law-state of ``law`` as a dict."""
+    return {f: 0.0 for f in LAW_STATE[law].names}
+
+
+def fill(rec: Any, values: Mapping[str, float]) -> None:
+    """Write ``values`` (field → float) into ``rec`` (a record ``arr[i]``, a 0-d structured
+    array or a dict); every field of ``rec`` must be given."""
+    names = rec.keys() if isinstance(rec, dict) else rec.dtype.names
+    for f in names:
+        rec[f] = values[f]
+
+
+def to_record(values: Mapping[str, float], dtype: np.dtype) -> np.ndarray:
+    """A (1,) structured array of ``dtype`` filled from ``values``; ``arr[0]`` is the record."""
+    arr = np.zeros(1, dtype)
+    fill(arr[0], values)
+    return arr
+
+
+def to_dict(rec: Any) -> dict[str, float]:
+    """A record (or a 0-d structured array) → {field: float}."""
+    return {f: float(rec[f]) for f in rec.dtype.names}
