@@ -1,0 +1,125 @@
+"""Loading the batch kernel so that numba's disk cache cannot go stale.
+
+numba's ``cache=True`` keys a cached kernel on its own file only: a law edited in another
+file is not noticed and the old machine code comes back (STYLE.md, "Stale cache";
+numba ``developer/caching.rst``). Here the kernel template (``tools/batch/kernel.py``) is
+copied, once per law, into ``<cache>/batch-<hash>/kernel_<law>.py`` and imported from
+there, where ``<hash>`` is a SHA-256 over the template and its constants
+(``layout.py``), every ``flightcore/laws`` source, ``sim_plant/fast_dynamics.py``,
+``sim_plant/dynamics.py`` (the plant kernel and its reference), ``sim_plant/environment.py``
+(whose arithmetic the kernel's world follows) and numba's version: an edit to any of
+them names a new directory, whose numba cache starts empty. ``<cache>`` is
+``$MAVQUAD_CACHE_DIR``, else ``$XDG_CACHE_HOME/mavquad``, else ``~/.cache/mavquad``.
+
+The threading layer is pinned to numba's ``workqueue`` (no OpenMP spin-waiting: STYLE.md,
+"Threads"); the tick loop runs inside the kernel, so a launch per chunk costs nothing
+that matters.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import time
+from pathlib import Path
+from types import ModuleType
+
+LAW_MODULES = {"pid": "pid", "backstepping": "backstepping", "smc": "smc"}
+"""Controller name → its module in ``flightcore.laws`` (the laws the kernel compiles)."""
+
+_ROOT = Path(__file__).resolve().parents[2]
+_TEMPLATE = Path(__file__).with_name("kernel.py")
+_TEMPLATE_LINE = "from flightcore.laws import pid as law\n"
+_loaded: dict[tuple[str, str], ModuleType] = {}
+LOAD_TIMES: dict[str, float] = {}
+"""Seconds the last :func:`kernel` call per law took to import and load or compile
+(filled by :func:`warm_up`)."""
+
+
+def sources() -> list[Path]:
+    """The files whose contents the kernel's machine code depends on."""
+    laws = sorted((_ROOT / "flightcore" / "laws").glob("*.py"))
+    return [_TEMPLATE, _TEMPLATE.with_name("layout.py"), *laws,
+            _ROOT / "sim_plant" / "fast_dynamics.py", _ROOT / "sim_plant" / "dynamics.py",
+            _ROOT / "sim_plant" / "environment.py"]
+
+
+def source_hash(files: list[Path] | None = None) -> str:
+    """16 hex digits of SHA-256 over ``files`` (default :func:`sources`) and numba's
+    version."""
+    import numba
+
+    h = hashlib.sha256(numba.__version__.encode())
+    for f in files if files is not None else sources():
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_root() -> Path:
+    """Where the generated kernels and their numba caches live."""
+    env = os.environ.get("MAVQUAD_CACHE_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "mavquad"
+
+
+def pin_threading() -> None:
+    """Use numba's workqueue threading layer (before the first parallel launch)."""
+    import numba
+
+    if os.environ.get("NUMBA_THREADING_LAYER") is None:
+        numba.config.THREADING_LAYER = "workqueue"
+
+
+def kernel_path(law: str, digest: str | None = None) -> Path:
+    """The generated kernel file of ``law`` for the present sources."""
+    return cache_root() / f"batch-{digest or source_hash()}" / f"kernel_{law}.py"
+
+
+def kernel(law: str) -> ModuleType:
+    """The kernel module of controller ``law`` ("pid", "backstepping", "smc"), generated
+    and imported once per process (its ``fly`` compiles on first call, or loads from
+    numba's cache)."""
+    if law not in LAW_MODULES:
+        raise KeyError(f"no compiled law for controller {law!r}")
+    digest = source_hash()
+    key = (law, digest)
+    mod = _loaded.get(key)
+    if mod is not None:
+        return mod
+    pin_threading()
+    path = kernel_path(law, digest)
+    text = _TEMPLATE.read_text()
+    if _TEMPLATE_LINE not in text:
+        raise RuntimeError(f"{_TEMPLATE} lost its law import line")
+    text = text.replace(_TEMPLATE_LINE, f"from flightcore.laws import {LAW_MODULES[law]} "
+                        f"as law\n")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.exists() or path.read_text() != text:
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)  # atomic: concurrent workers see a whole file
+    name = f"_mavquad_batch_{law}_{digest}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    _loaded[key] = mod
+    return mod
+
+
+def warm_up(laws: tuple[str, ...] = tuple(LAW_MODULES)) -> dict[str, float]:
+    """Load (or compile) each law's kernel by flying one vehicle for one tick; returns
+    seconds per law (also in :data:`LOAD_TIMES`)."""
+    from tools.batch.engine import tiny_flight
+
+    for law in laws:
+        t0 = time.perf_counter()
+        tiny_flight(law)
+        LOAD_TIMES[law] = time.perf_counter() - t0
+    return dict(LOAD_TIMES)

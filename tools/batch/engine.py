@@ -1,0 +1,517 @@
+"""The batch engine: N vehicles through the step scenarios at once, without MAVLink.
+
+Each flight is what ``tools.step.run_scenario(..., sensors="perfect")`` flies (same
+vehicle, nominal model, gains, world, initial attitude, settle and step), and comes back
+as the same :class:`tools.step.RunResult`, its metrics streamed inside the kernel
+(``tools/batch/kernel.py``) rather than computed from kept trajectories. Flights the
+kernel cannot fly go through ``run_scenario`` one by one (the plain path): a plug-in
+controller (plain Python, not compiled), noisy sensing (the estimator is not vectorised),
+a world with impulses or motor faults that start later than t = 0.
+
+What the kernel leaves out, against the single vehicle (all of it inactive in the step
+scenarios with perfect sensing, see tests/test_batch.py): the landing detector (the
+script mode marks the vehicle flying again before the next control step, so it never
+changes a control output), the battery (``battery="ideal"``), the fence, the EKF check
+and the failsafes (nothing triggers them in a step scenario), the mixer's per-kind
+saturation times (``saturation_kinds_s`` is left empty) and the rotor commands' series.
+
+Memory is bounded by the chunk size: per vehicle a few hundred bytes of state and
+metrics, plus 2 floats per tick for turbulence (its pre-drawn normals), plus 12 floats
+per tick for a kept trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from flightcore.laws import records
+from flightcore.types import Reference, XyMode, ZMode
+from sim_plant.dynamics import ModelCoefficients
+from sim_plant.environment import Environment
+from sim_plant.fast_dynamics import pack_coefficients, rk4_step_fast
+from sim_plant.vehicle import Vehicle, load_vehicle
+from tools.batch import compiled
+
+DEFAULT_CHUNK = 1024
+"""Vehicles per kernel launch (memory: a few hundred kB per 1000 vehicles)."""
+
+
+@dataclass(slots=True)
+class Flight:
+    """One vehicle's flight: ``tools.step.run_scenario``'s arguments."""
+
+    controller: str
+    gains: str
+    scenario: str
+    seed: int = 0
+    overrides: dict[str, float] = field(default_factory=dict)
+    vehicle: Vehicle | None = None
+    controller_vehicle: Vehicle | None = None
+    environment: Environment | None = None
+    initial_euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sensors: str = "perfect"
+
+
+# --------------------------------------------------------------------------- set-up
+
+
+@dataclass(slots=True)
+class _ControllerSetup:
+    """What the flight controller of a (controller, preset, overrides, nominal vehicle)
+    flies with, read from a real ``Simulation``'s flight controller."""
+
+    gains: dict[str, float]
+    model: dict[str, float]
+    dt: float
+    max_tilt: float
+    sup_tilt_cos: float
+    sup_rate: float
+    mix: tuple[float, float, float, float]
+    """Mixer b, d, Ω_min², Ω_max²."""
+
+
+_SETUPS: dict[Any, _ControllerSetup] = {}
+_DEFAULT_VEHICLE: list[Vehicle] = []
+
+
+def _default_vehicle() -> Vehicle:
+    if not _DEFAULT_VEHICLE:
+        _DEFAULT_VEHICLE.append(load_vehicle())
+    return _DEFAULT_VEHICLE[0]
+
+
+def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
+                      nominal: Vehicle) -> _ControllerSetup:
+    from sim_plant.faults import SIM_PARAM_NAMES
+    from tools.simulation import SimConfig, Simulation
+
+    own = tuple(sorted((k, float(v)) for k, v in overrides.items()
+                       if k not in SIM_PARAM_NAMES))
+    key = (controller, gains, own, id(nominal))
+    got = _SETUPS.get(key)
+    if got is not None:
+        return got
+    sim = Simulation(SimConfig(controller=controller, gains=gains, sensors="perfect",
+                               initial_alt_m=10.0, battery="ideal", vehicle=nominal,
+                               controller_vehicle=nominal))
+    for name, value in overrides.items():  # all of them, in order, as run_scenario does
+        r = sim.params.set(name, value, save=False)
+        if not r.ok:
+            raise ValueError(r.reason)
+    fc = sim.fc
+    mx = fc.mixer
+    got = _ControllerSetup(
+        gains=records.gains_dict(controller, sim.params), model=records.model_dict(fc.model),
+        dt=fc.dt_s, max_tilt=fc.angle_max_rad,
+        sup_tilt_cos=math.cos(sim.params["SUP_TILT_MAX"]), sup_rate=sim.params["SUP_RATE_MAX"],
+        mix=(mx.b, mx.d, mx.w2_min, mx.w2_max))
+    _SETUPS[key] = got
+    _SETUPS.setdefault(("_keep", id(nominal)), nominal)  # type: ignore[arg-type]
+    return got
+
+
+def ref_row(r: Reference) -> list[float]:
+    """A ``Reference`` as the 16 floats of ``records.R_*``."""
+    return [r.pos_nwu_m[0], r.pos_nwu_m[1], r.pos_nwu_m[2], r.vel_nwu_ms[0], r.vel_nwu_ms[1],
+            r.vel_nwu_ms[2], r.acc_nwu_mss[0], r.acc_nwu_mss[1], r.acc_nwu_mss[2], r.yaw_rad,
+            r.yaw_rate_rads, r.roll_rad, r.pitch_rad, r.thrust_n,
+            1.0 if r.z_mode == ZMode.POSITION else 0.0,
+            1.0 if r.xy_mode == XyMode.POSITION else 0.0]
+
+
+class Unsupported(ValueError):
+    """A flight the kernel cannot fly (it goes the plain way)."""
+
+
+@dataclass(slots=True)
+class _World:
+    """A flight's world as the kernel reads it."""
+
+    flags: int = 0
+    eff: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    force0: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wind: tuple[float, float] = (0.0, 0.0)
+    drag: float = 0.0
+    kwind: float = 0.0
+    turb: float = 0.0
+    gust_dur: float = 1.0
+    gusts: list[tuple[float, float, float, float]] = field(default_factory=list)
+    gauss: list[float] = field(default_factory=list)
+
+
+def _world(f: Flight, vehicle: Vehicle, n_ticks: int, t_end: float, disturbed: bool
+           ) -> _World:
+    """The flight's world from the same ``Environment`` and SIM_* parameters the single
+    vehicle would have; its random streams (gusts, turbulence) drawn here, per vehicle,
+    in the order ``Environment`` draws them, so a result depends on nothing but the
+    flight itself (not on N, the chunk or the thread)."""
+    from sim_plant.faults import SIM_PARAM_NAMES, SimFaults, sim_param_defs
+
+    env = f.environment if f.environment is not None else Environment(seed=f.seed)
+    if env.impulses:
+        raise Unsupported("an environment with its own impulses")
+    if any(m.t_s > 0.0 for m in env.motor_faults):
+        raise Unsupported("a motor fault after t = 0")
+    env = _copy_env(env)
+    faults = SimFaults(env, seed=f.seed)  # SIM_* → wind, motor multipliers (as Simulation)
+    faults.load({d.name: d.default for d in sim_param_defs()})
+    for name, value in vehicle.faults.items():
+        faults.on_param(name, float(value))
+    for name, value in f.overrides.items():
+        if name in SIM_PARAM_NAMES:
+            faults.on_param(name, float(value))
+    w = _World()
+    if env.is_calm and not disturbed:
+        return w
+    eff = list(env.motor_mul)
+    for m in env.motor_faults:
+        eff[m.motor - 1] = m.efficiency * env.motor_mul[m.motor - 1]
+    w.eff = (eff[0], eff[1], eff[2], eff[3])
+    w.force0 = env.wind_force_nwu_n
+    if disturbed:
+        w.flags |= 4
+    if env.gust_peak_n > 0.0:
+        # Environment._extend_gusts' draws, all at once up to the end of the flight
+        w.flags |= 2
+        w.gust_dur = env.gust_duration_s
+        rng = random.Random(env.seed ^ 0x5EED)
+        horizon = 0.0
+        while horizon <= t_end + env.gust_duration_s:
+            horizon += rng.expovariate(1.0 / env.gust_period_s)
+            az = rng.uniform(-math.pi, math.pi)
+            mag = env.gust_peak_n * rng.uniform(0.3, 1.0)
+            w.gusts.append((horizon, mag * math.cos(az), mag * math.sin(az), 0.0))
+    if env.wind_speed_ms != 0.0 or env.wind_turb_ms != 0.0:
+        w.flags |= 1
+        d = math.radians(env.wind_dir_deg)
+        wx = -env.wind_speed_ms * math.cos(d)
+        wy = env.wind_speed_ms * math.sin(d)
+        w.wind = (wx, wy)
+        w.drag = env.wind_drag_coeff
+        w.kwind = env.wind_drag_coeff * math.hypot(wx, wy)
+        w.turb = env.wind_turb_ms
+        if env.wind_turb_ms > 0.0:
+            g = random.Random(env.seed ^ 0x7B2B).gauss
+            w.gauss = [g(0.0, 1.0) for _ in range(2 * n_ticks)]
+    return w
+
+
+def _copy_env(env: Environment) -> Environment:
+    """A fresh Environment with ``env``'s settings (its random streams from the start)."""
+    return Environment(wind_force_nwu_n=env.wind_force_nwu_n, gust_peak_n=env.gust_peak_n,
+                       gust_period_s=env.gust_period_s, gust_duration_s=env.gust_duration_s,
+                       motor_faults=list(env.motor_faults), seed=env.seed,
+                       wind_speed_ms=env.wind_speed_ms, wind_dir_deg=env.wind_dir_deg,
+                       wind_turb_ms=env.wind_turb_ms, wind_drag_coeff=env.wind_drag_coeff,
+                       motor_mul=env.motor_mul)
+
+
+# --------------------------------------------------------------------------- running
+
+
+def _threads() -> int:
+    """numba threads for a launch: 1 inside a Dask worker (Dask owns the cores), else
+    numba's default (one per core), or ``$MAVQUAD_BATCH_THREADS``."""
+    import os
+
+    import numba
+
+    env = os.environ.get("MAVQUAD_BATCH_THREADS")
+    if env:
+        return max(1, min(int(env), numba.config.NUMBA_NUM_THREADS))
+    if "distributed" in sys.modules:
+        try:
+            from distributed import get_worker
+
+            get_worker()
+            return 1
+        except ValueError:
+            pass
+    return numba.config.NUMBA_NUM_THREADS
+
+
+def compilable(f: Flight) -> bool:
+    """The kernel can fly it (else it goes through ``run_scenario``)."""
+    return f.controller in compiled.LAW_MODULES and f.sensors == "perfect"
+
+
+def run_flights(flights: Sequence[Flight], *, duration_s: float = 10.0,
+                settle_s: float = 3.0, chunk_size: int = DEFAULT_CHUNK,
+                keep: Iterable[int] = (), plain_fallback: bool = True) -> list[Any]:
+    """Fly ``flights`` and return one ``tools.step.RunResult`` each, in order.
+
+    Flights the kernel can fly (:func:`compilable`) go in chunks of ``chunk_size``
+    vehicles of the same controller and scenario; the others (and any the kernel refuses:
+    :class:`Unsupported`) through ``tools.step.run_scenario`` when ``plain_fallback``.
+    ``keep``: indices whose trajectory (``t``, ``y``, ``state``) is kept."""
+    from tools.step import SCENARIOS, run_scenario
+
+    keep = set(keep)
+    out: list[Any] = [None] * len(flights)
+    groups: dict[tuple[str, str], list[int]] = {}
+    plain: list[int] = []
+    for i, f in enumerate(flights):
+        if f.scenario not in SCENARIOS:
+            raise KeyError(f"unknown scenario {f.scenario!r}")
+        (groups.setdefault((f.controller, f.scenario), []) if compilable(f)
+         else plain).append(i)
+    for (controller, scenario), idx in groups.items():
+        for a in range(0, len(idx), chunk_size):
+            part = idx[a:a + chunk_size]
+            res, refused = _fly_chunk(controller, SCENARIOS[scenario],
+                                      [flights[i] for i in part], duration_s, settle_s,
+                                      [i in keep for i in part])
+            for j, i in enumerate(part):
+                if res[j] is None:
+                    if not plain_fallback:
+                        raise Unsupported(refused[j])
+                    plain.append(i)
+                else:
+                    out[i] = res[j]
+    for i in sorted(plain):
+        f = flights[i]
+        out[i] = run_scenario(f.controller, f.gains, f.scenario, f.sensors, f.seed,
+                              overrides=dict(f.overrides), duration_s=duration_s,
+                              settle_s=settle_s, vehicle=f.vehicle,
+                              controller_vehicle=f.controller_vehicle,
+                              environment=f.environment, initial_euler_rad=f.initial_euler_rad)
+    return out
+
+
+def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: float,
+               settle_s: float, keep: list[bool]) -> tuple[list[Any], list[str]]:
+    """One kernel launch; (RunResult or None where refused, why refused)."""
+    import numba
+
+    from tools import batch
+    from tools.batch import layout as L
+    from tools.bounds import settling_bound_s
+    from tools.step import _AXIS_INDEX, DIST_T_S, START_ALT_M, RunResult
+
+    kern = compiled.kernel(controller)
+    n = len(flights)
+    gdt = records.LAW_GAINS[controller]
+    coef = np.zeros((n, 21))
+    cfg = np.zeros((n, L.N_CFG))
+    eff = np.ones((n, 4))
+    gains = np.zeros(n, gdt)
+    lstate = np.zeros(n, records.LAW_STATE[controller])
+    model = np.zeros(n, records.MODEL_DTYPE)
+    s0 = np.zeros((n, 12))
+    w0 = np.zeros((n, 4))
+    rates0 = np.zeros((n, 3))
+    ref_hold = np.zeros((n, records.N_R))
+    ref_step = np.zeros((n, records.N_R))
+    world = np.zeros(n, np.int64)
+    impulse = np.zeros((n, 6))
+    worlds: list[_World | None] = []
+    refused = [""] * n
+    hold_r, step_r = ref_row(scn.hold_reference()), ref_row(scn.step_reference())
+    setups = []
+    dt0 = None
+    for j, f in enumerate(flights):
+        vehicle = f.vehicle if f.vehicle is not None else _default_vehicle()
+        nominal = f.controller_vehicle if f.controller_vehicle is not None else vehicle
+        su = _controller_setup(controller, f.gains, f.overrides, nominal)
+        setups.append((su, vehicle))
+        dt = su.dt
+        if dt0 is None:
+            dt0 = dt
+        n_settle = int(round(settle_s / dt))
+        n_meas = int(round(duration_s / dt))
+        t_step = dt + n_settle * dt  # plant.t_s after the one pre-roll step, + the settle
+        try:
+            if dt != dt0:
+                raise Unsupported("a loop rate unlike the chunk's")
+            wd = _world(f, vehicle, n_settle + n_meas, (n_settle + n_meas + 1) * dt,
+                        scn.disturbed)
+        except Unsupported as exc:
+            refused[j] = str(exc)
+            worlds.append(None)
+            continue
+        worlds.append(wd)
+        air, mot = vehicle.airframe, vehicle.motors
+        coef[j] = pack_coefficients(ModelCoefficients.from_airframe(air))
+        records.fill(gains[j], su.gains)
+        records.fill(model[j], su.model)
+        phi0, th0, psi0 = f.initial_euler_rad
+        s0[j] = (0.0, 0.0, 0.0, 0.0, START_ALT_M, 0.0, phi0, 0.0, th0, 0.0, psi0, 0.0)
+        w0[j] = air.hover_omega_rads
+        eff[j] = wd.eff
+        world[j] = wd.flags
+        t0 = t_step + DIST_T_S
+        impulse[j, :3] = scn.force_nwu_n
+        impulse[j, 3:] = scn.torque_n
+        tau = mot.time_constant_s if mot.model == "lag" else 0.0
+        cfg[j, L.C_DT] = dt
+        cfg[j, L.C_MAX_TILT] = su.max_tilt
+        cfg[j, L.C_SUP_TILT_COS] = su.sup_tilt_cos
+        cfg[j, L.C_SUP_RATE] = su.sup_rate
+        cfg[j, L.C_MIX_B:L.C_W2MAX + 1] = su.mix
+        cfg[j, L.C_WMIN] = mot.omega_min_rads
+        cfg[j, L.C_WMAX] = mot.omega_max_rads
+        cfg[j, L.C_TAU] = tau
+        cfg[j, L.C_T_STEP] = t_step
+        cfg[j, L.C_IMP_T0] = t0
+        cfg[j, L.C_IMP_T1] = t0 + scn.pulse_s
+        cfg[j, L.C_WIND_X], cfg[j, L.C_WIND_Y] = wd.wind
+        cfg[j, L.C_DRAG] = wd.drag
+        cfg[j, L.C_KWIND] = wd.kwind
+        cfg[j, L.C_TURB] = wd.turb
+        cfg[j, L.C_GUST_DUR] = wd.gust_dur
+        cfg[j, L.C_FX0:L.C_FZ0 + 1] = wd.force0
+        # the body rates the supervisor sees on the first tick: the pre-roll step's
+        # (the plant held at hover, its state put back afterwards)
+        s_pre, w_pre, out9 = s0[j].copy(), w0[j].copy(), np.zeros(9)
+        ext = np.array([*wd.force0, 0.0, 0.0, 0.0])
+        rk4_step_fast(coef[j], s_pre, w_pre, w0[j].copy(), tau, dt, eff[j], ext, out9)
+        rates0[j] = out9[3:6]
+        ref_hold[j] = hold_r
+        ref_step[j] = step_r
+    ok = [j for j in range(n) if worlds[j] is not None]
+    results: list[Any] = [None] * n
+    if not ok:
+        return results, refused
+    assert dt0 is not None
+    dt = dt0
+    n_settle = int(round(settle_s / dt))
+    n_meas = int(round(duration_s / dt))
+    n_ss = max(1, int(round(1.0 / dt))) if dt > 0 else 1
+    g_max = max([1] + [len(worlds[j].gusts) for j in ok])  # type: ignore[union-attr]
+    n_gauss = max([1] + [len(worlds[j].gauss) for j in ok])  # type: ignore[union-attr]
+    gusts = np.zeros((n, g_max, 4))
+    n_gusts = np.zeros(n, np.int64)
+    gauss = np.zeros((n, n_gauss))
+    for j in ok:
+        wd = worlds[j]
+        assert wd is not None
+        if wd.gusts:
+            gusts[j, :len(wd.gusts)] = wd.gusts
+            n_gusts[j] = len(wd.gusts)
+        if wd.gauss:
+            gauss[j, :len(wd.gauss)] = wd.gauss
+    slot = np.full(n, -1, np.int64)
+    kept = [j for j in ok if keep[j]]
+    for s_i, j in enumerate(kept):
+        slot[j] = s_i
+    traj = np.full((max(1, len(kept)), n_meas + 1 if kept else 1, 12), np.nan)
+    acc = np.zeros((n, L.N_ACC))
+    why = np.zeros(n, np.int64)
+    why_k = np.zeros(n, np.int64)
+    why_v = np.zeros((n, 3))
+    sel = np.array(ok, np.int64)
+    if len(ok) < n:  # fly only the accepted ones (compact copies)
+        arrays = [a[sel] for a in (coef, cfg, eff, gains, lstate, model, s0, w0, rates0,
+                                   ref_hold, ref_step, world, gusts, n_gusts, gauss, impulse)]
+        slot_k = slot[sel]
+        acc_k, why_k_, whyk_k, whyv_k = acc[sel], why[sel], why_k[sel], why_v[sel]
+    else:
+        arrays = [coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
+                  world, gusts, n_gusts, gauss, impulse]
+        slot_k, acc_k, why_k_, whyk_k, whyv_k = slot, acc, why, why_k, why_v
+    axis = _AXIS_INDEX[scn.axis]
+    dist_t = DIST_T_S if scn.disturbed else -1.0
+    numba.set_num_threads(_threads())
+    kern.fly(*arrays, n_settle, n_meas, axis, float(scn.step), float(scn.pre_step_value),
+             dist_t, n_ss, acc_k, why_k_, whyk_k, whyv_k, traj, slot_k)
+    batch.LAST_LAUNCH["vehicles"] = len(ok)
+    batch.LAST_LAUNCH["ticks"] = n_settle + n_meas
+    for pos, j in enumerate(ok):
+        f = flights[j]
+        su, vehicle = setups[j]
+        res = RunResult(controller, f.gains, scn.name, "perfect", f.seed,
+                        overrides=dict(f.overrides))
+        res.bound_s = settling_bound_s(vehicle, scn.axis, scn.step, su.max_tilt)
+        _finish(res, acc_k[pos], int(why_k_[pos]), int(whyk_k[pos]), whyv_k[pos], dt,
+                n_settle, n_meas, n_ss, float(scn.step), scn.disturbed,
+                traj[slot_k[pos]] if slot_k[pos] >= 0 else None, axis,
+                float(scn.pre_step_value))
+        results[j] = res
+    return results, refused
+
+
+def reason_text(code: int, v: np.ndarray) -> str:
+    """The words ``tools.step.run_scenario`` gives a divergence of kernel code ``code``
+    (values ``v``)."""
+    from tools.batch import layout as L
+    from tools.step import TILT_LIMIT_RAD
+
+    if code == L.NONFINITE_STATE:
+        return "non-finite state"
+    if code == L.SUP_NONFINITE:
+        return "supervisor stopped the motors: non-finite controller output"
+    if code == L.SUP_TILT:
+        return f"supervisor stopped the motors: tilt {v[0]:.2f} rad beyond SUP_TILT_MAX"
+    if code == L.SUP_RATE:
+        return (f"supervisor stopped the motors: body rate {v[0]:.1f} rad/s beyond "
+                f"SUP_RATE_MAX")
+    if code == L.TILT:
+        return f"tilt {v[0]:.2f} rad > {TILT_LIMIT_RAD} rad"
+    if code == L.BOX_XY:
+        return f"left the box: x = {v[0]:.0f} m, y = {v[1]:.0f} m"
+    return f"left the box: z = {v[0]:.2f} m"
+
+
+def _finish(res: Any, a: np.ndarray, why: int, why_k: int, why_v: np.ndarray, dt: float,
+            n_settle: int, n_meas: int, n_ss: int, step: float, disturbed: bool,
+            traj: np.ndarray | None, axis: int, pre: float) -> None:
+    """Fill a RunResult from the kernel's accumulators (tools/step.py step_metrics and
+    run_scenario's arithmetic on the streamed sums)."""
+    from tools.batch import layout as L
+    from tools.step import DIST_T_S, _num
+
+    if why != L.OK:
+        res.diverged = {"t_s": round(why_k * dt, 4), "reason": reason_text(why, why_v)}
+        if why_k <= 0:
+            return  # in the settle: nothing measured
+    last = int(a[L.A_LAST])
+    if traj is not None:
+        res.t = np.arange(last + 1) * dt
+        res.state = traj[:last + 1].copy()
+        res.y = res.state[:, axis] - pre
+    res.max_tilt_rad = float(math.acos(max(-1.0, min(1.0, a[L.A_MIN_COS])))) \
+        if math.isfinite(a[L.A_MIN_COS]) else math.nan
+    if last > 1 and a[L.A_CHAT_N] > 0:
+        res.chatter_rads = float(math.sqrt(a[L.A_CHAT_SUM] / a[L.A_CHAT_N]))
+    res.saturation_s = float(a[L.A_SAT] * dt)
+    if res.diverged is not None:
+        return
+    n = n_meas
+    if a[L.A_REACHED] > 0.0:
+        rise: float | None = (a[L.A_UP] - a[L.A_LO]) * dt if a[L.A_UP] >= 0 else math.nan
+        settled = int(a[L.A_LAST_OUT]) + 1
+        settle: float | None = settled * dt if settled < n + 1 else math.nan
+        dy = abs(a[L.A_YMAX]) - abs(step)
+        overshoot: float | None = abs(100.0 * dy / step) if dy > 0 else 0.0
+    else:
+        rise = settle = None
+        overshoot = 0.0
+    m: dict[str, float | None] = {
+        "rise_s": _num(rise), "settling_s": _num(settle), "overshoot_pct": _num(overshoot),
+        "ss_error": float(a[L.A_SS_SUM] / n_ss),
+        "rms_error": float(math.sqrt(a[L.A_SQ_SUM] / (n + 1))),
+    }
+    if disturbed:
+        any_after = a[L.A_DIST_PEAK] >= 0.0  # (a sample at t >= DIST_T_S exists)
+        m["dist_peak_error"] = float(a[L.A_DIST_PEAK]) if any_after else None
+        lo = int(a[L.A_DIST_LAST_OUT])
+        if lo < 0:
+            m["dist_recovery_s"] = 0.0
+        elif lo + 1 < n + 1:
+            m["dist_recovery_s"] = float((lo + 1) * dt - DIST_T_S)
+        else:
+            m["dist_recovery_s"] = None
+    res.metrics = m
+
+
+def tiny_flight(law: str) -> None:
+    """Fly one vehicle for a few ticks with ``law``'s kernel (loads or compiles it)."""
+    run_flights([Flight(law, "tuned", "z")], duration_s=0.01, settle_s=0.01,
+                plain_fallback=False)

@@ -1,0 +1,384 @@
+"""The batch kernel: one ``prange`` launch flies a chunk of vehicles for all their ticks.
+
+This file is a template: :mod:`tools.batch.compiled` writes one copy per law (the
+``from flightcore.laws import pid as law`` line below rewritten to the law's module) into
+a cache directory named by a hash of this file, the laws and the plant kernel, and
+imports it from there, so that numba's on-disk cache (``cache=True``) can never hand back
+a kernel compiled from older sources (STYLE.md, "Stale cache").
+
+Per tick and vehicle, in the single vehicle's order (tools/simulation.py Simulation.tick,
+flightcore/flight_controller.py FlightController.tick, sim_plant/plant.py Plant.step):
+
+1. perfect sensing: the estimate is the plant state, ψ wrapped to (−π, π] (as
+   ``Plant.truth``); the body rates the supervisor checks are the plant kernel's
+   (``rk4_step_fast``'s ``accel_out[3:6]``, as ``PerfectSensing``'s IMU);
+2. the reference: the hold reference, the step reference from the step's time on;
+3. the law (``flightcore.laws``) with Ω̄ of last tick's motor commands and the mixer's
+   last saturation as ``hold``; the mixer (``flightcore.laws.mixer.mix``);
+4. the supervisor: a non-finite output, a tilt beyond SUP_TILT_MAX or a body rate beyond
+   SUP_RATE_MAX stop the motors (and end the run);
+5. the motors' clamp to [Ω_min, Ω_max] (a non-finite command stops that motor); the world
+   (:func:`disturbance`, ``sim_plant.environment.Environment.at``'s arithmetic); the plant
+   (``sim_plant.fast_dynamics.rk4_step_fast``); a touchdown zeroes the state as
+   ``Plant._touch_down`` does;
+6. the run's checks (tools/step.py ``run_scenario``'s ``check``) and the streamed metrics.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from flightcore.laws import common
+from flightcore.laws import pid as law
+from flightcore.laws.mixer import mix
+from flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ
+from sim_plant.environment import WIND_TURB_TC_S as TURB_TC_S
+from sim_plant.fast_dynamics import rk4_step_fast
+from tools.batch.layout import (
+    A_CHAT_N,
+    A_CHAT_SUM,
+    A_DIST_LAST_OUT,
+    A_DIST_PEAK,
+    A_LAST,
+    A_LAST_OUT,
+    A_LO,
+    A_MIN_COS,
+    A_REACHED,
+    A_SAT,
+    A_SQ_SUM,
+    A_SS_SUM,
+    A_UP,
+    A_YMAX,
+    BOX_XY,
+    BOX_Z,
+    C_DRAG,
+    C_DT,
+    C_FX0,
+    C_FY0,
+    C_FZ0,
+    C_GUST_DUR,
+    C_IMP_T0,
+    C_IMP_T1,
+    C_KWIND,
+    C_MAX_TILT,
+    C_MIX_B,
+    C_MIX_D,
+    C_SUP_RATE,
+    C_SUP_TILT_COS,
+    C_T_STEP,
+    C_TAU,
+    C_TURB,
+    C_W2MAX,
+    C_W2MIN,
+    C_WIND_X,
+    C_WIND_Y,
+    C_WMAX,
+    C_WMIN,
+    NONFINITE_STATE,
+    OK,
+    SUP_NONFINITE,
+    SUP_RATE,
+    SUP_TILT,
+    TILT,
+    W_GUST,
+    W_IMPULSE,
+    W_WIND,
+)
+
+common.make_jitable()
+
+
+
+@njit(cache=True, fastmath=False)
+def disturbance(cfg, world, gusts, n_gusts, gauss, turb, imp, t, ext, k_gauss):
+    """``Environment.at(t)`` for one vehicle, into ``ext`` (Fx, Fy, Fz NWU [N], τ [N m]):
+    constant force, gusts (1 − cos pulses, precomputed times and forces), the scenario's
+    impulse and the wind drag of mean wind + turbulence (first-order, ``gauss`` the
+    vehicle's own pre-drawn standard normals, ``turb`` = (x, y, last t)); ``imp`` the
+    impulse's (Fx, Fy, Fz, τx, τy, τz). Returns the number of normals used so far."""
+    fx = cfg[C_FX0]
+    fy = cfg[C_FY0]
+    fz = cfg[C_FZ0]
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    if world & W_GUST:
+        dur = cfg[C_GUST_DUR]
+        for j in range(n_gusts):
+            t0 = gusts[j, 0]
+            if t0 <= t < t0 + dur:
+                k = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t - t0) / dur))
+                fx += k * gusts[j, 1]
+                fy += k * gusts[j, 2]
+                fz += k * gusts[j, 3]
+    if world & W_IMPULSE:
+        if cfg[C_IMP_T0] <= t < cfg[C_IMP_T1]:
+            fx += imp[0]
+            fy += imp[1]
+            fz += imp[2]
+            tx += imp[3]
+            ty += imp[4]
+            tz += imp[5]
+    if world & W_WIND:
+        wx = cfg[C_WIND_X]
+        wy = cfg[C_WIND_Y]
+        sigma = cfg[C_TURB]
+        if sigma > 0.0:
+            dt = t - turb[2] if turb[2] >= 0.0 else 0.0
+            turb[2] = t
+            if dt > 0.0:
+                a = math.exp(-dt / TURB_TC_S)
+                s = sigma * math.sqrt(1.0 - a * a)
+                turb[0] = a * turb[0] + s * gauss[k_gauss]
+                turb[1] = a * turb[1] + s * gauss[k_gauss + 1]
+                k_gauss += 2
+            wx += turb[0]
+            wy += turb[1]
+        if sigma > 0.0:
+            k = cfg[C_DRAG] * math.hypot(wx, wy)
+        else:  # (constant: computed by CPython's hypot, bit for bit the single vehicle's)
+            k = cfg[C_KWIND]
+        fx += k * wx
+        fy += k * wy
+    ext[0] = fx
+    ext[1] = fy
+    ext[2] = fz
+    ext[3] = tx
+    ext[4] = ty
+    ext[5] = tz
+    return k_gauss
+
+
+@njit(cache=True, fastmath=False)
+def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
+            world, gusts, n_gusts, gauss, impulse, n_settle, n_meas, axis, step, pre,
+            dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot):
+    """Fly vehicle ``i`` (arguments: :func:`fly`)."""
+    c = coef[i]
+    f = cfg[i]
+    g = gains[i]
+    st = lstate[i]
+    mdl = model[i]
+    e = eff[i]
+    s = s0[i].copy()
+    omega = w0[i].copy()
+    rates = rates0[i].copy()
+    x = np.empty(12)
+    cmd = np.empty(4)
+    ext = np.zeros(6)
+    imp = impulse[i]
+    out = np.empty(9)
+    turb = np.zeros(3)  # (the pre-roll's Environment.at(0) set its last time to 0)
+    a = acc[i]
+    gs = gusts[i]
+    ng = n_gusts[i]
+    gv = gauss[i]
+    wv = world[i]
+    dt = f[C_DT]
+    h = dt
+    half = 0.5 * dt
+    t_step = f[C_T_STEP]
+    max_tilt = f[C_MAX_TILT]
+    mix_b = f[C_MIX_B]
+    mix_d = f[C_MIX_D]
+    w2min = f[C_W2MIN]
+    w2max = f[C_W2MAX]
+    wmin = f[C_WMIN]
+    wmax = f[C_WMAX]
+    tau = f[C_TAU]
+    w_lo = wmin + 1e-6
+    w_hi = wmax - 1e-6
+    cos_lim = math.cos(1.2)  # tools/step.py TILT_LIMIT_RAD
+    law.reset(st)
+    wc0 = 0.0  # the supervisor's last output (disarmed before the first tick: zeros)
+    wc1 = 0.0
+    wc2 = 0.0
+    wc3 = 0.0
+    limited = True  # the disarmed pre-roll tick's mixer sat at its lower limit
+    pw0 = 0.0
+    pw1 = 0.0
+    pw2 = 0.0
+    pw3 = 0.0
+    n_steps = 1  # the pre-roll's one plant step (perfect sensing is ready at once)
+    k_gauss = 0
+    slot = traj_slot[i]
+    a[A_LO] = -1.0
+    a[A_UP] = -1.0
+    a[A_REACHED] = 0.0
+    a[A_LAST_OUT] = -1.0
+    a[A_YMAX] = -np.inf
+    a[A_SS_SUM] = 0.0
+    a[A_SQ_SUM] = 0.0
+    a[A_DIST_PEAK] = -1.0
+    a[A_DIST_LAST_OUT] = -1.0
+    a[A_SAT] = 0.0
+    a[A_MIN_COS] = np.inf
+    a[A_CHAT_SUM] = 0.0
+    a[A_CHAT_N] = 0.0
+    a[A_LAST] = -1.0
+    why[i] = OK
+    n_total = n_settle + n_meas
+    for k in range(n_total + 1):
+        km = k - n_settle  # measured tick index (0: the state at the step)
+        if km >= 0:
+            # ---- metrics of the state after tick k (km = 0: after the settle)
+            yk = s[axis] - pre
+            ek = step - yk
+            tk = km * dt
+            if a[A_LO] < 0.0 and yk - 0.1 * step >= 0.0:
+                a[A_LO] = km
+            if a[A_UP] < 0.0 and yk - 0.9 * step >= 0.0:
+                a[A_UP] = km
+            if yk / step >= 0.9:
+                a[A_REACHED] = 1.0
+            outside = abs(yk / step - 1.0) >= 0.02
+            if outside:
+                a[A_LAST_OUT] = km
+            if yk > a[A_YMAX]:
+                a[A_YMAX] = yk
+            if km > n_meas - n_ss:
+                a[A_SS_SUM] += ek
+            a[A_SQ_SUM] += ek * ek
+            if dist_t >= 0.0 and tk >= dist_t:
+                if abs(ek) > a[A_DIST_PEAK]:
+                    a[A_DIST_PEAK] = abs(ek)
+                if outside:
+                    a[A_DIST_LAST_OUT] = km
+            ct = math.cos(s[IPHI]) * math.cos(s[ITH])
+            if ct < a[A_MIN_COS]:
+                a[A_MIN_COS] = ct
+            a[A_LAST] = km
+            if slot >= 0:
+                for j in range(12):
+                    traj[slot, km, j] = s[j]
+        if k == n_total:
+            break
+        # ---- 1 estimate (perfect sensing)
+        for j in range(12):
+            x[j] = s[j]
+        x[IPSI] = common.wrap_pi(s[IPSI])
+        t = n_steps * h
+        # ---- 2 reference, 3 law and mixer
+        r = ref_step[i] if t >= t_step - half else ref_hold[i]
+        wbar = wc0 + wc2 - wc1 - wc3
+        u1, u2, u3, u4, _phi_d, _theta_d = law.update(g, st, mdl, x, r, dt, wbar, max_tilt,
+                                                      limited)
+        m1, m2, m3, m4, flags = mix(u1, u2, u3, u4, mix_b, mix_d, w2min, w2max)
+        limited = (flags & 1) != 0
+        # ---- 4 supervisor
+        stop = OK
+        if not math.isfinite(m1 + m2 + m3 + m4 + u1 + u2 + u3 + u4):
+            stop = SUP_NONFINITE
+        else:
+            cos_tilt = math.cos(x[IPHI]) * math.cos(x[ITH])
+            rate = max(abs(rates[0]), abs(rates[1]), abs(rates[2]))
+            if not cos_tilt >= f[C_SUP_TILT_COS]:
+                stop = SUP_TILT
+                why_v[i, 0] = math.acos(max(-1.0, min(1.0, cos_tilt)))
+            elif not rate <= f[C_SUP_RATE]:
+                stop = SUP_RATE
+                why_v[i, 0] = rate
+        if stop == OK:
+            wc0 = m1
+            wc1 = m2
+            wc2 = m3
+            wc3 = m4
+        else:
+            wc0 = 0.0
+            wc1 = 0.0
+            wc2 = 0.0
+            wc3 = 0.0
+        # ---- 5 motors, world, plant
+        w = wc0 + wc1 + wc2 + wc3
+        fin = math.isfinite(w)
+        for j in range(4):
+            v = wc0 if j == 0 else wc1 if j == 1 else wc2 if j == 2 else wc3
+            if not fin and not math.isfinite(v):
+                v = 0.0
+            cmd[j] = wmin if v < wmin else wmax if v > wmax else v
+        k_gauss = disturbance(f, wv, gs, ng, gv, turb, imp, t, ext, k_gauss)
+        rk4_step_fast(c, s, omega, cmd, tau, h, e, ext, out)
+        rates[0] = out[3]
+        rates[1] = out[4]
+        rates[2] = out[5]
+        if s[IZ] < 0.0:  # Plant._touch_down: the ground stops the vehicle
+            s[IZ] = 0.0
+            s[1] = 0.0
+            s[3] = 0.0
+            s[5] = 0.0
+            s[IPHI] = 0.0
+            s[ITH] = 0.0
+            s[7] = 0.0
+            s[9] = 0.0
+            s[11] = 0.0
+        n_steps += 1
+        if km >= 0:
+            # ---- saturation and chatter of this tick's mixer output (tick km + 1)
+            if limited or max(m1, m2, m3, m4) >= w_hi or min(m1, m2, m3, m4) <= w_lo:
+                a[A_SAT] += 1.0
+            if km >= 1:
+                d0 = m1 - pw0
+                d1 = m2 - pw1
+                d2 = m3 - pw2
+                d3 = m4 - pw3
+                a[A_CHAT_SUM] += d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3
+                a[A_CHAT_N] += 4.0
+        pw0 = m1
+        pw1 = m2
+        pw2 = m3
+        pw3 = m4
+        # ---- 6 the run's checks (tools/step.py run_scenario.check)
+        tot = 0.0
+        for j in range(12):
+            tot += s[j]
+        reason = OK
+        if not math.isfinite(tot):
+            reason = NONFINITE_STATE
+        elif stop != OK:
+            reason = stop
+        elif math.cos(s[IPHI]) * math.cos(s[ITH]) < cos_lim:
+            reason = TILT
+            ct = math.cos(s[IPHI]) * math.cos(s[ITH])
+            why_v[i, 0] = math.acos(max(-1.0, min(1.0, ct)))
+        elif abs(s[IX]) > 1000.0 or abs(s[IY]) > 1000.0:
+            reason = BOX_XY
+            why_v[i, 0] = s[IX]
+            why_v[i, 1] = s[IY]
+        elif s[IZ] < 1.0 or s[IZ] > 100.0:
+            reason = BOX_Z
+            why_v[i, 0] = s[IZ]
+        if reason != OK:
+            why[i] = reason
+            why_k[i] = k + 1 - n_settle  # ticks since the step (<= 0: in the settle)
+            if km + 1 >= 0:
+                ct = math.cos(s[IPHI]) * math.cos(s[ITH])
+                if ct < a[A_MIN_COS]:
+                    a[A_MIN_COS] = ct
+                a[A_LAST] = km + 1
+                if slot >= 0:
+                    for j in range(12):
+                        traj[slot, km + 1, j] = s[j]
+            return
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def fly(coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step, world,
+        gusts, n_gusts, gauss, impulse, n_settle, n_meas, axis, step, pre, dist_t, n_ss,
+        acc, why, why_k, why_v, traj, traj_slot):
+    """Fly every vehicle of a chunk through the settle and the measured ticks.
+
+    Per vehicle i: ``coef[i]`` the plant (``fast_dynamics.pack_coefficients``), ``cfg[i]``
+    the C_* columns, ``eff[i]`` motor efficiencies, ``gains[i]``/``lstate[i]``/``model[i]``
+    the law's records, ``s0[i]``, ``w0[i]``, ``rates0[i]`` initial state, rotor speeds and
+    body rates, ``ref_hold[i]``/``ref_step[i]`` the references (records.R_*), ``world[i]``
+    the W_* flags, ``gusts[i, :n_gusts[i]]`` (t0, Fx, Fy, Fz), ``gauss[i]`` its normals,
+    ``impulse[i]`` the pulse's force and torque. Outputs: ``acc[i]`` (A_*), ``why[i]``,
+    ``why_k[i]``, ``why_v[i]`` (reason code, tick since the step, values), trajectories in
+    ``traj[traj_slot[i]]`` where ``traj_slot[i] >= 0``."""
+    for i in prange(coef.shape[0]):
+        fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
+                world, gusts, n_gusts, gauss, impulse, n_settle, n_meas, axis, step, pre,
+                dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot)
