@@ -119,7 +119,8 @@ from typing import Any
 
 import numpy as np
 
-RUNNERS: dict[str, str] = {"plain": "tools.sweep:run_chunk_plain"}
+RUNNERS: dict[str, str] = {"plain": "tools.sweep:run_chunk_plain",
+                           "batch": "tools.batch.sweep:run_chunk_batch"}
 """Chunk runners by name (the spec's ``engine``): "module:function", imported on the
 worker. A vectorised engine registers itself here with the same signature."""
 
@@ -726,12 +727,21 @@ def fly(spec: SweepSpec, combo: tuple[str, GainSet, ScenarioSpec, str], draw: Dr
         **kw: Any) -> Any:
     """One vehicle of the sweep through ``tools.step.run_scenario``: the perturbed plant,
     the nominal model in the controller, the drawn world. Returns the RunResult."""
-    from sim_plant.environment import Environment, MotorFault
-    from sim_plant.vehicle import load_vehicle
     from tools.step import run_scenario
 
+    return run_scenario(**flight_args(spec, combo, draw), **kw)
+
+
+def flight_args(spec: SweepSpec, combo: tuple[str, GainSet, ScenarioSpec, str], draw: Draw,
+                nominal: Any = None) -> dict[str, Any]:
+    """``tools.step.run_scenario``'s arguments for one vehicle of the sweep (what
+    :func:`fly` flies, and what the batch engine reads); ``nominal``: the default vehicle
+    (loaded when not given)."""
+    from sim_plant.environment import Environment, MotorFault
+    from sim_plant.vehicle import load_vehicle
+
     controller, gains, scn, sensors = combo
-    nominal = load_vehicle()
+    nominal = nominal if nominal is not None else load_vehicle()
     v = draw.values
     params = {"SIM_WIND_SPD": v["wind_speed_ms"], "SIM_WIND_DIR": v["wind_dir_deg"],
               "SIM_WIND_TURB": v["wind_turb_ms"]}
@@ -741,12 +751,12 @@ def fly(spec: SweepSpec, combo: tuple[str, GainSet, ScenarioSpec, str], draw: Dr
     env = Environment(seed=draw.sensor_seed, gust_peak_n=gust)
     if v["motor_efficiency"] != 1.0:
         env.motor_faults.append(MotorFault(0.0, draw.motor, v["motor_efficiency"]))
-    return run_scenario(controller, gains.preset, scn.step, sensors, draw.sensor_seed,
-                        overrides=params, duration_s=spec.duration_s,
-                        settle_s=spec.settle_s, vehicle=perturbed_vehicle(nominal, v),
-                        controller_vehicle=nominal, environment=env,
-                        initial_euler_rad=(v["roll0_rad"], v["pitch0_rad"], v["yaw0_rad"]),
-                        **kw)
+    return {"controller": controller, "gains": gains.preset, "scenario": scn.step,
+            "sensors": sensors, "seed": draw.sensor_seed, "overrides": params,
+            "duration_s": spec.duration_s, "settle_s": spec.settle_s,
+            "vehicle": perturbed_vehicle(nominal, v), "controller_vehicle": nominal,
+            "environment": env,
+            "initial_euler_rad": (v["roll0_rad"], v["pitch0_rad"], v["yaw0_rad"])}
 
 
 def result_row(spec: SweepSpec, combo: tuple[str, GainSet, ScenarioSpec, str], draw: Draw,
@@ -900,7 +910,11 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *,
                 n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
             # the imports (scipy, python-control) and the plant kernel's load, on every
             # worker now: counted in the cluster's start, not in the flying
-            client.run(warm_worker)
+            if spec.engine == "batch":  # compile the kernels once, then load them
+                first = next(iter(client.scheduler_info(n_workers=-1)["workers"]), None)
+                if first is not None:
+                    client.run(warm_worker, spec.engine, spec.controllers, workers=[first])
+            client.run(warm_worker, spec.engine, spec.controllers)
             timing["cluster_start_s"] = round(time.perf_counter() - t0, 3)
             stream = _results_dask(spec, chunks, client, max(2, 2 * max(1, n_workers)))
         cpu0 = _cpu_s(client)
@@ -948,13 +962,18 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *,
     return doc
 
 
-def warm_worker() -> None:
-    """Import what a chunk needs and load the compiled plant kernel (run on each worker
-    before the sweep's clock starts)."""
+def warm_worker(engine: str = "plain", controllers: tuple[str, ...] = ()) -> None:
+    """Import what a chunk needs and load the compiled plant kernel, and for the batch
+    engine the controllers' batch kernels (run on each worker before the sweep's clock
+    starts)."""
     import tools.step  # noqa: F401
     from sim_plant.fast_dynamics import warm_up
 
     warm_up()
+    if engine == "batch":
+        from tools.batch import compiled
+
+        compiled.warm_up(tuple(c for c in controllers if c in compiled.LAW_MODULES))
 
 
 def _cpu_s(client: Any) -> float:

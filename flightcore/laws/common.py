@@ -76,7 +76,12 @@ def clamp(v: float, lo: float, hi: float) -> float:
 @jitable
 def wrap_pi(a: float) -> float:
     """Wrap an angle to (−π, π]."""
-    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    b = a + math.pi
+    if 0.0 < b < 2.0 * math.pi:
+        # fmod(b, 2π) is b itself here (IEEE fmod is exact): the same bits, without the
+        # division loop (this runs twice a tick)
+        return b - math.pi
+    a = math.fmod(b, 2.0 * math.pi)
     if a <= 0.0:
         a += 2.0 * math.pi
     return a - math.pi

@@ -75,6 +75,8 @@ class _ControllerSetup:
     sup_rate: float
     mix: tuple[float, float, float, float]
     """Mixer b, d, Ω_min², Ω_max²."""
+    hold0: bool
+    """The mixer's saturation after the pre-roll (the first tick's ``hold``)."""
 
 
 _SETUPS: dict[Any, _ControllerSetup] = {}
@@ -94,7 +96,7 @@ def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
 
     own = tuple(sorted((k, float(v)) for k, v in overrides.items()
                        if k not in SIM_PARAM_NAMES))
-    key = (controller, gains, own, id(nominal))
+    key = (controller, gains, own, repr(nominal))
     got = _SETUPS.get(key)
     if got is not None:
         return got
@@ -107,13 +109,20 @@ def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
             raise ValueError(r.reason)
     fc = sim.fc
     mx = fc.mixer
+    # run_scenario's pre-roll (perfect sensing: one tick, disarmed, rotors at hover): what
+    # it leaves in the mixer is the first armed tick's anti-windup flag
+    plant = sim.plant
+    plant.reset(pos_nwu_m=(0.0, 0.0, 10.0))
+    w_h = nominal.airframe.hover_omega_rads
+    fc.tick(sim.sensors.sample(plant))
+    plant.set_motor_commands((w_h, w_h, w_h, w_h))
+    plant.step(sim.dt_s)
     got = _ControllerSetup(
         gains=records.gains_dict(controller, sim.params), model=records.model_dict(fc.model),
         dt=fc.dt_s, max_tilt=fc.angle_max_rad,
         sup_tilt_cos=math.cos(sim.params["SUP_TILT_MAX"]), sup_rate=sim.params["SUP_RATE_MAX"],
-        mix=(mx.b, mx.d, mx.w2_min, mx.w2_max))
+        mix=(mx.b, mx.d, mx.w2_min, mx.w2_max), hold0=bool(fc.mix.saturated))
     _SETUPS[key] = got
-    _SETUPS.setdefault(("_keep", id(nominal)), nominal)  # type: ignore[arg-type]
     return got
 
 
@@ -351,6 +360,7 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         impulse[j, 3:] = scn.torque_n
         tau = mot.time_constant_s if mot.model == "lag" else 0.0
         cfg[j, L.C_DT] = dt
+        cfg[j, L.C_HOLD0] = 1.0 if su.hold0 else 0.0
         cfg[j, L.C_MAX_TILT] = su.max_tilt
         cfg[j, L.C_SUP_TILT_COS] = su.sup_tilt_cos
         cfg[j, L.C_SUP_RATE] = su.sup_rate
@@ -495,7 +505,7 @@ def _finish(res: Any, a: np.ndarray, why: int, why_k: int, why_v: np.ndarray, dt
         overshoot = 0.0
     m: dict[str, float | None] = {
         "rise_s": _num(rise), "settling_s": _num(settle), "overshoot_pct": _num(overshoot),
-        "ss_error": float(a[L.A_SS_SUM] / n_ss),
+        "ss_error": float(a[L.A_SS_SUM] / min(n_ss, n + 1)),
         "rms_error": float(math.sqrt(a[L.A_SQ_SUM] / (n + 1))),
     }
     if disturbed:

@@ -11,7 +11,7 @@ flightcore/flight_controller.py FlightController.tick, sim_plant/plant.py Plant.
 
 1. perfect sensing: the estimate is the plant state, ψ wrapped to (−π, π] (as
    ``Plant.truth``); the body rates the supervisor checks are the plant kernel's
-   (``rk4_step_fast``'s ``accel_out[3:6]``, as ``PerfectSensing``'s IMU);
+   (``rk4_step_fast``'s ``accel_out[3:6]`` arithmetic, as ``PerfectSensing``'s IMU);
 2. the reference: the hold reference, the step reference from the step's time on;
 3. the law (``flightcore.laws``) with Ω̄ of last tick's motor commands and the mixer's
    last saturation as ``hold``; the mixer (``flightcore.laws.mixer.mix``);
@@ -19,7 +19,8 @@ flightcore/flight_controller.py FlightController.tick, sim_plant/plant.py Plant.
    SUP_RATE_MAX stop the motors (and end the run);
 5. the motors' clamp to [Ω_min, Ω_max] (a non-finite command stops that motor); the world
    (:func:`disturbance`, ``sim_plant.environment.Environment.at``'s arithmetic); the plant
-   (``sim_plant.fast_dynamics.rk4_step_fast``); a touchdown zeroes the state as
+   (:func:`plant_step`: ``sim_plant.fast_dynamics.rk4_step_fast``'s arithmetic on
+   ``_deriv``, without its per-call allocations); a touchdown zeroes the state as
    ``Plant._touch_down`` does;
 6. the run's checks (tools/step.py ``run_scenario``'s ``check``) and the streamed metrics.
 """
@@ -36,7 +37,7 @@ from flightcore.laws import pid as law
 from flightcore.laws.mixer import mix
 from flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ
 from sim_plant.environment import WIND_TURB_TC_S as TURB_TC_S
-from sim_plant.fast_dynamics import rk4_step_fast
+from sim_plant.fast_dynamics import _deriv
 from tools.batch.layout import (
     A_CHAT_N,
     A_CHAT_SUM,
@@ -60,6 +61,7 @@ from tools.batch.layout import (
     C_FY0,
     C_FZ0,
     C_GUST_DUR,
+    C_HOLD0,
     C_IMP_T0,
     C_IMP_T1,
     C_KWIND,
@@ -153,6 +155,60 @@ def disturbance(cfg, world, gusts, n_gusts, gauss, turb, imp, t, ext, k_gauss):
 
 
 @njit(cache=True, fastmath=False)
+def plant_step(c, s, omega, cmd, tau, h, eff, ext, wk):
+    """In place: advance ``s`` (12) and ``omega`` (4) by ``h``: the RK4 of
+    ``sim_plant.fast_dynamics.rk4_step_fast``, the same operations in the same order on
+    the same ``_deriv``, with the stage vectors in the scratch ``wk`` (7, 12) rather than
+    seven fresh arrays per call (0.7 µs of its 1.9 µs here) and without the end-of-step
+    IMU outputs, which the batch does not read (tests/test_batch.py checks both equal bit
+    for bit)."""
+    if tau > 0.0:
+        kh = math.exp(-0.5 * h / tau)
+    else:
+        kh = 0.0
+    kf = kh * kh
+    wh = wk[0]
+    wf = wk[1]
+    k1 = wk[2]
+    k2 = wk[3]
+    k3 = wk[4]
+    k4 = wk[5]
+    tmp = wk[6]
+    for i in range(4):
+        wh[i] = cmd[i] + (omega[i] - cmd[i]) * kh
+        wf[i] = cmd[i] + (omega[i] - cmd[i]) * kf
+    _deriv(c, s, omega[0], omega[1], omega[2], omega[3], eff, ext, k1)
+    for i in range(12):
+        tmp[i] = s[i] + 0.5 * h * k1[i]
+    _deriv(c, tmp, wh[0], wh[1], wh[2], wh[3], eff, ext, k2)
+    for i in range(12):
+        tmp[i] = s[i] + 0.5 * h * k2[i]
+    _deriv(c, tmp, wh[0], wh[1], wh[2], wh[3], eff, ext, k3)
+    for i in range(12):
+        tmp[i] = s[i] + h * k3[i]
+    _deriv(c, tmp, wf[0], wf[1], wf[2], wf[3], eff, ext, k4)
+    h6 = h / 6.0
+    for i in range(12):
+        s[i] = s[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    for i in range(4):
+        omega[i] = wf[i]
+
+
+@njit(cache=True, fastmath=False)
+def body_rates(s, rates):
+    """(p, q, r) FLU [rad/s] from the Euler rates: ``rk4_step_fast``'s ``accel_out[3:6]``."""
+    phi = s[6]
+    th = s[8]
+    cph = math.cos(phi)
+    sph = math.sin(phi)
+    cth = math.cos(th)
+    sth = math.sin(th)
+    rates[0] = s[7] - sth * s[11]
+    rates[1] = cph * s[9] + sph * cth * s[11]
+    rates[2] = -sph * s[9] + cph * cth * s[11]
+
+
+@njit(cache=True, fastmath=False)
 def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
             world, gusts, n_gusts, gauss, impulse, n_settle, n_meas, axis, step, pre,
             dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot):
@@ -169,8 +225,8 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     x = np.empty(12)
     cmd = np.empty(4)
     ext = np.zeros(6)
+    wk = np.empty((7, 12))
     imp = impulse[i]
-    out = np.empty(9)
     turb = np.zeros(3)  # (the pre-roll's Environment.at(0) set its last time to 0)
     a = acc[i]
     gs = gusts[i]
@@ -189,6 +245,8 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     wmin = f[C_WMIN]
     wmax = f[C_WMAX]
     tau = f[C_TAU]
+    sup_cos = f[C_SUP_TILT_COS]
+    sup_rate = f[C_SUP_RATE]
     w_lo = wmin + 1e-6
     w_hi = wmax - 1e-6
     cos_lim = math.cos(1.2)  # tools/step.py TILT_LIMIT_RAD
@@ -197,7 +255,7 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     wc1 = 0.0
     wc2 = 0.0
     wc3 = 0.0
-    limited = True  # the disarmed pre-roll tick's mixer sat at its lower limit
+    limited = f[C_HOLD0] != 0.0  # the disarmed pre-roll tick's mixer saturation
     pw0 = 0.0
     pw1 = 0.0
     pw2 = 0.0
@@ -205,6 +263,8 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     n_steps = 1  # the pre-roll's one plant step (perfect sensing is ready at once)
     k_gauss = 0
     slot = traj_slot[i]
+    have_rates = True  # ``rates`` holds this state's body rates
+    ct = math.cos(s[IPHI]) * math.cos(s[ITH])  # cos φ·cos ϑ of the present state
     a[A_LO] = -1.0
     a[A_UP] = -1.0
     a[A_REACHED] = 0.0
@@ -227,7 +287,6 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
             # ---- metrics of the state after tick k (km = 0: after the settle)
             yk = s[axis] - pre
             ek = step - yk
-            tk = km * dt
             if a[A_LO] < 0.0 and yk - 0.1 * step >= 0.0:
                 a[A_LO] = km
             if a[A_UP] < 0.0 and yk - 0.9 * step >= 0.0:
@@ -242,12 +301,11 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
             if km > n_meas - n_ss:
                 a[A_SS_SUM] += ek
             a[A_SQ_SUM] += ek * ek
-            if dist_t >= 0.0 and tk >= dist_t:
+            if dist_t >= 0.0 and km * dt >= dist_t:
                 if abs(ek) > a[A_DIST_PEAK]:
                     a[A_DIST_PEAK] = abs(ek)
                 if outside:
                     a[A_DIST_LAST_OUT] = km
-            ct = math.cos(s[IPHI]) * math.cos(s[ITH])
             if ct < a[A_MIN_COS]:
                 a[A_MIN_COS] = ct
             a[A_LAST] = km
@@ -268,19 +326,25 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
                                                       limited)
         m1, m2, m3, m4, flags = mix(u1, u2, u3, u4, mix_b, mix_d, w2min, w2max)
         limited = (flags & 1) != 0
-        # ---- 4 supervisor
+        # ---- 4 supervisor (ct = cos φ·cos ϑ of this estimate)
         stop = OK
         if not math.isfinite(m1 + m2 + m3 + m4 + u1 + u2 + u3 + u4):
             stop = SUP_NONFINITE
+        elif not ct >= sup_cos:
+            stop = SUP_TILT
+            why_v[i, 0] = math.acos(max(-1.0, min(1.0, ct)))
         else:
-            cos_tilt = math.cos(x[IPHI]) * math.cos(x[ITH])
-            rate = max(abs(rates[0]), abs(rates[1]), abs(rates[2]))
-            if not cos_tilt >= f[C_SUP_TILT_COS]:
-                stop = SUP_TILT
-                why_v[i, 0] = math.acos(max(-1.0, min(1.0, cos_tilt)))
-            elif not rate <= f[C_SUP_RATE]:
-                stop = SUP_RATE
-                why_v[i, 0] = rate
+            # |p| <= |φ̇| + |ψ̇|, |q|, |r| <= |ϑ̇| + |ψ̇|: the rates proper only near the limit
+            if not have_rates and (abs(s[7]) + abs(s[11]) > sup_rate
+                                   or abs(s[9]) + abs(s[11]) > sup_rate
+                                   or not math.isfinite(s[7] + s[9] + s[11])):
+                body_rates(s, rates)
+                have_rates = True
+            if have_rates:
+                rate = max(abs(rates[0]), abs(rates[1]), abs(rates[2]))
+                if not rate <= sup_rate:
+                    stop = SUP_RATE
+                    why_v[i, 0] = rate
         if stop == OK:
             wc0 = m1
             wc1 = m2
@@ -292,18 +356,15 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
             wc2 = 0.0
             wc3 = 0.0
         # ---- 5 motors, world, plant
-        w = wc0 + wc1 + wc2 + wc3
-        fin = math.isfinite(w)
+        fin = math.isfinite(wc0 + wc1 + wc2 + wc3)
         for j in range(4):
             v = wc0 if j == 0 else wc1 if j == 1 else wc2 if j == 2 else wc3
             if not fin and not math.isfinite(v):
                 v = 0.0
             cmd[j] = wmin if v < wmin else wmax if v > wmax else v
         k_gauss = disturbance(f, wv, gs, ng, gv, turb, imp, t, ext, k_gauss)
-        rk4_step_fast(c, s, omega, cmd, tau, h, e, ext, out)
-        rates[0] = out[3]
-        rates[1] = out[4]
-        rates[2] = out[5]
+        plant_step(c, s, omega, cmd, tau, h, e, ext, wk)
+        have_rates = False
         if s[IZ] < 0.0:  # Plant._touch_down: the ground stops the vehicle
             s[IZ] = 0.0
             s[1] = 0.0
@@ -315,6 +376,7 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
             s[9] = 0.0
             s[11] = 0.0
         n_steps += 1
+        ct = math.cos(s[IPHI]) * math.cos(s[ITH])
         if km >= 0:
             # ---- saturation and chatter of this tick's mixer output (tick km + 1)
             if limited or max(m1, m2, m3, m4) >= w_hi or min(m1, m2, m3, m4) <= w_lo:
@@ -339,9 +401,8 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
             reason = NONFINITE_STATE
         elif stop != OK:
             reason = stop
-        elif math.cos(s[IPHI]) * math.cos(s[ITH]) < cos_lim:
+        elif ct < cos_lim:
             reason = TILT
-            ct = math.cos(s[IPHI]) * math.cos(s[ITH])
             why_v[i, 0] = math.acos(max(-1.0, min(1.0, ct)))
         elif abs(s[IX]) > 1000.0 or abs(s[IY]) > 1000.0:
             reason = BOX_XY
@@ -354,7 +415,6 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
             why[i] = reason
             why_k[i] = k + 1 - n_settle  # ticks since the step (<= 0: in the settle)
             if km + 1 >= 0:
-                ct = math.cos(s[IPHI]) * math.cos(s[ITH])
                 if ct < a[A_MIN_COS]:
                     a[A_MIN_COS] = ct
                 a[A_LAST] = km + 1

@@ -5,7 +5,8 @@ its Python side (tools/batch/engine.py)."""
 C_DT, C_MAX_TILT, C_SUP_TILT_COS, C_SUP_RATE, C_MIX_B, C_MIX_D, C_W2MIN, C_W2MAX = range(8)
 C_WMIN, C_WMAX, C_TAU, C_T_STEP, C_IMP_T0, C_IMP_T1 = range(8, 14)
 C_WIND_X, C_WIND_Y, C_DRAG, C_KWIND, C_TURB, C_GUST_DUR, C_FX0, C_FY0, C_FZ0 = range(14, 23)
-N_CFG = 23
+C_HOLD0 = 23
+N_CFG = 24
 # ---- world flags ---------------------------------------------------------------------
 W_WIND = 1  # mean wind or turbulence
 W_GUST = 2
