@@ -73,7 +73,9 @@ def assert_same(a: object, b: object, trajectory: bool = True) -> None:
             assert a.metrics[k] == v, k
     assert a.max_tilt_rad == pytest.approx(b.max_tilt_rad, rel=REL, abs=1e-15)
     assert a.chatter_rads == pytest.approx(b.chatter_rads, rel=REL, abs=1e-15)
-    if trajectory:
+    if b.state is None:  # (diverged in the settle: nothing measured)
+        assert a.state is None
+    elif trajectory:
         assert a.state.shape == b.state.shape
         assert np.array_equal(a.state, b.state)
 
@@ -116,12 +118,14 @@ def test_world_equals_environment_at() -> None:
     kern = compiled.kernel("pid")
     h, n = 0.0025, 2400
     for seed, turb in ((1, 0.0), (2, 1.5)):
-        env = Environment(seed=seed, gust_peak_n=2.0, gust_period_s=0.8, wind_speed_ms=5.0,
-                          wind_dir_deg=30.0, wind_turb_ms=turb, wind_force_nwu_n=(0.1, 0, 0))
+        env = Environment(seed=seed, gust_peak_n=2.0, gust_period_s=0.8,
+                          wind_force_nwu_n=(0.1, 0, 0))
+        wind = {"SIM_WIND_SPD": 5.0, "SIM_WIND_DIR": 30.0, "SIM_WIND_TURB": turb}
         ref = Environment(seed=seed, gust_peak_n=2.0, gust_period_s=0.8, wind_speed_ms=5.0,
                           wind_dir_deg=30.0, wind_turb_ms=turb, wind_force_nwu_n=(0.1, 0, 0))
         ref.impulses.append(Impulse(2.0, 0.2, (5.0, 0.0, 0.0), (0.0, 0.1, 0.0)))
-        w = _world(Flight("pid", "tuned", "x", seed, environment=env), NOMINAL, n, n * h, True)
+        w = _world(Flight("pid", "tuned", "x", seed, wind, environment=env), NOMINAL, n,
+                   n * h, True)
         cfg = np.zeros(L.N_CFG)
         cfg[L.C_IMP_T0], cfg[L.C_IMP_T1] = 2.0, 2.0 + 0.2
         cfg[L.C_WIND_X], cfg[L.C_WIND_Y] = w.wind
@@ -183,9 +187,10 @@ def test_a_vehicles_result_does_not_depend_on_n_chunk_or_threads(monkeypatch) ->
 
 def test_divergence_is_caught_as_the_single_vehicle_catches_it() -> None:
     fl = [Flight("pid", "tuned", "z", 1, {}, perturbed(mass=3.5), NOMINAL),  # falls
-          Flight("backstepping", "thesis", "x"),  # unstable x loop: tilts away
-          Flight("pid", "tuned", "roll", 2, {}, None, None, None, (1.3, 0.0, 0.0))]
-    got = run_flights(fl, keep=range(3), duration_s=4.0, settle_s=0.5)
+          Flight("pid", "tuned", "roll", 0, {"PID_RLL_P": 1000.0, "PID_RLL_D": 0.0}),
+          Flight("pid", "tuned", "roll", 2, {}, None, None, None, (1.3, 0.0, 0.0)),  # leans
+          Flight("pid", "thesis", "yaw", 3, {}, None, None, None, (0.4, 0.0, 0.0))]
+    got = run_flights(fl, keep=range(len(fl)), duration_s=4.0, settle_s=0.5)
     reasons = []
     for f, a in zip(fl, got, strict=True):
         b = single(f, duration_s=4.0, settle_s=0.5)
@@ -193,7 +198,8 @@ def test_divergence_is_caught_as_the_single_vehicle_catches_it() -> None:
         assert_same(a, b)
         reasons.append(a.diverged["reason"])
     assert reasons[0].startswith("left the box: z")
-    assert "tilt" in reasons[2]
+    assert "tilt" in reasons[1]
+    assert reasons[2] == "could not start: Leaning"
 
 
 def test_a_plugin_controller_flies_its_plain_path() -> None:
@@ -226,7 +232,7 @@ def test_the_kernel_directory_follows_the_sources(tmp_path: Path, monkeypatch) -
     second = compiled.kernel("pid")
     assert second is not first
     assert Path(second.__file__).parent != Path(first.__file__).parent
-    assert not (Path(second.__file__).parent / "__pycache__").exists()  # nothing cached yet
+    assert not list(Path(second.__file__).parent.rglob("*.nbi"))  # no numba cache there yet
     assert "from flightcore.laws import pid as law" in Path(second.__file__).read_text()
     assert "import smc as law" in Path(compiled.kernel("smc").__file__).read_text()
     for src in compiled.sources():

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import random
 import sys
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -339,6 +340,10 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         try:
             if dt != dt0:
                 raise Unsupported("a loop rate unlike the chunk's")
+            phi0, th0, _ = f.initial_euler_rad
+            if math.acos(max(-1.0, min(1.0, math.cos(phi0) * math.cos(th0)))) > 0.43:
+                # the arming checks refuse it ("Leaning"): run_scenario says so at once
+                raise Unsupported("a start leaning beyond the arming check")
             wd = _world(f, vehicle, n_settle + n_meas, (n_settle + n_meas + 1) * dt,
                         scn.disturbed)
         except Unsupported as exc:
@@ -352,7 +357,6 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         records.fill(model[j], su.model)
         phi0, th0, psi0 = f.initial_euler_rad
         s0[j] = (0.0, 0.0, 0.0, 0.0, START_ALT_M, 0.0, phi0, 0.0, th0, 0.0, psi0, 0.0)
-        w0[j] = air.hover_omega_rads
         eff[j] = wd.eff
         world[j] = wd.flags
         t0 = t_step + DIST_T_S
@@ -377,11 +381,16 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         cfg[j, L.C_TURB] = wd.turb
         cfg[j, L.C_GUST_DUR] = wd.gust_dur
         cfg[j, L.C_FX0:L.C_FZ0 + 1] = wd.force0
-        # the body rates the supervisor sees on the first tick: the pre-roll step's
-        # (the plant held at hover, its state put back afterwards)
-        s_pre, w_pre, out9 = s0[j].copy(), w0[j].copy(), np.zeros(9)
+        # the pre-roll's one plant step (run_scenario: rotors commanded to the hover speed,
+        # clamped to the motors' limits; the state put back afterwards): the rotor speeds
+        # it leaves, and the body rates the supervisor sees on the first tick
+        w_h = air.hover_omega_rads
+        w_c = mot.omega_min_rads if w_h < mot.omega_min_rads else \
+            mot.omega_max_rads if w_h > mot.omega_max_rads else w_h
+        s_pre, w_pre, out9 = s0[j].copy(), np.full(4, w_h), np.zeros(9)
         ext = np.array([*wd.force0, 0.0, 0.0, 0.0])
-        rk4_step_fast(coef[j], s_pre, w_pre, w0[j].copy(), tau, dt, eff[j], ext, out9)
+        rk4_step_fast(coef[j], s_pre, w_pre, np.full(4, w_c), tau, dt, eff[j], ext, out9)
+        w0[j] = w_pre
         rates0[j] = out9[3:6]
         ref_hold[j] = hold_r
         ref_step[j] = step_r
@@ -429,10 +438,13 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
     axis = _AXIS_INDEX[scn.axis]
     dist_t = DIST_T_S if scn.disturbed else -1.0
     numba.set_num_threads(_threads())
+    t0 = time.perf_counter()
     kern.fly(*arrays, n_settle, n_meas, axis, float(scn.step), float(scn.pre_step_value),
              dist_t, n_ss, acc_k, why_k_, whyk_k, whyv_k, traj, slot_k)
     batch.LAST_LAUNCH["vehicles"] = len(ok)
     batch.LAST_LAUNCH["ticks"] = n_settle + n_meas
+    batch.LAST_LAUNCH["kernel_s"] = time.perf_counter() - t0
+    batch.KERNEL_S[0] += batch.LAST_LAUNCH["kernel_s"]
     for pos, j in enumerate(ok):
         f = flights[j]
         su, vehicle = setups[j]
@@ -495,7 +507,8 @@ def _finish(res: Any, a: np.ndarray, why: int, why_k: int, why_v: np.ndarray, dt
         return
     n = n_meas
     if a[L.A_REACHED] > 0.0:
-        rise: float | None = (a[L.A_UP] - a[L.A_LO]) * dt if a[L.A_UP] >= 0 else math.nan
+        # T[up] − T[lo] with T = arange(n + 1)·dt, as control.step_info
+        rise: float | None = (a[L.A_UP] * dt - a[L.A_LO] * dt) if a[L.A_UP] >= 0 else math.nan
         settled = int(a[L.A_LAST_OUT]) + 1
         settle: float | None = settled * dt if settled < n + 1 else math.nan
         dy = abs(a[L.A_YMAX]) - abs(step)

@@ -1,0 +1,115 @@
+"""``mavquad bench``'s batch figures (tools/batch): closed-loop vehicle-steps per second of
+the batch engine with perfect sensing, the kernel's cold compile and cache load apart.
+
+- ``vehicle_steps_per_s``: N vehicles (PID, tuned gains, the ``z`` step scenario: 3 s of
+  settle + 7 s measured = 10 s at 400 Hz, 4,000 ticks each) for each N; wall time of the
+  whole call (set-up in Python, kernel launches of ``chunk`` vehicles, results) and of
+  the kernel launches alone; CPU seconds per vehicle-step (this process, all threads).
+- ``cold_compile_s`` / ``cache_load_s``: a fresh process with an empty cache directory
+  compiles the PID kernel; a second one loads it (imports counted apart).
+- ``plain_vehicle_s``: one such flight through ``tools.step.run_scenario`` (the path a
+  plug-in controller takes in a batch) against the batch's wall time per vehicle.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+_PROBE = r"""
+import json, time
+t0 = time.perf_counter()
+from tools.batch import engine
+t1 = time.perf_counter()
+engine.tiny_flight("pid")
+t2 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "first_flight_s": t2 - t1}))
+"""
+
+
+def _probe(cache: str) -> dict[str, float]:
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, MAVQUAD_CACHE_DIR=cache,
+               PYTHONPATH=os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", _PROBE], env=env, cwd=root, check=True,
+                         capture_output=True, text=True, timeout=1800).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def compile_figures() -> dict[str, float]:
+    """Cold compile and cache load of the PID kernel, each in a fresh process [s]."""
+    with tempfile.TemporaryDirectory(prefix="mavquad-bench-") as cache:
+        cold = _probe(cache)
+        warm = _probe(cache)
+    return {"import_s": round(warm["import_s"], 3),
+            "cold_compile_s": round(cold["first_flight_s"], 3),
+            "cache_load_s": round(warm["first_flight_s"], 3)}
+
+
+def throughput(sizes: tuple[int, ...], seconds: float = 10.0, settle_s: float = 3.0,
+               chunk: int | None = None) -> dict[str, Any]:
+    """Vehicle-steps per second at each N (module docstring)."""
+    import numba
+
+    from tools import batch
+    from tools.batch import compiled
+    from tools.batch.engine import DEFAULT_CHUNK, Flight, _threads, run_flights
+
+    compiled.warm_up(("pid",))
+    chunk = chunk or DEFAULT_CHUNK
+    ticks = int(round(seconds * 400.0))
+    out: dict[str, Any] = {"threads": _threads(), "threading_layer": None, "chunk": chunk,
+                           "ticks_per_vehicle": ticks, "runs": {}}
+    for n in sizes:
+        flights = [Flight("pid", "tuned", "z") for _ in range(n)]
+        k0, c0, t0 = batch.KERNEL_S[0], time.process_time(), time.perf_counter()
+        run_flights(flights, duration_s=seconds - settle_s, settle_s=settle_s,
+                    chunk_size=chunk)
+        wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
+        kern = batch.KERNEL_S[0] - k0
+        steps = n * ticks
+        out["runs"][str(n)] = {
+            "wall_s": round(wall, 3), "kernel_s": round(kern, 3),
+            "vehicle_steps_per_s": round(steps / wall),
+            "kernel_vehicle_steps_per_s": round(steps / kern) if kern > 0 else None,
+            "cpu_ns_per_vehicle_step": round(cpu / steps * 1e9, 1)}
+    try:
+        out["threading_layer"] = numba.threading_layer()
+    except ValueError:
+        pass
+    return out
+
+
+def plain_figure(seconds: float = 10.0, settle_s: float = 3.0) -> float:
+    """Wall seconds of one flight through ``run_scenario`` (perfect sensing)."""
+    from tools.step import run_scenario
+
+    t0 = time.perf_counter()
+    run_scenario("pid", "tuned", "z", "perfect", duration_s=seconds - settle_s,
+                 settle_s=settle_s)
+    return time.perf_counter() - t0
+
+
+def batch_figures(sizes: tuple[int, ...] = (1, 100, 1000, 10_000)) -> dict[str, Any]:
+    """Every figure of the module docstring."""
+    fig: dict[str, Any] = {"kernel": compile_figures()}
+    fig.update(throughput(sizes))
+    plain = plain_figure()
+    fig["plain_vehicle_s"] = round(plain, 3)
+    big = fig["runs"].get(str(max(sizes))) if sizes else None
+    if big:
+        per = big["wall_s"] / max(sizes)
+        fig["plain_over_batch_per_vehicle"] = round(plain / per, 1)
+    return fig
+
+
+if __name__ == "__main__":
+    sizes = tuple(int(a) for a in sys.argv[1:]) or (1, 100, 1000, 10_000)
+    print(json.dumps(batch_figures(sizes), indent=2))
