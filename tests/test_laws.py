@@ -254,3 +254,16 @@ def test_layouts_equal_the_plants() -> None:
     assert records.N_X == dynamics.N_STATES
     assert set(records.MODEL_FIELDS) == set(type(MODEL).__dataclass_fields__)
     assert records.model_dict(MODEL)["max_thrust_n"] == MODEL.max_thrust_n
+
+
+def test_wrap_pi_equals_todays_bit_for_bit() -> None:
+    """common.wrap_pi skips fmod where fmod would return its argument unchanged."""
+    from flightcore.controllers.base import wrap_pi as today
+
+    rng = random.Random(3)
+    values = [rng.uniform(-30.0, 30.0) for _ in range(20000)]
+    edges = [0.0, -0.0, math.pi, -math.pi, 2 * math.pi, -2 * math.pi, 3 * math.pi, 1e-300,
+             math.nextafter(math.pi, 0.0), math.nextafter(-math.pi, 0.0),
+             math.nextafter(math.pi, 4.0), math.nextafter(-math.pi, -4.0)]
+    for v in values + edges:
+        assert bits(common.wrap_pi(v)) == bits(today(v)), v

@@ -22,6 +22,10 @@
 - ``onboard_log``: the onboard DataFlash log's cost per tick and its effect on lockstep
   speed, at ArduCopter's default LOG_BITMASK and with the 400 Hz bits
   (``tools/bench_log.py``).
+- ``batch``: the batch engine's closed-loop vehicle-steps per second with perfect sensing
+  for N = 1, 100, 1,000, 10,000 vehicles (10 s at 400 Hz each), its kernel's cold
+  compile and cache load apart, and one plain flight for comparison
+  (``tools/bench_batch.py``).
 """
 
 from __future__ import annotations
@@ -378,6 +382,14 @@ def main(args) -> int:
                                  args.swarm_seconds, args.swarm_max)
 
         phases.append(("swarm", "swarm", swarm))
+    batch_sizes = tuple(getattr(args, "batch_sizes", None) or ())
+    if batch_sizes:
+        def batch() -> dict[str, Any]:
+            from tools.bench_batch import batch_figures
+
+            return batch_figures(batch_sizes)
+
+        phases.append(("batch", "batch engine", batch))
     # one tick per phase (stderr, terminals only); the bar is idle while a phase runs, so
     # it does not disturb the pacing figures
     with progress_bar(len(phases), "bench", "phase") as bar:

@@ -154,6 +154,14 @@ def _sizes(text: str) -> tuple[int, ...]:
     return tuple(parse(t.strip()) for t in text.split(","))
 
 
+def _batch_sizes(text: str) -> tuple[int, ...]:
+    """``--batch-sizes``: fleet sizes of the batch engine, comma-separated (or 'none')."""
+    if text.strip().lower() in ("none", "0", ""):
+        return ()
+    parse = _int_in(1, 1_000_000, "a number of vehicles")
+    return tuple(parse(t.strip()) for t in text.split(","))
+
+
 def _speedup(text: str) -> float | None:
     if text in ("max", "lockstep"):
         return None
@@ -444,6 +452,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--swarm-seconds", type=_positive("seconds"), default=10.0,
                    metavar="SECONDS",
                    help="wall seconds of each real-time trial of the largest swarm")
+    b.add_argument("--batch-sizes", type=_batch_sizes, default=(1, 100, 1000, 10000),
+                   metavar="N,N,...",
+                   help="batch engine figures: vehicle-steps/s for these fleet sizes, "
+                        "'none' to skip (default: 1,100,1000,10000)")
     b.add_argument("--out", type=_out_file, metavar="FILE",
                    help="also write the JSON here (default: stdout only)")
 
