@@ -292,3 +292,10 @@ def test_seeds_make_streams_per_vehicle() -> None:
     a, b, c = run_flights(fl, **SHORT)
     assert a.metrics == c.metrics and a.metrics != b.metrics
     assert math.isfinite(a.metrics["rms_error"])
+
+
+def test_batch_is_the_sweeps_default_engine() -> None:
+    from tools.sweep import RUNNERS
+
+    spec = parse_spec('controllers = ["pid"]\nscenarios = ["z"]\n', "s.toml")
+    assert spec.engine == "batch" and RUNNERS["batch"] == "tools.batch.sweep:run_chunk_batch"

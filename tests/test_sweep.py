@@ -3,7 +3,9 @@ the chunk size or the workers, a real Dask scheduler and workers on loopback (on
 mid-sweep), and the command line writing Parquet, the summary and the figures.
 
 Flights are short (0.2 s of settle, 0.6 s measured) and few: what is tested is the
-machinery, not the control."""
+machinery, not the control, with the plain engine (one vehicle at a time: slow enough for
+the killed-worker test to catch a worker mid-task; the batch engine's sweep is in
+tests/test_batch.py)."""
 
 from __future__ import annotations
 
@@ -35,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SPEC = """
 seed = 7
 controllers = ["pid", "smc"]
+engine = "plain"
 duration_s = 0.6
 settle_s = 0.2
 scenarios = ["roll", { name = "x_wind", step = "x", wind_speed_ms = 3.0 }]

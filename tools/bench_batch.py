@@ -6,7 +6,8 @@ the batch engine with perfect sensing, the kernel's cold compile and cache load 
   whole call (set-up in Python, kernel launches of ``chunk`` vehicles, results) and of
   the kernel launches alone; CPU seconds per vehicle-step (this process, all threads).
 - ``cold_compile_s`` / ``cache_load_s``: a fresh process with an empty cache directory
-  compiles the PID kernel; a second one loads it (imports counted apart).
+  compiles the PID kernel; a second one loads it (``import_s``, the imports of the engine
+  and of ``tools.step``, counted apart).
 - ``plain_vehicle_s``: one such flight through ``tools.step.run_scenario`` (the path a
   plug-in controller takes in a batch) against the batch's wall time per vehicle.
 """
@@ -26,6 +27,7 @@ _PROBE = r"""
 import json, time
 t0 = time.perf_counter()
 from tools.batch import engine
+import tools.step  # (scipy and python-control: imported by the first flight otherwise)
 t1 = time.perf_counter()
 engine.tiny_flight("pid")
 t2 = time.perf_counter()

@@ -13,8 +13,11 @@ Every key is optional except ``controllers`` and ``scenarios``; units are SI::
     duration_s = 10.0            # measured time after the step [s] (default 10)
     settle_s = 3.0               # hold before the step [s] (default 3)
     chunk_size = 16              # vehicles per task (default 16; --chunk-size overrides)
-    engine = "plain"             # the chunk runner (RUNNERS); "plain": one vehicle at a
-                                 # time through tools.step.run_scenario
+    engine = "batch"             # the chunk runner (RUNNERS): "batch" (default) flies a
+                                 # chunk at once in the compiled kernel (tools/batch;
+                                 # noisy sensing and plug-ins fall back to "plain");
+                                 # "plain": one vehicle at a time through
+                                 # tools.step.run_scenario
 
     scenarios = ["z", "x"]       # step scenarios of `mavquad step` by name, and/or
                                  # tables (inline, or [[scenarios]] instead of the list):
@@ -218,7 +221,7 @@ class SweepSpec:
     duration_s: float = 10.0
     settle_s: float = 3.0
     chunk_size: int = 16
-    engine: str = "plain"
+    engine: str = "batch"
     text: str = ""
     """The TOML as given."""
     source: str = "spec"
@@ -325,7 +328,7 @@ class _Checker:
         duration = self.number(doc, "duration_s", 10.0, lo=0.1, hi=600.0)
         settle = self.number(doc, "settle_s", 3.0, lo=0.0, hi=60.0)
         chunk = self.integer(doc, "chunk_size", 16, lo=1)
-        engine = doc.get("engine", "plain")
+        engine = doc.get("engine", "batch")
         if engine not in RUNNERS:
             self.err("engine", f"unknown engine {engine!r}; known: {', '.join(RUNNERS)}")
         scenarios = self.scenarios(doc.get("scenarios"), SCENARIOS)
