@@ -5,8 +5,10 @@ vehicle, nominal model, gains, world, initial attitude, settle and step), and co
 as the same :class:`tools.step.RunResult`, its metrics streamed inside the kernel
 (``tools/batch/kernel.py``) rather than computed from kept trajectories. Flights the
 kernel cannot fly go through ``run_scenario`` one by one (the plain path): a plug-in
-controller (plain Python, not compiled), noisy sensing (the estimator is not vectorised),
-a world with impulses or motor faults that start later than t = 0.
+controller (plain Python, not compiled), noisy sensing (the estimator is not vectorised
+in this engine, nor is sensor noise on the feedback), an environment with impulses of its
+own or motor faults that start later than t = 0, a start leaning beyond the arming check
+(run_scenario refuses it at once).
 
 What the kernel leaves out, against the single vehicle (all of it inactive in the step
 scenarios with perfect sensing, see tests/test_batch.py): the landing detector (the
@@ -15,9 +17,9 @@ changes a control output), the battery (``battery="ideal"``), the fence, the EKF
 and the failsafes (nothing triggers them in a step scenario), the mixer's per-kind
 saturation times (``saturation_kinds_s`` is left empty) and the rotor commands' series.
 
-Memory is bounded by the chunk size: per vehicle a few hundred bytes of state and
-metrics, plus 2 floats per tick for turbulence (its pre-drawn normals), plus 12 floats
-per tick for a kept trajectory.
+Memory is bounded by the chunk size, not by N: per vehicle about 1 kB of records, state
+and metrics, plus, where the vehicle has turbulence, its pre-drawn normals (2 floats a
+tick: 83 kB for 13 s at 400 Hz), plus 12 floats a tick for a kept trajectory.
 """
 
 from __future__ import annotations
