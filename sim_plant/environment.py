@@ -77,6 +77,16 @@ class Environment:
     _gusts: list[tuple[float, Vec3]] = field(default_factory=list, init=False)
     _gust_horizon_s: float = field(default=0.0, init=False)
     _rng: random.Random = field(init=False)
+    _mean_wind: list[float] = field(default_factory=lambda: [math.nan, math.nan, 0.0, 0.0],
+                                    init=False)
+    """(wind_speed_ms, wind_dir_deg) and the mean wind NWU (x, y) [m/s] computed from them:
+    recomputed only when either changes (the same arithmetic, so the same bits)."""
+    _turb_coef: dict[float, tuple[float, float]] = field(default_factory=dict, init=False)
+    """The turbulence step's coefficients (a, s) per step length dt, for σ =
+    ``_turb_sigma`` (the same arithmetic as computing them afresh, so the same bits; a
+    plant clock of step count × h gives a handful of distinct dt values, and the table is
+    cleared past 64)."""
+    _turb_sigma: float = field(default=math.nan, init=False)
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed ^ 0x5EED)
@@ -113,8 +123,11 @@ class Environment:
         fx, fy, fz = self.wind_force_nwu_n
         tx = ty = tz = 0.0
         if self.gust_peak_n > 0.0:
-            self._extend_gusts(t_s)
-            for t0, (gx, gy, gz) in self._gusts:
+            gusts = self._gusts
+            dur = self.gust_duration_s
+            if self._gust_horizon_s <= t_s + dur or (gusts and gusts[0][0] + dur < t_s):
+                self._extend_gusts(t_s)  # (it has nothing to do otherwise)
+            for t0, (gx, gy, gz) in gusts:
                 if t0 <= t_s < t0 + self.gust_duration_s:
                     k = 0.5 * (1.0 - math.cos(2.0 * math.pi * (t_s - t0) / self.gust_duration_s))
                     fx += k * gx
@@ -133,26 +146,44 @@ class Environment:
             k = self.wind_drag_coeff * math.hypot(wx, wy)
             fx += k * wx
             fy += k * wy
-        eff = list(self.motor_mul)
+        mul = self.motor_mul
+        if not self.motor_faults:
+            # the same tuple object every step: the plant copies the efficiencies only
+            # when the object changes
+            return Disturbance((fx, fy, fz), (tx, ty, tz), mul)
+        eff = list(mul)
         for fault in self.motor_faults:
             if t_s >= fault.t_s:
-                eff[fault.motor - 1] = fault.efficiency * self.motor_mul[fault.motor - 1]
+                eff[fault.motor - 1] = fault.efficiency * mul[fault.motor - 1]
         return Disturbance((fx, fy, fz), (tx, ty, tz), (eff[0], eff[1], eff[2], eff[3]))
 
     def _wind_nwu(self, t_s: float) -> tuple[float, float]:
         """Air velocity at ``t_s``, NWU [m/s]: the mean wind plus the turbulence."""
-        d = math.radians(self.wind_dir_deg)
-        # it blows toward dir + 180°: north −cos d, east −sin d → NWU y = +sin d
-        wx = -self.wind_speed_ms * math.cos(d)
-        wy = self.wind_speed_ms * math.sin(d)
+        mean = self._mean_wind
+        if self.wind_speed_ms != mean[0] or self.wind_dir_deg != mean[1]:
+            d = math.radians(self.wind_dir_deg)
+            # it blows toward dir + 180°: north −cos d, east −sin d → NWU y = +sin d
+            mean[:] = (self.wind_speed_ms, self.wind_dir_deg,
+                       -self.wind_speed_ms * math.cos(d), self.wind_speed_ms * math.sin(d))
+        wx = mean[2]
+        wy = mean[3]
         turb = self._turb
         sigma = self.wind_turb_ms
         if sigma > 0.0:
             dt = t_s - turb[2] if turb[2] >= 0.0 else 0.0
             turb[2] = t_s
             if dt > 0.0:
-                a = math.exp(-dt / WIND_TURB_TC_S)
-                s = sigma * math.sqrt(1.0 - a * a)
+                coef = self._turb_coef
+                if sigma != self._turb_sigma:
+                    coef.clear()
+                    self._turb_sigma = sigma
+                c = coef.get(dt)
+                if c is None:
+                    if len(coef) >= 64:
+                        coef.clear()
+                    a = math.exp(-dt / WIND_TURB_TC_S)
+                    c = coef[dt] = (a, sigma * math.sqrt(1.0 - a * a))
+                a, s = c
                 g = self._turb_rng.gauss
                 turb[0] = a * turb[0] + s * g(0.0, 1.0)
                 turb[1] = a * turb[1] + s * g(0.0, 1.0)

@@ -168,11 +168,16 @@ class Plant:
         s = self.state
         for _ in range(self.substeps):
             dist = self.environment.at(self.t_s)
-            if dist is not self._last_disturbance:
+            last = self._last_disturbance
+            if dist is not last:
+                # (a windy world gives a new Disturbance every step; its efficiencies are
+                # usually the same tuple object as before: copied only when they change)
+                if dist.motor_eff is not last.motor_eff:
+                    self._eff[:] = dist.motor_eff
                 self._last_disturbance = dist
-                self._eff[:] = dist.motor_eff
-                self._ext[:3] = dist.force_nwu_n
-                self._ext[3:] = dist.torque_n
+                ext = self._ext
+                ext[0], ext[1], ext[2] = dist.force_nwu_n
+                ext[3], ext[4], ext[5] = dist.torque_n
             if self.crashed:
                 # a crashed vehicle lies where it fell; rotors spin down
                 self.set_motor_commands((0.0, 0.0, 0.0, 0.0))

@@ -6,6 +6,10 @@
   telemetry to one UDP link (a local socket that drains it).
 - ``stages_us``: mean cost per call of each stage (plant step, sensors, estimator, flight
   mode, controller, mixer, bridge), timed around each call in a separate lockstep run.
+- ``speed``: the lockstep speed with the default telemetry of the default (compiled) path
+  beside the all-plain-Python path, flown in turns, and per stage its µs per tick and the
+  speed the loop would reach if that stage cost nothing (``tools/bench_speed.py``; also
+  printed as a table on stderr).
 - ``pacing``: a real-time run at 400 Hz: lateness of each tick against its absolute
   deadline (p50/p99/max), missed deadlines, and drift between wall and simulated time.
 - ``startup_s``: importing the stack and building a vehicle (numba's cache warm).
@@ -45,11 +49,14 @@ def _rss_kib() -> int:
 
 
 def _hovering_sim(bridge: bool = False, sink: socket.socket | None = None,
-                  battery: str | None = None):
+                  battery: str | None = None, compiled: bool = True):
+    """A vehicle hovering at 10 m after a take-off; ``compiled=False``: the plant runs its
+    plain-Python reference (nothing compiled anywhere)."""
     from tools.cli import AutoTakeoff
     from tools.simulation import SimConfig, Simulation
 
     sim = Simulation(SimConfig(battery=battery))
+    sim.plant.compiled = compiled and sim.plant.compiled
     if bridge:
         from mavlink_bridge.bridge import Bridge
 
@@ -108,15 +115,16 @@ def lockstep_speed(seconds: float) -> dict[str, Any]:
     return out
 
 
-def stage_costs(seconds: float = 10.0) -> dict[str, float]:
-    """Wrap each stage's call with a timer for one lockstep run; mean µs per call."""
+def stage_costs(seconds: float = 10.0, compiled: bool = True) -> dict[str, float]:
+    """Wrap each stage's call with a timer for one lockstep run; mean µs per call
+    (``compiled=False``: the all-plain path)."""
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     sink.setblocking(False)
     try:
-        sim = _hovering_sim(bridge=True, sink=sink)
+        sim = _hovering_sim(bridge=True, sink=sink, compiled=compiled)
     except ImportError:
-        sim = _hovering_sim()
+        sim = _hovering_sim(compiled=compiled)
     totals: dict[str, float] = {}
     counts: dict[str, int] = {}
     clock = time.perf_counter_ns
@@ -333,6 +341,12 @@ def failsafe_reaction(speedups: tuple[float, ...] = (1.0, 10.0), timeout_s: floa
     return out
 
 
+def _speed(seconds: float) -> dict[str, Any]:
+    from tools.bench_speed import speed_figures
+
+    return speed_figures(seconds)
+
+
 def _onboard_log(seconds: float) -> dict[str, Any]:
     from tools.bench_log import onboard_log_figures
 
@@ -348,6 +362,7 @@ def main(args) -> int:
         ("lockstep", f"lockstep {args.lockstep_seconds:g} s", lambda: lockstep_speed(
             args.lockstep_seconds)),
         ("stages_us", "stage costs", stage_costs),
+        ("speed", "speed, compiled and plain", lambda: _speed(args.lockstep_seconds)),
         ("pacing", f"pacing {args.pacing_seconds:g} s", lambda: pacing(args.pacing_seconds)),
         ("gcs_failsafe_reaction", "failsafe reaction", failsafe_reaction),
         ("battery", "battery hover time", battery_figures),
@@ -387,6 +402,10 @@ def main(args) -> int:
             bar.update(1)
     text = json.dumps(report, indent=2)
     print(text)
+    if "speed" in report:
+        from tools.bench_speed import format_speed
+
+        print(format_speed(report["speed"]), file=sys.stderr)
     if args.out:
         from flightcore.params import write_atomic
 
