@@ -87,6 +87,9 @@ class Environment:
     plant clock of step count × h gives a handful of distinct dt values, and the table is
     cleared past 64)."""
     _turb_sigma: float = field(default=math.nan, init=False)
+    _last_eff: Vec4 = field(default=(math.nan,) * 4, init=False)
+    """The motor efficiencies ``at`` gave last with motor faults (the same tuple object
+    while they stay the same: the plant copies them only when the object changes)."""
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed ^ 0x5EED)
@@ -155,7 +158,14 @@ class Environment:
         for fault in self.motor_faults:
             if t_s >= fault.t_s:
                 eff[fault.motor - 1] = fault.efficiency * mul[fault.motor - 1]
-        return Disturbance((fx, fy, fz), (tx, ty, tz), (eff[0], eff[1], eff[2], eff[3]))
+        e = (eff[0], eff[1], eff[2], eff[3])
+        if e == self._last_eff and 0.0 not in e:
+            # the previous tuple again (equal non-zero floats have equal bits; a zero's
+            # sign would not be seen by ==, so zeros always give a new tuple)
+            e = self._last_eff
+        else:
+            self._last_eff = e
+        return Disturbance((fx, fy, fz), (tx, ty, tz), e)
 
     def _wind_nwu(self, t_s: float) -> tuple[float, float]:
         """Air velocity at ``t_s``, NWU [m/s]: the mean wind plus the turbulence."""

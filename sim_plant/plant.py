@@ -160,7 +160,8 @@ class Plant:
             lo if w4 < lo else hi if w4 > hi else w4,
         )
         self.omega_cmd_rads = cmds
-        self._cmd[:] = cmds
+        c = self._cmd
+        c[0], c[1], c[2], c[3] = cmds  # (item by item: a third of a slice's cost, measured)
 
     def step(self, dt_s: float) -> None:
         """Advance the plant by ``dt_s`` in ``substeps`` RK4 steps."""
@@ -173,7 +174,8 @@ class Plant:
                 # (a windy world gives a new Disturbance every step; its efficiencies are
                 # usually the same tuple object as before: copied only when they change)
                 if dist.motor_eff is not last.motor_eff:
-                    self._eff[:] = dist.motor_eff
+                    eff = self._eff
+                    eff[0], eff[1], eff[2], eff[3] = dist.motor_eff
                 self._last_disturbance = dist
                 ext = self._ext
                 ext[0], ext[1], ext[2] = dist.force_nwu_n

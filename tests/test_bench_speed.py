@@ -91,3 +91,26 @@ def test_telemetry_speed_flies_both_paths_alike_and_formats() -> None:
                        {p: fig[p]["lockstep_with_telemetry_x"] for p in PATHS}, DT)
     text = format_speed({**fig, "stages": rows, "budget_us_at_300x": 8.33})
     assert "compiled" in text and "plain" in text and "whole tick" in text
+
+
+def test_motor_faults_reach_the_plant_when_they_start_and_a_failed_motor_stays_at_zero(
+) -> None:
+    from sim_plant.environment import MotorFault
+
+    v = load_vehicle(None)
+    env = Environment(motor_faults=[MotorFault(0.05, 2, 0.7), MotorFault(0.1, 4, 0.0)])
+    plant = Plant(v, env)
+    plant.reset(pos_nwu_m=(0.0, 0.0, 10.0))
+    w = v.airframe.hover_omega_rads
+    seen = []
+    for _ in range(80):
+        plant.set_motor_commands((w, w, w, w))
+        plant.step(DT)
+        seen.append(plant._eff.tolist())
+    assert seen[10] == [1.0, 1.0, 1.0, 1.0]
+    assert seen[30] == [1.0, 0.7, 1.0, 1.0]
+    assert seen[-1] == [1.0, 0.7, 1.0, 0.0]
+    # the environment hands the same tuple on while nothing changes, except with a zero
+    d1, d2 = env.at(0.07), env.at(0.08)
+    assert d1.motor_eff is d2.motor_eff
+    assert env.at(0.2).motor_eff is not env.at(0.21).motor_eff
