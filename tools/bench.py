@@ -118,91 +118,120 @@ def lockstep_speed(seconds: float) -> dict[str, Any]:
 def stage_costs(seconds: float = 10.0, compiled: bool = True) -> dict[str, float]:
     """Wrap each stage's call with a timer for one lockstep run; mean µs per call
     (``compiled=False``: the all-plain path)."""
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    sink.setblocking(False)
+    timer = StageTimer(compiled)
     try:
-        sim = _hovering_sim(bridge=True, sink=sink, compiled=compiled)
-    except ImportError:
-        sim = _hovering_sim(compiled=compiled)
-    totals: dict[str, float] = {}
-    counts: dict[str, int] = {}
-    clock = time.perf_counter_ns
+        timer.run(seconds)
+    finally:
+        timer.close()
+    return timer.result()
 
-    class Timed:
-        """Stands in for a stage object: times one method, passes the rest through."""
 
-        def __init__(self, name: str, inner: Any, method: str) -> None:
+class StageTimer:
+    """A hovering vehicle whose tick times each stage (the same tick as Simulation.tick,
+    with a timer around each stage); :meth:`run` may be called in turns with another."""
+
+    def __init__(self, compiled: bool = True) -> None:
+        self.sink = sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sink.bind(("127.0.0.1", 0))
+        sink.setblocking(False)
+        try:
+            sim = _hovering_sim(bridge=True, sink=sink, compiled=compiled)
+        except ImportError:
+            sim = _hovering_sim(compiled=compiled)
+        self.sim = sim
+        self.totals: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+        totals, counts = self.totals, self.counts
+        clock = time.perf_counter_ns
+
+        class Timed:
+            """Stands in for a stage object: times one method, passes the rest through."""
+
+            def __init__(self, name: str, inner: Any, method: str) -> None:
+                totals[name] = 0.0
+                counts[name] = 0
+                fn = getattr(inner, method)
+
+                def call(*a, **k):
+                    t = clock()
+                    r = fn(*a, **k)
+                    totals[name] += clock() - t
+                    counts[name] += 1
+                    return r
+
+                self.__dict__["_inner"] = inner
+                self.__dict__[method] = call
+
+            def __getattr__(self, attr: str) -> Any:
+                return getattr(self.__dict__["_inner"], attr)
+
+            def __setattr__(self, attr: str, value: Any) -> None:
+                setattr(self.__dict__["_inner"], attr, value)
+
+        fc = sim.fc
+        self.sensors = Timed("sensors", sim.sensors, "sample")
+        fc.estimator = Timed("estimator", fc.estimator, "update")
+        fc.mode = Timed("mode", fc.mode, "run")
+        fc.controller = Timed("controller", fc.controller, "update")
+        fc.mixer = Timed("mixer", fc.mixer, "mix")
+        for name in ("plant", "flight_controller_tick", "bridge_poll", "bridge_send",
+                     "whole_tick"):
             totals[name] = 0.0
             counts[name] = 0
-            fn = getattr(inner, method)
 
-            def call(*a, **k):
+    def run(self, seconds: float) -> None:
+        """Fly ``seconds`` of simulated time, timing every stage."""
+        sim, sink, sensors = self.sim, self.sink, self.sensors
+        totals, counts = self.totals, self.counts
+        clock = time.perf_counter_ns
+        fc = sim.fc
+        plant = sim.plant
+        bridge = sim.bridge
+        dt = sim.dt_s
+        n = int(round(seconds / dt))
+        for k in range(n):
+            t_start = clock()
+            if bridge is not None:
                 t = clock()
-                r = fn(*a, **k)
-                totals[name] += clock() - t
-                counts[name] += 1
-                return r
-
-            self.__dict__["_inner"] = inner
-            self.__dict__[method] = call
-
-        def __getattr__(self, attr: str) -> Any:
-            return getattr(self.__dict__["_inner"], attr)
-
-        def __setattr__(self, attr: str, value: Any) -> None:
-            setattr(self.__dict__["_inner"], attr, value)
-
-    fc = sim.fc
-    plant = sim.plant
-    sensors = Timed("sensors", sim.sensors, "sample")
-    fc.estimator = Timed("estimator", fc.estimator, "update")
-    fc.mode = Timed("mode", fc.mode, "run")
-    fc.controller = Timed("controller", fc.controller, "update")
-    fc.mixer = Timed("mixer", fc.mixer, "mix")
-    for name in ("plant", "flight_controller_tick", "bridge_poll", "bridge_send", "whole_tick"):
-        totals[name] = 0.0
-        counts[name] = 0
-    bridge = sim.bridge
-    dt = sim.dt_s
-    n = int(seconds / dt)
-    for k in range(n):
-        # the same tick as Simulation.tick, with a timer around each stage
-        t_start = clock()
-        if bridge is not None:
+                bridge.poll()
+                totals["bridge_poll"] += clock() - t
+                counts["bridge_poll"] += 1
+            frame = sensors.sample(plant)
             t = clock()
-            bridge.poll()
-            totals["bridge_poll"] += clock() - t
-            counts["bridge_poll"] += 1
-        frame = sensors.sample(plant)
-        t = clock()
-        omega = fc.tick(frame)
-        totals["flight_controller_tick"] += clock() - t
-        counts["flight_controller_tick"] += 1
-        t = clock()
-        plant.set_motor_commands(omega)
-        plant.step(dt)
-        totals["plant"] += clock() - t
-        counts["plant"] += 1
-        if bridge is not None:
+            omega = fc.tick(frame)
+            totals["flight_controller_tick"] += clock() - t
+            counts["flight_controller_tick"] += 1
             t = clock()
-            bridge.send_due()
-            totals["bridge_send"] += clock() - t
-            counts["bridge_send"] += 1
-        totals["whole_tick"] += clock() - t_start
-        counts["whole_tick"] += 1
-        if k % 400 == 0:
-            _drain(sink)
-    if bridge is not None:
-        bridge.close()
-    sink.close()
-    # timer overhead: one perf_counter_ns pair, subtracted from every figure
-    t = clock()
-    for _ in range(10000):
-        clock()
-    overhead = (clock() - t) / 10000
-    return {k: round(max(0.0, totals[k] / counts[k] - overhead) / 1000.0, 2)
-            for k in totals if counts[k]}
+            plant.set_motor_commands(omega)
+            plant.step(dt)
+            totals["plant"] += clock() - t
+            counts["plant"] += 1
+            if bridge is not None:
+                t = clock()
+                bridge.send_due()
+                totals["bridge_send"] += clock() - t
+                counts["bridge_send"] += 1
+            totals["whole_tick"] += clock() - t_start
+            counts["whole_tick"] += 1
+            if k % 400 == 0:
+                _drain(sink)
+
+    def close(self) -> None:
+        if self.sim.bridge is not None:
+            self.sim.bridge.close()
+        self.sink.close()
+
+    def result(self) -> dict[str, float]:
+        """Mean µs per call of each stage so far."""
+        clock = time.perf_counter_ns
+        # timer overhead: one perf_counter_ns pair, subtracted from every figure
+        t = clock()
+        for _ in range(10000):
+            clock()
+        overhead = (clock() - t) / 10000
+        totals, counts = self.totals, self.counts
+        return {k: round(max(0.0, totals[k] / counts[k] - overhead) / 1000.0, 2)
+                for k in totals if counts[k]}
 
 
 class _NoWork:

@@ -11,11 +11,12 @@ stands between that figure and the 300× aim.
   ``..._cpu_x`` is the same per second of this thread's CPU time (``time.thread_time``):
   another process's load does not lower it, as it lowers the wall figure.
 - ``stages``: per stage, its cost per tick [µs] (mean over a timed lockstep run of each
-  path, ``tools.bench.stage_costs``), its share of the tick, and ``x_if_free``: the lockstep
-  speed the loop would reach if that stage cost nothing (the rest unchanged), i.e.
-  dt / (tick − stage). ``flight_core_other`` is the flight controller's tick less its four
-  timed stages (supervisor, land detector, fence, EKF check, failsafes, battery monitor);
-  ``loop_other`` the tick less every timed stage (the simulation's own wiring).
+  path, the two in turns, ``tools.bench.StageTimer``), its share of the tick, and
+  ``x_if_free``: the lockstep speed the loop would reach if that stage cost nothing (the
+  rest unchanged), i.e. the measured speed × tick / (tick − stage).
+  ``flight_core_other`` is the flight controller's tick less its four timed stages
+  (supervisor, land detector, fence, EKF check, failsafes, battery monitor); ``loop_other``
+  the tick less every timed stage (the simulation's own wiring).
 - ``budget_us_at_300x``: what one 400 Hz tick may cost for 300× real time (dt / 300).
 
 The first HEARTBEAT after a process start stays in the ``mavlink`` figures
@@ -59,6 +60,8 @@ def telemetry_speed(seconds: float) -> dict[str, Any]:
     cpu = dict.fromkeys(PATHS, 0.0)
     msgs = dict.fromkeys(PATHS, 0)
     for p in PATHS:
+        # a runner's first run collects and freezes the heap (tens of ms): not timed
+        runners[p].run(sims[p].dt_s)
         _drain(sinks[p])
     done = 0.0
     chunk = min(CHUNK_S, seconds)
@@ -119,11 +122,20 @@ def stage_table(costs: dict[str, dict[str, float]], speed_x: dict[str, float],
 
 def speed_figures(seconds: float = 60.0, stage_seconds: float = 10.0) -> dict[str, Any]:
     """The figures of the module docstring."""
-    from tools.bench import stage_costs
+    from tools.bench import StageTimer
 
     out: dict[str, Any] = telemetry_speed(seconds)
     dt_s = 1.0 / 400.0
-    costs = {p: stage_costs(stage_seconds, compiled=(p == "compiled")) for p in PATHS}
+    timers = {p: StageTimer(compiled=(p == "compiled")) for p in PATHS}
+    done = 0.0
+    chunk = min(CHUNK_S, stage_seconds)
+    while done < stage_seconds - 1e-9:  # in turns, as the speed figures
+        for p in PATHS:
+            timers[p].run(chunk)
+        done += chunk
+    for t in timers.values():
+        t.close()
+    costs = {p: timers[p].result() for p in PATHS}
     out["stages"] = stage_table(
         costs, {p: out[p]["lockstep_with_telemetry_x"] for p in PATHS}, dt_s)
     out["stage_sim_seconds"] = stage_seconds
