@@ -6,6 +6,10 @@
   telemetry to one UDP link (a local socket that drains it).
 - ``stages_us``: mean cost per call of each stage (plant step, sensors, estimator, flight
   mode, controller, mixer, bridge), timed around each call in a separate lockstep run.
+- ``speed``: the lockstep speed with the default telemetry of the default (compiled) path
+  beside the all-plain-Python path, flown in turns, and per stage its µs per tick and the
+  speed the loop would reach if that stage cost nothing (``tools/bench_speed.py``; also
+  printed as a table on stderr).
 - ``pacing``: a real-time run at 400 Hz: lateness of each tick against its absolute
   deadline (p50/p99/max), missed deadlines, and drift between wall and simulated time.
 - ``startup_s``: importing the stack and building a vehicle (numba's cache warm).
@@ -49,11 +53,14 @@ def _rss_kib() -> int:
 
 
 def _hovering_sim(bridge: bool = False, sink: socket.socket | None = None,
-                  battery: str | None = None):
+                  battery: str | None = None, compiled: bool = True):
+    """A vehicle hovering at 10 m after a take-off; ``compiled=False``: the plant runs its
+    plain-Python reference (nothing compiled anywhere)."""
     from tools.cli import AutoTakeoff
     from tools.simulation import SimConfig, Simulation
 
     sim = Simulation(SimConfig(battery=battery))
+    sim.plant.compiled = compiled and sim.plant.compiled
     if bridge:
         from mavlink_bridge.bridge import Bridge
 
@@ -112,93 +119,123 @@ def lockstep_speed(seconds: float) -> dict[str, Any]:
     return out
 
 
-def stage_costs(seconds: float = 10.0) -> dict[str, float]:
-    """Wrap each stage's call with a timer for one lockstep run; mean µs per call."""
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    sink.setblocking(False)
+def stage_costs(seconds: float = 10.0, compiled: bool = True) -> dict[str, float]:
+    """Wrap each stage's call with a timer for one lockstep run; mean µs per call
+    (``compiled=False``: the all-plain path)."""
+    timer = StageTimer(compiled)
     try:
-        sim = _hovering_sim(bridge=True, sink=sink)
-    except ImportError:
-        sim = _hovering_sim()
-    totals: dict[str, float] = {}
-    counts: dict[str, int] = {}
-    clock = time.perf_counter_ns
+        timer.run(seconds)
+    finally:
+        timer.close()
+    return timer.result()
 
-    class Timed:
-        """Stands in for a stage object: times one method, passes the rest through."""
 
-        def __init__(self, name: str, inner: Any, method: str) -> None:
+class StageTimer:
+    """A hovering vehicle whose tick times each stage (the same tick as Simulation.tick,
+    with a timer around each stage); :meth:`run` may be called in turns with another."""
+
+    def __init__(self, compiled: bool = True) -> None:
+        self.sink = sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sink.bind(("127.0.0.1", 0))
+        sink.setblocking(False)
+        try:
+            sim = _hovering_sim(bridge=True, sink=sink, compiled=compiled)
+        except ImportError:
+            sim = _hovering_sim(compiled=compiled)
+        self.sim = sim
+        self.totals: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+        totals, counts = self.totals, self.counts
+        clock = time.perf_counter_ns
+
+        class Timed:
+            """Stands in for a stage object: times one method, passes the rest through."""
+
+            def __init__(self, name: str, inner: Any, method: str) -> None:
+                totals[name] = 0.0
+                counts[name] = 0
+                fn = getattr(inner, method)
+
+                def call(*a, **k):
+                    t = clock()
+                    r = fn(*a, **k)
+                    totals[name] += clock() - t
+                    counts[name] += 1
+                    return r
+
+                self.__dict__["_inner"] = inner
+                self.__dict__[method] = call
+
+            def __getattr__(self, attr: str) -> Any:
+                return getattr(self.__dict__["_inner"], attr)
+
+            def __setattr__(self, attr: str, value: Any) -> None:
+                setattr(self.__dict__["_inner"], attr, value)
+
+        fc = sim.fc
+        self.sensors = Timed("sensors", sim.sensors, "sample")
+        fc.estimator = Timed("estimator", fc.estimator, "update")
+        fc.mode = Timed("mode", fc.mode, "run")
+        fc.controller = Timed("controller", fc.controller, "update")
+        fc.mixer = Timed("mixer", fc.mixer, "mix")
+        for name in ("plant", "flight_controller_tick", "bridge_poll", "bridge_send",
+                     "whole_tick"):
             totals[name] = 0.0
             counts[name] = 0
-            fn = getattr(inner, method)
 
-            def call(*a, **k):
+    def run(self, seconds: float) -> None:
+        """Fly ``seconds`` of simulated time, timing every stage."""
+        sim, sink, sensors = self.sim, self.sink, self.sensors
+        totals, counts = self.totals, self.counts
+        clock = time.perf_counter_ns
+        fc = sim.fc
+        plant = sim.plant
+        bridge = sim.bridge
+        dt = sim.dt_s
+        n = int(round(seconds / dt))
+        for k in range(n):
+            t_start = clock()
+            if bridge is not None:
                 t = clock()
-                r = fn(*a, **k)
-                totals[name] += clock() - t
-                counts[name] += 1
-                return r
-
-            self.__dict__["_inner"] = inner
-            self.__dict__[method] = call
-
-        def __getattr__(self, attr: str) -> Any:
-            return getattr(self.__dict__["_inner"], attr)
-
-        def __setattr__(self, attr: str, value: Any) -> None:
-            setattr(self.__dict__["_inner"], attr, value)
-
-    fc = sim.fc
-    plant = sim.plant
-    sensors = Timed("sensors", sim.sensors, "sample")
-    fc.estimator = Timed("estimator", fc.estimator, "update")
-    fc.mode = Timed("mode", fc.mode, "run")
-    fc.controller = Timed("controller", fc.controller, "update")
-    fc.mixer = Timed("mixer", fc.mixer, "mix")
-    for name in ("plant", "flight_controller_tick", "bridge_poll", "bridge_send", "whole_tick"):
-        totals[name] = 0.0
-        counts[name] = 0
-    bridge = sim.bridge
-    dt = sim.dt_s
-    n = int(seconds / dt)
-    for k in range(n):
-        # the same tick as Simulation.tick, with a timer around each stage
-        t_start = clock()
-        if bridge is not None:
+                bridge.poll()
+                totals["bridge_poll"] += clock() - t
+                counts["bridge_poll"] += 1
+            frame = sensors.sample(plant)
             t = clock()
-            bridge.poll()
-            totals["bridge_poll"] += clock() - t
-            counts["bridge_poll"] += 1
-        frame = sensors.sample(plant)
-        t = clock()
-        omega = fc.tick(frame)
-        totals["flight_controller_tick"] += clock() - t
-        counts["flight_controller_tick"] += 1
-        t = clock()
-        plant.set_motor_commands(omega)
-        plant.step(dt)
-        totals["plant"] += clock() - t
-        counts["plant"] += 1
-        if bridge is not None:
+            omega = fc.tick(frame)
+            totals["flight_controller_tick"] += clock() - t
+            counts["flight_controller_tick"] += 1
             t = clock()
-            bridge.send_due()
-            totals["bridge_send"] += clock() - t
-            counts["bridge_send"] += 1
-        totals["whole_tick"] += clock() - t_start
-        counts["whole_tick"] += 1
-        if k % 400 == 0:
-            _drain(sink)
-    if bridge is not None:
-        bridge.close()
-    sink.close()
-    # timer overhead: one perf_counter_ns pair, subtracted from every figure
-    t = clock()
-    for _ in range(10000):
-        clock()
-    overhead = (clock() - t) / 10000
-    return {k: round(max(0.0, totals[k] / counts[k] - overhead) / 1000.0, 2)
-            for k in totals if counts[k]}
+            plant.set_motor_commands(omega)
+            plant.step(dt)
+            totals["plant"] += clock() - t
+            counts["plant"] += 1
+            if bridge is not None:
+                t = clock()
+                bridge.send_due()
+                totals["bridge_send"] += clock() - t
+                counts["bridge_send"] += 1
+            totals["whole_tick"] += clock() - t_start
+            counts["whole_tick"] += 1
+            if k % 400 == 0:
+                _drain(sink)
+
+    def close(self) -> None:
+        if self.sim.bridge is not None:
+            self.sim.bridge.close()
+        self.sink.close()
+
+    def result(self) -> dict[str, float]:
+        """Mean µs per call of each stage so far."""
+        clock = time.perf_counter_ns
+        # timer overhead: one perf_counter_ns pair, subtracted from every figure
+        t = clock()
+        for _ in range(10000):
+            clock()
+        overhead = (clock() - t) / 10000
+        totals, counts = self.totals, self.counts
+        return {k: round(max(0.0, totals[k] / counts[k] - overhead) / 1000.0, 2)
+                for k in totals if counts[k]}
 
 
 class _NoWork:
@@ -337,6 +374,12 @@ def failsafe_reaction(speedups: tuple[float, ...] = (1.0, 10.0), timeout_s: floa
     return out
 
 
+def _speed(seconds: float) -> dict[str, Any]:
+    from tools.bench_speed import speed_figures
+
+    return speed_figures(seconds)
+
+
 def _onboard_log(seconds: float) -> dict[str, Any]:
     from tools.bench_log import onboard_log_figures
 
@@ -352,6 +395,7 @@ def main(args) -> int:
         ("lockstep", f"lockstep {args.lockstep_seconds:g} s", lambda: lockstep_speed(
             args.lockstep_seconds)),
         ("stages_us", "stage costs", stage_costs),
+        ("speed", "speed, compiled and plain", lambda: _speed(args.lockstep_seconds)),
         ("pacing", f"pacing {args.pacing_seconds:g} s", lambda: pacing(args.pacing_seconds)),
         ("gcs_failsafe_reaction", "failsafe reaction", failsafe_reaction),
         ("battery", "battery hover time", battery_figures),
@@ -399,6 +443,10 @@ def main(args) -> int:
             bar.update(1)
     text = json.dumps(report, indent=2)
     print(text)
+    if "speed" in report:
+        from tools.bench_speed import format_speed
+
+        print(format_speed(report["speed"]), file=sys.stderr)
     if args.out:
         from flightcore.params import write_atomic
 
