@@ -42,6 +42,7 @@ from flightcore.mixer import Mixer
 from flightcore.modes import MODE_BY_NUMBER, MODES, Mode, ScriptMode, Shaper
 from flightcore.params import ParamDef, ParamStore
 from flightcore.setup_params import setup_param_defs
+from flightcore.step_shaping import StepShaper, shaping_param_defs
 from flightcore.types import (
     BaroSample,
     BatterySample,
@@ -159,6 +160,7 @@ def flight_param_defs() -> list[ParamDef]:
         *failsafe_param_defs(),
         *battery_param_defs(),
         *rate_param_defs(),
+        *shaping_param_defs(),
         *setup_param_defs(),
     ]
 
@@ -290,9 +292,11 @@ class FlightController:
         self.rate_loop = RateLoop(model.l, params)
         """The body-rate loop (GUIDED rate targets, ACRO): flightcore/controllers/rate.py."""
         self._rate_active = False
+        self.step_shaper = StepShaper(params)
+        """Setpoint steps → time-optimal trajectories (flightcore/step_shaping.py)."""
         # which controllers read each gain (configured again when it changes)
-        self._gain_owners: dict[str, list[Controller | RateLoop]] = {}
-        for c in (*self.controllers.values(), self.rate_loop):
+        self._gain_owners: dict[str, list[Controller | RateLoop | StepShaper]] = {}
+        for c in (*self.controllers.values(), self.rate_loop, self.step_shaper):
             for d in c.param_defs():
                 self._gain_owners.setdefault(d.name, []).append(c)
         self.stats = _Stats()
@@ -358,6 +362,8 @@ class FlightController:
         est = self.estimator.update(frame, self.dt_s)                      # 1 estimator
         self.est = est
         ref = self.mode.run(self, est, self.dt_s)                          # 2 flight mode
+        if self.step_shaper.enabled:                                       #   step shaping
+            ref = self.step_shaper.shape(ref, self.t_s, self.dt_s, self.armed)
         w = self.omega_cmd
         inputs = self._inputs
         inputs.omega_bar_rads = w[0] + w[2] - w[1] - w[3]
@@ -668,7 +674,7 @@ class FlightController:
     def apply_preset(self, preset: str) -> None:
         """Write a gain preset ("tuned" or "thesis") into every controller's gains; a
         controller without that preset (a plug-in may have no "thesis") keeps its gains."""
-        for c in (*self.controllers.values(), self.rate_loop):
+        for c in (*self.controllers.values(), self.rate_loop, self.step_shaper):
             for n, v in (c.preset(preset) or {}).items():
                 self.params.set(n, v, save=False)
         if self.params.path is not None:

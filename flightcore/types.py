@@ -169,6 +169,18 @@ class Reference:
     """U1 when z_mode is THRUST."""
     body_rate_flu_rads: Vec3 = ZERO3
     """Desired body rates (p, q, r) FLU when xy_mode is RATE [rad/s]."""
+    # feed-forward of a shaped attitude setpoint (flightcore/step_shaping.py; 0 otherwise):
+    # the desired Euler-angle rates and accelerations the attitude laws track
+    roll_rate_rads: float = 0.0
+    """φ̇d [rad/s] (the attitude laws add it to their rate reference)."""
+    pitch_rate_rads: float = 0.0
+    """ϑ̇d [rad/s]."""
+    roll_acc_rads2: float = 0.0
+    """φ̈d [rad/s²] (the attitude laws' acceleration feed-forward)."""
+    pitch_acc_rads2: float = 0.0
+    """ϑ̈d [rad/s²]."""
+    yaw_acc_rads2: float = 0.0
+    """ψ̈d [rad/s²]."""
 
 
 @dataclass(slots=True)

@@ -207,12 +207,15 @@ class ModelInversionController(Controller):
             theta_d = clamp(ref.pitch_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
 
         wbar = inp.omega_bar_rads
-        v = self.law_roll.demand(phi - phi_d, phid, 0.0, dt, hold)
+        # (the rate/acceleration feed-forward is 0 unless a shaped setpoint sets it)
+        v = self.law_roll.demand(phi - phi_d, phid - ref.roll_rate_rads, ref.roll_acc_rads2,
+                                 dt, hold)
         u2 = (v - m.a1 * psid * thetad - m.a2 * wbar * thetad + m.kphi * abs(phid) * phid) / m.b1
-        v = self.law_pitch.demand(theta - theta_d, thetad, 0.0, dt, hold)
+        v = self.law_pitch.demand(theta - theta_d, thetad - ref.pitch_rate_rads,
+                                  ref.pitch_acc_rads2, dt, hold)
         u3 = (v - m.a3 * psid * phid - m.a4 * wbar * phid + m.ktheta * abs(thetad) * thetad) / m.b2
-        v = self.law_yaw.demand(wrap_pi(psi - ref.yaw_rad), psid - ref.yaw_rate_rads, 0.0, dt,
-                                hold)
+        v = self.law_yaw.demand(wrap_pi(psi - ref.yaw_rad), psid - ref.yaw_rate_rads,
+                                ref.yaw_acc_rads2, dt, hold)
         u4 = (v - m.a5 * thetad * phid + m.kpsi * abs(psid) * psid) / m.b3
         return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)
 

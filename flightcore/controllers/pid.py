@@ -156,7 +156,12 @@ class PidController(Controller):
             self.i_roll = clamp(self.i_roll + e_r * dt, -lim, lim)
             self.i_pitch = clamp(self.i_pitch + e_p * dt, -lim, lim)
             self.i_yaw = clamp(self.i_yaw + e_y * dt, -lim, lim)
-        u2 = self.rp * e_r + self.ri * self.i_roll - self.rd * phid
-        u3 = self.pp * e_p + self.pi * self.i_pitch - self.pd * thetad
-        u4 = self.yp * e_y + self.yi * self.i_yaw + self.yd * (ref.yaw_rate_rads - psid)
+        # (rate and acceleration feed-forward: 0 unless a shaped setpoint sets them; the
+        # acceleration through the nominal inertia, U = φ̈d/b1)
+        u2 = self.rp * e_r + self.ri * self.i_roll + self.rd * (ref.roll_rate_rads - phid) \
+            + ref.roll_acc_rads2 / m.b1
+        u3 = self.pp * e_p + self.pi * self.i_pitch + self.pd * (ref.pitch_rate_rads - thetad) \
+            + ref.pitch_acc_rads2 / m.b2
+        u4 = self.yp * e_y + self.yi * self.i_yaw + self.yd * (ref.yaw_rate_rads - psid) \
+            + ref.yaw_acc_rads2 / m.b3
         return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)
