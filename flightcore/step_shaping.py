@@ -54,17 +54,21 @@ _TARGET_TOL = 1e-9
 _POSITION, _ATTITUDE, _RATE = XyMode.POSITION, XyMode.ATTITUDE, XyMode.RATE
 _ZPOS = ZMode.POSITION
 
-# tuned: the limits at about 85-95 % of what the default airframe gives (tools/bounds.py:
+# tuned: the limits at 85-92 % of what the default airframe gives (tools/bounds.py:
 # roll/pitch 97.8 rad/s², yaw 11.75 rad/s², climb 9.91 / brake 9.81 m/s², horizontal
-# g·tan 35° = 6.87 m/s² at the default ATC_ANGLE_MAX), the rest left to the feedback;
-# jerks such that a ramp of the acceleration lasts about the rotor lag (attitude, z) or the
-# attitude loop's tilt time (x/y); leads of one rotor lag (attitude, z) and of the
-# attitude loop's lag (x/y).
+# g·tan 35° = 6.87 m/s² at the default ATC_ANGLE_MAX), the rest left to the feedback (a
+# roll/pitch move touches the rotor limits for < 0.06 s). The jerks set how fast the
+# acceleration command ramps: roll/pitch in 6 ms, yaw in 70 ms, z in 0.17 s, x/y in 31 ms
+# (the 0.2 s tilt lag SHP_XY_TAU smooths that one); the slower the ramp, the smaller the
+# tick-to-tick rotor change ("chatter" of ``mavquad step``) and the longer the move
+# (about one ramp). SHP_TAU is the rotor lag; SHP_XY_TAU the attitude loop's tilt lag as
+# a first-order lag, fitted on the x/y steps (0.15 s leaves 3-4 % overshoot on x/y for
+# backstepping and SMC, 0.25 s slows them by 10 %).
 SHAPING_TUNED = {
     "SHP_ENABLE": 1.0,
     "SHP_XY_ACC": 6.2, "SHP_XY_JERK": 200.0, "SHP_XY_TAU": 0.2,
-    "SHP_Z_ACC_UP": 8.5, "SHP_Z_ACC_DN": 8.5, "SHP_Z_JERK": 200.0,
-    "SHP_RP_ACC": 88.0, "SHP_RP_JERK": 100000.0, "SHP_Y_ACC": 10.5, "SHP_Y_JERK": 500.0,
+    "SHP_Z_ACC_UP": 8.5, "SHP_Z_ACC_DN": 8.5, "SHP_Z_JERK": 50.0,
+    "SHP_RP_ACC": 90.0, "SHP_RP_JERK": 15000.0, "SHP_Y_ACC": 10.5, "SHP_Y_JERK": 150.0,
     "SHP_TAU": 0.02,
 }
 SHAPING_THESIS = {"SHP_ENABLE": 0.0}

@@ -121,7 +121,11 @@ def test_backstepping_and_smc_attitude_poles() -> None:
 def test_tuned_gains_fly_every_step_scenario(controller: str, sensors: str) -> None:
     """The issue's target: every step scenario completes, settles inside 10 s, and keeps
     the rotors off their limits for less than 0.5 s, with perfect sensing and with the
-    estimator."""
+    estimator; with perfect sensing every step (the shaped tuned preset) settles within
+    1.2x of its time-optimal bound. No chattering: the rotor commands' tick-to-tick change
+    over the last 2 s stays under 1 rad/s RMS; over the whole run it may reach 2 rad/s,
+    since a time-optimal 0.5 rad roll or pitch move swings two rotors across their range
+    within 0.17 s."""
     for name, scn in SCENARIOS.items():
         r = run_scenario(controller, "tuned", name, sensors)
         assert r.diverged is None, (name, r.diverged)
@@ -130,7 +134,11 @@ def test_tuned_gains_fly_every_step_scenario(controller: str, sensors: str) -> N
         assert m["settling_s"] is not None and m["settling_s"] < 8.0, (name, m)
         assert abs(m["ss_error"]) < 0.02 * abs(scn.step), (name, m)
         assert m["overshoot_pct"] < 10.0 or scn.disturbed, (name, m)
-        assert r.chatter_rads < 1.0, (name, r.chatter_rads)
+        if sensors == "perfect" and not scn.disturbed:
+            assert m["settling_s"] <= 1.2 * r.bound_s, (name, m["settling_s"], r.bound_s)
+        assert r.chatter_rads < 2.0, (name, r.chatter_rads)
+        tail = np.diff(r.omega_cmd[r.t >= r.t[-1] - 2.0], axis=0)
+        assert math.sqrt(float(np.mean(tail * tail))) < 1.0, name
 
 
 # --------------------------------------------------------------------------- contract
