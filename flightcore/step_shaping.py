@@ -191,6 +191,15 @@ class StepShaper:
         period ``dt_s``): ``ref`` itself unless a move runs (then a shaped copy; ``ref`` is
         never changed)."""
         prev, keep = self.prev, self.spare
+        if not self.active and ref.pos_nwu_m == prev.pos_nwu_m \
+                and ref.roll_rad == prev.roll_rad and ref.pitch_rad == prev.pitch_rad \
+                and ref.yaw_rad == prev.yaw_rad and ref.xy_mode is prev.xy_mode \
+                and ref.z_mode is prev.z_mode and self.seen:
+            # the hold of a setpoint (most ticks): nothing jumped, nothing to remember
+            # but the feed-forward fields the detection also reads
+            prev.vel_nwu_ms, prev.acc_nwu_mss = ref.vel_nwu_ms, ref.acc_nwu_mss
+            prev.yaw_rate_rads = ref.yaw_rate_rads
+            return ref
         _remember(keep, ref)  # (the raw fields, kept in place: modes may reuse one object)
         self.prev, self.spare = keep, prev
         first = not self.seen
@@ -207,8 +216,14 @@ class StepShaper:
 
     def _detect(self, prev: Reference, ref: Reference, t: float) -> None:
         """Start a move where a channel's raw setpoint jumped (module docstring)."""
-        xy, zm = ref.xy_mode, ref.z_mode
         p, q = prev.pos_nwu_m, ref.pos_nwu_m
+        if abs(q[0] - p[0]) + abs(q[1] - p[1]) <= POS_JUMP_M \
+                and abs(q[2] - p[2]) <= POS_JUMP_M \
+                and abs(ref.roll_rad - prev.roll_rad) <= ANG_JUMP_RAD \
+                and abs(ref.pitch_rad - prev.pitch_rad) <= ANG_JUMP_RAD \
+                and abs(ref.yaw_rad - prev.yaw_rad) <= ANG_JUMP_RAD:
+            return  # (a smoothly moving setpoint: no jump anywhere; |·|1 ≥ |·|2)
+        xy, zm = ref.xy_mode, ref.z_mode
         if xy == _POSITION and prev.xy_mode == _POSITION and self.h is None:
             dx, dy = q[0] - p[0], q[1] - p[1]
             d = math.hypot(dx, dy)
