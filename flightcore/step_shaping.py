@@ -306,7 +306,7 @@ class StepShaper:
                 out.yaw_rad = _wrap_pi(m.start[0] + s)
         self.active = not (self.h is None and self.v is None and self.roll is None
                            and self.pitch is None and self.yw is None)
-        return out
+        return out if self.active else ref  # (every move over or overtaken: the raw one)
 
 
 def _remember(dst: Reference, src: Reference) -> None:
