@@ -34,7 +34,6 @@ Off (``SHP_ENABLE`` = 0, the thesis preset) it is one attribute test per tick. T
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import ClassVar
 
 from flightcore.laws.shaping import lag_step, plan, sample, z_limits
@@ -115,7 +114,8 @@ def _wrap_pi(a: float) -> float:
 class _Move:
     """One channel's running move: the plan, its start time [s], start and target."""
 
-    __slots__ = ("plan", "t0", "start", "target", "ux", "uy", "tau", "end", "p", "v", "a")
+    __slots__ = ("plan", "t0", "start", "target", "ux", "uy", "tau", "end", "p", "v", "a",
+                 "t_next", "v_next")
 
     def __init__(self, pl: tuple[float, ...], t0: float, start: tuple[float, ...],
                  target: tuple[float, ...], tau: float, ux: float = 1.0,
@@ -129,6 +129,8 @@ class _Move:
         self.end = t0 + pl[6] + LAG_SPAN * tau
         self.p = self.v = self.a = 0.0
         """The lagged trajectory along the move, from its start [m or rad, /s, /s²]."""
+        self.t_next = self.v_next = math.nan
+        """The plan's velocity at the end of the last tick (the next tick's start)."""
 
     def next(self, t: float, dt: float) -> tuple[float, float, float]:
         """(position, velocity) of the reference at ``t`` [s] along the move and the
@@ -137,7 +139,10 @@ class _Move:
         # the plan's at every tick and ends at rest exactly (a sample at the tick's start
         # would be off by up to a·dt at each of the plan's acceleration switches)
         tau = t - self.t0
-        u = (sample(self.plan, tau + dt)[1] - sample(self.plan, tau)[1]) / dt
+        v0 = self.v_next if tau == self.t_next else sample(self.plan, tau)[1]
+        self.t_next = tau + dt
+        self.v_next = sample(self.plan, self.t_next)[1]
+        u = (self.v_next - v0) / dt
         p, v = self.p, self.v
         self.p, self.v, self.a = lag_step(p, v, self.a, u, dt, self.tau)
         return p, v, u
@@ -180,6 +185,8 @@ class StepShaper:
         self.prev = Reference()
         """The raw setpoint of the last tick (its fields copied in place)."""
         self.spare = Reference()
+        self.out = Reference()
+        """The shaped reference handed on while a move runs (rewritten every tick)."""
         """(swapped with ``prev`` every tick: no allocation)"""
         self.seen = False
         self.h = self.v = self.roll = self.pitch = self.yw = None  # type: _Move | None
@@ -257,7 +264,8 @@ class StepShaper:
 
     def _apply(self, ref: Reference, t: float, dt: float) -> Reference:
         """The shaped copy of ``ref``; ends the moves that are over or overtaken."""
-        out = replace(ref)
+        out = self.out
+        _copy(out, ref)
         pos, vel, acc = list(ref.pos_nwu_m), list(ref.vel_nwu_ms), list(ref.acc_nwu_mss)
         m = self.h
         if m is not None:
@@ -307,6 +315,18 @@ class StepShaper:
         self.active = not (self.h is None and self.v is None and self.roll is None
                            and self.pitch is None and self.yw is None)
         return out if self.active else ref  # (every move over or overtaken: the raw one)
+
+
+def _copy(dst: Reference, src: Reference) -> None:
+    """Every field of ``src`` into ``dst`` (no allocation)."""
+    dst.xy_mode, dst.z_mode = src.xy_mode, src.z_mode
+    dst.pos_nwu_m, dst.vel_nwu_ms, dst.acc_nwu_mss = src.pos_nwu_m, src.vel_nwu_ms, src.acc_nwu_mss
+    dst.roll_rad, dst.pitch_rad, dst.yaw_rad = src.roll_rad, src.pitch_rad, src.yaw_rad
+    dst.yaw_rate_rads, dst.thrust_n = src.yaw_rate_rads, src.thrust_n
+    dst.body_rate_flu_rads = src.body_rate_flu_rads
+    dst.roll_rate_rads, dst.pitch_rate_rads = src.roll_rate_rads, src.pitch_rate_rads
+    dst.roll_acc_rads2, dst.pitch_acc_rads2 = src.roll_acc_rads2, src.pitch_acc_rads2
+    dst.yaw_acc_rads2 = src.yaw_acc_rads2
 
 
 def _remember(dst: Reference, src: Reference) -> None:

@@ -207,3 +207,23 @@ def test_attitude_steps_get_rate_and_acceleration_feed_forward() -> None:
     assert np.all(np.diff(unwrapped) >= -1e-12)
     assert unwrapped[-1] == pytest.approx(2 * math.pi - 3.0, abs=1e-9)
     assert not s.active
+
+
+def test_the_shaped_copy_carries_every_field_of_the_reference() -> None:
+    """The stage rewrites one Reference in place (no allocation per tick): its copy must
+    know every field, including ones added later."""
+    from dataclasses import fields
+
+    from flightcore import step_shaping
+
+    src = Reference()
+    for i, f in enumerate(fields(Reference)):
+        value = getattr(src, f.name)
+        if isinstance(value, float):
+            setattr(src, f.name, float(i + 1))
+        elif isinstance(value, tuple):
+            setattr(src, f.name, (float(i), float(i) + 0.5, float(i) + 0.25))
+    src.xy_mode, src.z_mode = XyMode.RATE, ZMode.POSITION
+    dst = Reference()
+    step_shaping._copy(dst, src)
+    assert dst == src
