@@ -19,7 +19,10 @@ Common to all scenarios
   acceleration feed-forward.
 - **Step**: at t = 0 (the end of the settle) the reference jumps to the scenario's, unshaped
   (a true step, like the thesis's references), and is held for 10 s; all times below are
-  measured from this instant.
+  measured from this instant. The flight controller's own step shaping (``SHP_*``,
+  ``flightcore/step_shaping.py``: on in the tuned preset, off in the thesis preset) turns
+  the step into a time-optimal trajectory for its controller, as a flight controller
+  would; the scenario itself stays a step.
 - **Feedback**: ``--sensors perfect`` (default) gives the controllers the true state
   (PerfectSensing + TruthEstimator, as in the thesis); ``--sensors noisy`` the IMU, baro,
   magnetometer and GPS models and the complementary estimator (``--seed``, default 0, the
