@@ -27,11 +27,16 @@ from flightcore.laws.records import (
     IYD,
     IZ,
     IZD,
+    N_R,
     R_AX,
     R_AY,
     R_AZ,
     R_PITCH,
+    R_PITCH_ACC,
+    R_PITCH_RATE,
     R_ROLL,
+    R_ROLL_ACC,
+    R_ROLL_RATE,
     R_THRUST,
     R_VX,
     R_VY,
@@ -40,6 +45,7 @@ from flightcore.laws.records import (
     R_XYPOS,
     R_Y,
     R_YAW,
+    R_YAW_ACC,
     R_YAW_RATE,
     R_Z,
     R_ZPOS,
@@ -99,7 +105,7 @@ def random_x(rng: random.Random) -> list[float]:
 
 
 def random_r(rng: random.Random, zpos: bool, xypos: bool) -> list[float]:
-    r = [0.0] * 16
+    r = [0.0] * N_R
     for i in (R_X, R_Y, R_Z):
         r[i] = rng.uniform(-20.0, 20.0)
     for i in (R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ):
@@ -111,6 +117,8 @@ def random_r(rng: random.Random, zpos: bool, xypos: bool) -> list[float]:
     r[R_THRUST] = rng.uniform(-2.0, 1.2 * MODEL.max_thrust_n)
     r[R_ZPOS] = 1.0 if zpos else 0.0
     r[R_XYPOS] = 1.0 if xypos else 0.0
+    for i in (R_ROLL_RATE, R_PITCH_RATE, R_ROLL_ACC, R_PITCH_ACC, R_YAW_ACC):
+        r[i] = rng.choice((0.0, rng.uniform(-5.0, 5.0)))  # a shaped setpoint's feed-forward
     return r
 
 
@@ -123,7 +131,10 @@ def as_objects(x: list[float], r: list[float]) -> tuple[StateEstimate, Reference
         z_mode=ZMode.POSITION if r[R_ZPOS] else ZMode.THRUST,
         pos_nwu_m=(r[R_X], r[R_Y], r[R_Z]), vel_nwu_ms=(r[R_VX], r[R_VY], r[R_VZ]),
         acc_nwu_mss=(r[R_AX], r[R_AY], r[R_AZ]), roll_rad=r[R_ROLL], pitch_rad=r[R_PITCH],
-        yaw_rad=r[R_YAW], yaw_rate_rads=r[R_YAW_RATE], thrust_n=r[R_THRUST])
+        yaw_rad=r[R_YAW], yaw_rate_rads=r[R_YAW_RATE], thrust_n=r[R_THRUST],
+        roll_rate_rads=r[R_ROLL_RATE], pitch_rate_rads=r[R_PITCH_RATE],
+        roll_acc_rads2=r[R_ROLL_ACC], pitch_acc_rads2=r[R_PITCH_ACC],
+        yaw_acc_rads2=r[R_YAW_ACC])
     return est, ref
 
 

@@ -34,7 +34,11 @@ from flightcore.laws.records import (
     R_AY,
     R_AZ,
     R_PITCH,
+    R_PITCH_ACC,
+    R_PITCH_RATE,
     R_ROLL,
+    R_ROLL_ACC,
+    R_ROLL_RATE,
     R_THRUST,
     R_VX,
     R_VY,
@@ -43,6 +47,7 @@ from flightcore.laws.records import (
     R_XYPOS,
     R_Y,
     R_YAW,
+    R_YAW_ACC,
     R_YAW_RATE,
     R_Z,
     R_ZPOS,
@@ -111,15 +116,16 @@ def update(g: Any, s: Any, mdl: Any, x: Any, r: Any, dt: float, wbar: float,
         theta_d = clamp(r[R_PITCH], -max_tilt, max_tilt)
 
     v, chi = demand(g["roll_ka"], g["roll_kb"], g["roll_lam"], s["roll_chi"], phi - phi_d,
-                    phid, 0.0, dt, hold)
+                    phid - r[R_ROLL_RATE], r[R_ROLL_ACC], dt, hold)
     s["roll_chi"] = chi
     u2 = roll_from_demand(mdl, v, phid, thetad, psid, wbar)
     v, chi = demand(g["pitch_ka"], g["pitch_kb"], g["pitch_lam"], s["pitch_chi"],
-                    theta - theta_d, thetad, 0.0, dt, hold)
+                    theta - theta_d, thetad - r[R_PITCH_RATE], r[R_PITCH_ACC], dt, hold)
     s["pitch_chi"] = chi
     u3 = pitch_from_demand(mdl, v, phid, thetad, psid, wbar)
     v, chi = demand(g["yaw_ka"], g["yaw_kb"], g["yaw_lam"], s["yaw_chi"],
-                    wrap_pi(psi - r[R_YAW]), psid - r[R_YAW_RATE], 0.0, dt, hold)
+                    wrap_pi(psi - r[R_YAW]), psid - r[R_YAW_RATE], r[R_YAW_ACC], dt,
+                    hold)
     s["yaw_chi"] = chi
     u4 = yaw_from_demand(mdl, v, phid, thetad, psid)
     return u1, u2, u3, u4, phi_d, theta_d

@@ -31,7 +31,11 @@ from flightcore.laws.records import (
     R_AY,
     R_AZ,
     R_PITCH,
+    R_PITCH_ACC,
+    R_PITCH_RATE,
     R_ROLL,
+    R_ROLL_ACC,
+    R_ROLL_RATE,
     R_THRUST,
     R_VX,
     R_VY,
@@ -40,6 +44,7 @@ from flightcore.laws.records import (
     R_XYPOS,
     R_Y,
     R_YAW,
+    R_YAW_ACC,
     R_YAW_RATE,
     R_Z,
     R_ZPOS,
@@ -112,7 +117,12 @@ def update(g: Any, s: Any, mdl: Any, x: Any, r: Any, dt: float, wbar: float,
         s["i_roll"] = clamp(s["i_roll"] + e_r * dt, -lim, lim)
         s["i_pitch"] = clamp(s["i_pitch"] + e_p * dt, -lim, lim)
         s["i_yaw"] = clamp(s["i_yaw"] + e_y * dt, -lim, lim)
-    u2 = g["rp"] * e_r + g["ri"] * s["i_roll"] - g["rd"] * phid
-    u3 = g["pp"] * e_p + g["pi"] * s["i_pitch"] - g["pd"] * thetad
-    u4 = g["yp"] * e_y + g["yi"] * s["i_yaw"] + g["yd"] * (r[R_YAW_RATE] - psid)
+    # (rate and acceleration feed-forward: 0 unless a shaped setpoint sets them; the
+    # acceleration through the nominal inertia, U = φ̈d/b1)
+    u2 = g["rp"] * e_r + g["ri"] * s["i_roll"] + g["rd"] * (r[R_ROLL_RATE] - phid) \
+        + r[R_ROLL_ACC] / mdl["b1"]
+    u3 = g["pp"] * e_p + g["pi"] * s["i_pitch"] + g["pd"] * (r[R_PITCH_RATE] - thetad) \
+        + r[R_PITCH_ACC] / mdl["b2"]
+    u4 = g["yp"] * e_y + g["yi"] * s["i_yaw"] + g["yd"] * (r[R_YAW_RATE] - psid) \
+        + r[R_YAW_ACC] / mdl["b3"]
     return u1, u2, u3, u4, phi_d, theta_d

@@ -22,13 +22,16 @@ import numpy as np
 N_X = 12
 IX, IXD, IY, IYD, IZ, IZD, IPHI, IPHID, ITH, ITHD, IPSI, IPSID = range(N_X)
 
-N_R = 16
+N_R = 21
 (R_X, R_Y, R_Z, R_VX, R_VY, R_VZ, R_AX, R_AY, R_AZ, R_YAW, R_YAW_RATE, R_ROLL, R_PITCH,
- R_THRUST, R_ZPOS, R_XYPOS) = range(N_R)
+ R_THRUST, R_ZPOS, R_XYPOS, R_ROLL_RATE, R_PITCH_RATE, R_ROLL_ACC, R_PITCH_ACC,
+ R_YAW_ACC) = range(N_R)
 """Reference: position NWU [m], velocity [m/s], acceleration [m/s²], yaw [rad], yaw rate
 [rad/s], roll/pitch setpoints [rad] (attitude mode), thrust U1 [N] (thrust mode),
 R_ZPOS = 1.0 for z position control (0.0: thrust), R_XYPOS = 1.0 for x/y position
-control (0.0: attitude setpoints)."""
+control (0.0: attitude setpoints); then the feed-forward of a shaped attitude setpoint
+(``flightcore/step_shaping.py``; 0 otherwise): φ̇d, ϑ̇d [rad/s], φ̈d, ϑ̈d, ψ̈d [rad/s²]
+(``Reference.roll_rate_rads`` … ``yaw_acc_rads2``)."""
 
 # ------------------------------------------------------------------ the nominal model
 

@@ -35,7 +35,11 @@ from flightcore.laws.records import (
     R_AY,
     R_AZ,
     R_PITCH,
+    R_PITCH_ACC,
+    R_PITCH_RATE,
     R_ROLL,
+    R_ROLL_ACC,
+    R_ROLL_RATE,
     R_THRUST,
     R_VX,
     R_VY,
@@ -44,6 +48,7 @@ from flightcore.laws.records import (
     R_XYPOS,
     R_Y,
     R_YAW,
+    R_YAW_ACC,
     R_YAW_RATE,
     R_Z,
     R_ZPOS,
@@ -99,12 +104,12 @@ def update(g: Any, s: Any, mdl: Any, x: Any, r: Any, dt: float, wbar: float,
         theta_d = clamp(r[R_PITCH], -max_tilt, max_tilt)
 
     v = demand(g["roll_zsw"], g["roll_zlin"], g["roll_eta"], g["roll_phi"], phi - phi_d,
-               phid, 0.0)
+               phid - r[R_ROLL_RATE], r[R_ROLL_ACC])
     u2 = roll_from_demand(mdl, v, phid, thetad, psid, wbar)
     v = demand(g["pitch_zsw"], g["pitch_zlin"], g["pitch_eta"], g["pitch_phi"],
-               theta - theta_d, thetad, 0.0)
+               theta - theta_d, thetad - r[R_PITCH_RATE], r[R_PITCH_ACC])
     u3 = pitch_from_demand(mdl, v, phid, thetad, psid, wbar)
     v = demand(g["yaw_zsw"], g["yaw_zlin"], g["yaw_eta"], g["yaw_phi"],
-               wrap_pi(psi - r[R_YAW]), psid - r[R_YAW_RATE], 0.0)
+               wrap_pi(psi - r[R_YAW]), psid - r[R_YAW_RATE], r[R_YAW_ACC])
     u4 = yaw_from_demand(mdl, v, phid, thetad, psid)
     return u1, u2, u3, u4, phi_d, theta_d

@@ -80,6 +80,9 @@ class _ControllerSetup:
     """Mixer b, d, Ω_min², Ω_max²."""
     hold0: bool
     """The mixer's saturation after the pre-roll (the first tick's ``hold``)."""
+    shaper: Any = None
+    """The flight controller's ``StepShaper`` as the pre-roll left it, if the gain set
+    shapes steps (SHP_ENABLE), else None: :func:`shaped_references` runs a copy of it."""
 
 
 _SETUPS: dict[Any, _ControllerSetup] = {}
@@ -124,18 +127,41 @@ def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
         gains=records.gains_dict(controller, sim.params), model=records.model_dict(fc.model),
         dt=fc.dt_s, max_tilt=fc.angle_max_rad,
         sup_tilt_cos=math.cos(sim.params["SUP_TILT_MAX"]), sup_rate=sim.params["SUP_RATE_MAX"],
-        mix=(mx.b, mx.d, mx.w2_min, mx.w2_max), hold0=bool(fc.mix.saturated))
+        mix=(mx.b, mx.d, mx.w2_min, mx.w2_max), hold0=bool(fc.mix.saturated),
+        shaper=fc.step_shaper if fc.step_shaper.enabled else None)
     _SETUPS[key] = got
     return got
 
 
 def ref_row(r: Reference) -> list[float]:
-    """A ``Reference`` as the 16 floats of ``records.R_*``."""
+    """A ``Reference`` as the floats of ``records.R_*``."""
     return [r.pos_nwu_m[0], r.pos_nwu_m[1], r.pos_nwu_m[2], r.vel_nwu_ms[0], r.vel_nwu_ms[1],
             r.vel_nwu_ms[2], r.acc_nwu_mss[0], r.acc_nwu_mss[1], r.acc_nwu_mss[2], r.yaw_rad,
             r.yaw_rate_rads, r.roll_rad, r.pitch_rad, r.thrust_n,
             1.0 if r.z_mode == ZMode.POSITION else 0.0,
-            1.0 if r.xy_mode == XyMode.POSITION else 0.0]
+            1.0 if r.xy_mode == XyMode.POSITION else 0.0,
+            r.roll_rate_rads, r.pitch_rate_rads, r.roll_acc_rads2, r.pitch_acc_rads2,
+            r.yaw_acc_rads2]
+
+
+def shaped_references(shaper: Any, hold: Reference, stepped: Reference, dt: float,
+                      t_step: float, n_ticks: int) -> np.ndarray:
+    """The references the flight controller's step shaper hands its law at each of the
+    ``n_ticks`` armed ticks (``records.R_*`` rows): the raw reference is ``hold`` before
+    ``t_step`` and ``stepped`` from it on, as ``tools.step.run_scenario`` flies them, at
+    the kernel's tick times (1 + k)·dt. The shaper's output depends on time and the raw
+    references only, so one table serves every vehicle of a gain set. A copy of
+    ``shaper`` (as the pre-roll left it; its parameter store shared) runs the ticks."""
+    import copy
+
+    sh = copy.deepcopy(shaper, {id(shaper.params): shaper.params})
+    half = 0.5 * dt
+    out = np.empty((n_ticks, records.N_R))
+    for k in range(n_ticks):
+        t = (1 + k) * dt
+        raw = stepped if t >= t_step - half else hold
+        out[k] = ref_row(sh.shape(raw, t, dt, True))
+    return out
 
 
 class Unsupported(ValueError):
@@ -321,6 +347,9 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
     rates0 = np.zeros((n, 3))
     ref_hold = np.zeros((n, records.N_R))
     ref_step = np.zeros((n, records.N_R))
+    tab_of = np.full(n, -1, np.int64)
+    tables: dict[int, int] = {}  # id(setup) → its row in ref_tab
+    tab_rows: list[np.ndarray] = []
     world = np.zeros(n, np.int64)
     impulse = np.zeros((n, 6))
     worlds: list[_World | None] = []
@@ -396,6 +425,13 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         rates0[j] = out9[3:6]
         ref_hold[j] = hold_r
         ref_step[j] = step_r
+        if su.shaper is not None:
+            if id(su) not in tables:
+                tables[id(su)] = len(tab_rows)
+                tab_rows.append(shaped_references(su.shaper, scn.hold_reference(),
+                                                  scn.step_reference(), dt, t_step,
+                                                  n_settle + n_meas))
+            tab_of[j] = tables[id(su)]
     ok = [j for j in range(n) if worlds[j] is not None]
     results: list[Any] = [None] * n
     if not ok:
@@ -430,18 +466,20 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
     sel = np.array(ok, np.int64)
     if len(ok) < n:  # fly only the accepted ones (compact copies)
         arrays = [a[sel] for a in (coef, cfg, eff, gains, lstate, model, s0, w0, rates0,
-                                   ref_hold, ref_step, world, gusts, n_gusts, gauss, impulse)]
+                                   ref_hold, ref_step, tab_of, world, gusts, n_gusts, gauss,
+                                   impulse)]
         slot_k = slot[sel]
         acc_k, why_k_, whyk_k, whyv_k = acc[sel], why[sel], why_k[sel], why_v[sel]
     else:
         arrays = [coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
-                  world, gusts, n_gusts, gauss, impulse]
+                  tab_of, world, gusts, n_gusts, gauss, impulse]
         slot_k, acc_k, why_k_, whyk_k, whyv_k = slot, acc, why, why_k, why_v
     axis = _AXIS_INDEX[scn.axis]
     dist_t = DIST_T_S if scn.disturbed else -1.0
     numba.set_num_threads(_threads())
     t0 = time.perf_counter()
-    kern.fly(*arrays, n_settle, n_meas, axis, float(scn.step), float(scn.pre_step_value),
+    ref_tab = np.stack(tab_rows) if tab_rows else np.zeros((1, 1, records.N_R))
+    kern.fly(*arrays, ref_tab, n_settle, n_meas, axis, float(scn.step), float(scn.pre_step_value),
              dist_t, n_ss, acc_k, why_k_, whyk_k, whyv_k, traj, slot_k)
     batch.LAST_LAUNCH["vehicles"] = len(ok)
     batch.LAST_LAUNCH["ticks"] = n_settle + n_meas

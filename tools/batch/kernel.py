@@ -12,7 +12,10 @@ flightcore/flight_controller.py FlightController.tick, sim_plant/plant.py Plant.
 1. perfect sensing: the estimate is the plant state, ψ wrapped to (−π, π] (as
    ``Plant.truth``); the body rates the supervisor checks are the plant kernel's
    (``rk4_step_fast``'s ``accel_out[3:6]`` arithmetic, as ``PerfectSensing``'s IMU);
-2. the reference: the hold reference, the step reference from the step's time on;
+2. the reference: the hold reference, the step reference from the step's time on; or,
+   where the gain set shapes steps (SHP_ENABLE), the shaped reference of that tick,
+   computed once per chunk and gain set by the flight controller's own
+   ``StepShaper`` (it depends on time and the raw references only, not on the vehicle);
 3. the law (``flightcore.laws``) with Ω̄ of last tick's motor commands and the mixer's
    last saturation as ``hold``; the mixer (``flightcore.laws.mixer.mix``);
 4. the supervisor: a non-finite output, a tilt beyond SUP_TILT_MAX or a body rate beyond
@@ -210,8 +213,8 @@ def body_rates(s, rates):
 
 @njit(cache=True, fastmath=False)
 def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
-            world, gusts, n_gusts, gauss, impulse, n_settle, n_meas, axis, step, pre,
-            dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot):
+            tab_of, world, gusts, n_gusts, gauss, impulse, ref_tab, n_settle, n_meas, axis,
+            step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot):
     """Fly vehicle ``i`` (arguments: :func:`fly`)."""
     c = coef[i]
     f = cfg[i]
@@ -263,6 +266,7 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     n_steps = 1  # the pre-roll's one plant step (perfect sensing is ready at once)
     k_gauss = 0
     slot = traj_slot[i]
+    tab = tab_of[i]
     have_rates = True  # ``rates`` holds this state's body rates
     ct = math.cos(s[IPHI]) * math.cos(s[ITH])  # cos φ·cos ϑ of the present state
     a[A_LO] = -1.0
@@ -320,7 +324,10 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
         x[IPSI] = common.wrap_pi(s[IPSI])
         t = n_steps * h
         # ---- 2 reference, 3 law and mixer
-        r = ref_step[i] if t >= t_step - half else ref_hold[i]
+        if tab >= 0:  # a shaped reference (flightcore/step_shaping.py), tick by tick
+            r = ref_tab[tab, k]
+        else:
+            r = ref_step[i] if t >= t_step - half else ref_hold[i]
         wbar = wc0 + wc2 - wc1 - wc3
         u1, u2, u3, u4, _phi_d, _theta_d = law.update(g, st, mdl, x, r, dt, wbar, max_tilt,
                                                       limited)
@@ -425,20 +432,22 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def fly(coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step, world,
-        gusts, n_gusts, gauss, impulse, n_settle, n_meas, axis, step, pre, dist_t, n_ss,
+def fly(coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step, tab_of,
+        world, gusts, n_gusts, gauss, impulse, ref_tab, n_settle, n_meas, axis, step, pre,
+        dist_t, n_ss,
         acc, why, why_k, why_v, traj, traj_slot):
     """Fly every vehicle of a chunk through the settle and the measured ticks.
 
     Per vehicle i: ``coef[i]`` the plant (``fast_dynamics.pack_coefficients``), ``cfg[i]``
     the C_* columns, ``eff[i]`` motor efficiencies, ``gains[i]``/``lstate[i]``/``model[i]``
     the law's records, ``s0[i]``, ``w0[i]``, ``rates0[i]`` initial state, rotor speeds and
-    body rates, ``ref_hold[i]``/``ref_step[i]`` the references (records.R_*), ``world[i]``
+    body rates, ``ref_hold[i]``/``ref_step[i]`` the references (records.R_*), or where
+    ``tab_of[i] >= 0`` the shaped reference ``ref_tab[tab_of[i], k]`` of tick k, ``world[i]``
     the W_* flags, ``gusts[i, :n_gusts[i]]`` (t0, Fx, Fy, Fz), ``gauss[i]`` its normals,
     ``impulse[i]`` the pulse's force and torque. Outputs: ``acc[i]`` (A_*), ``why[i]``,
     ``why_k[i]``, ``why_v[i]`` (reason code, tick since the step, values), trajectories in
     ``traj[traj_slot[i]]`` where ``traj_slot[i] >= 0``."""
     for i in prange(coef.shape[0]):
         fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
-                world, gusts, n_gusts, gauss, impulse, n_settle, n_meas, axis, step, pre,
-                dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot)
+                tab_of, world, gusts, n_gusts, gauss, impulse, ref_tab, n_settle, n_meas, axis,
+                step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot)
