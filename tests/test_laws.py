@@ -128,12 +128,8 @@ def as_objects(x: list[float], r: list[float]) -> tuple[StateEstimate, Reference
 
 
 def class_state(name: str, ctl) -> tuple[float, ...]:
-    """The controller object's memory, in the law-state's field order."""
-    if name == "pid":
-        return (ctl.i_roll, ctl.i_pitch, ctl.i_yaw, ctl.i_z, ctl.i_x, ctl.i_y)
-    if name == "backstepping":
-        return tuple(ctl.ax[a].chi for a in ("X", "Y", "Z", "RLL", "PIT", "YAW"))
-    return (0.0,)
+    """The controller object's memory (its law-state dict), in the law-state's field order."""
+    return tuple(ctl.s[f] for f in records.LAW_STATE[name].names)
 
 
 def cases():

@@ -101,7 +101,7 @@ def test_preset_switch_writes_gains() -> None:
     assert sim.params["PID_RLL_P"] != 52.0
     assert sim.params.set("CTRL_PRESET", 1).ok
     assert sim.params["PID_RLL_P"] == 52.0 and sim.params["BS_X_K1"] == 11.235
-    assert sim.fc.controller.rp == 52.0  # the live controller took the change
+    assert sim.fc.controller.g["rp"] == 52.0  # the live controller took the change
     assert sim.params.set("CTRL_PRESET", 0).ok
     from flightcore.controllers.pid import PidController
 

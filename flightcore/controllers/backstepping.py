@@ -19,11 +19,8 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from flightcore.controllers.base import (
-    ModelInversionController,
-    clamp,
-    register,
-)
+from flightcore.controllers.base import LawController, register
+from flightcore.laws import backstepping as backstepping_law
 from flightcore.params import ParamDef
 
 _AXES = (("X", "K1", "K2"), ("Y", "K3", "K4"), ("Z", "K5", "K6"),
@@ -62,27 +59,15 @@ def _presets() -> dict[str, dict[str, float]]:
     return {"thesis": thesis, "tuned": tuned}
 
 
-class _Axis:
-    """One backstepping subsystem: errors and the acceleration the law demands."""
-
-    __slots__ = ("ka", "kb", "lam", "chi")
-
-    def __init__(self) -> None:
-        self.ka = self.kb = self.lam = 0.0
-        self.chi = 0.0
-
-    def demand(self, e: float, e_dot: float, acc_ref: float, dt: float, hold: bool) -> float:
-        """The "v" that the law makes ẍ1 equal (before the plant terms are cancelled):
-        v = −κb·ε_b − ε_a + ẍ1d − κa·ε̇_a − λ·ε_a, ε_b = ε̇_a + κa·ε_a + λ·χ."""
-        if self.lam and not hold:
-            self.chi = clamp(self.chi + e * dt, -5.0, 5.0)
-        eb = e_dot + self.ka * e + self.lam * self.chi
-        return -self.kb * eb - e + acc_ref - self.ka * e_dot - self.lam * e
-
-
 @register
-class BacksteppingController(ModelInversionController):
+class BacksteppingController(LawController):
+    """The law is ``flightcore.laws.backstepping.update`` (gains κa, κb, λ per axis,
+    ``records.BS_PARAMS``; the integrators χ in ``s``); this class keeps the parameters and
+    presets (base.LawController does the rest)."""
+
     name = "backstepping"
+    law_name = "backstepping"
+    law = backstepping_law
     number = 1
     PRESETS: ClassVar[dict[str, dict[str, float]]] = _presets()
 
@@ -99,19 +84,3 @@ class BacksteppingController(ModelInversionController):
             defs.append(ParamDef(n, tuned[n], 0.0, 50.0, "1/s^2",
                                  f"Backstepping {axis.lower()} integral gain λ (0 = thesis law)"))
         return defs
-
-    def configure(self) -> None:
-        p = self.params
-        self.ax = {}
-        for axis, ka, kb in _AXES:
-            a = getattr(self, "ax", {}).get(axis) or _Axis()
-            a.ka = p[f"BS_{axis}_{ka}"]
-            a.kb = p[f"BS_{axis}_{kb}"]
-            a.lam = p[f"BS_{axis}_LAM"]
-            self.ax[axis] = a
-        self.law_x, self.law_y, self.law_z = self.ax["X"], self.ax["Y"], self.ax["Z"]
-        self.law_roll, self.law_pitch, self.law_yaw = self.ax["RLL"], self.ax["PIT"], self.ax["YAW"]
-
-    def reset(self) -> None:
-        for a in self.ax.values():
-            a.chi = 0.0

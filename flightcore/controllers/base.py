@@ -18,12 +18,55 @@ Horizontal position control yields the thesis's virtual inputs ux, uy (ẍ = ux�
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from types import ModuleType
 from typing import ClassVar, Protocol
 
+from flightcore.laws import records
+from flightcore.laws.common import (  # noqa: F401  (re-exported: the helpers' one definition)
+    clamp,
+    hover_thrust,
+    pitch_from_demand,
+    roll_from_demand,
+    sat,
+    thrust_from_demand,
+    tilt_from_virtual,
+    virtual_from_accel,
+    wrap_pi,
+    yaw_from_demand,
+)
+from flightcore.laws.records import (
+    IPHI,
+    IPHID,
+    IPSI,
+    IPSID,
+    ITH,
+    ITHD,
+    IX,
+    IXD,
+    IY,
+    IYD,
+    IZ,
+    IZD,
+    R_AX,
+    R_AY,
+    R_AZ,
+    R_PITCH,
+    R_ROLL,
+    R_THRUST,
+    R_VX,
+    R_VY,
+    R_VZ,
+    R_X,
+    R_XYPOS,
+    R_Y,
+    R_YAW,
+    R_YAW_RATE,
+    R_Z,
+    R_ZPOS,
+)
 from flightcore.params import ParamDef, ParamStore
 from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
 
@@ -79,6 +122,13 @@ class PlantModel:
         for name, value in derived.items():
             object.__setattr__(self, name, value)
 
+    def __getitem__(self, name: str) -> float:
+        """``model["m"]``: a field by name, as the laws read their ``mdl`` argument (so a
+        ``PlantModel`` can be passed where a law helper takes ``mdl``, e.g.
+        ``hover_thrust(model, φ, ϑ)``; the controllers pass ``records.model_dict(model)``,
+        a dict, which is faster)."""
+        return getattr(self, name)
+
 
 @dataclass(slots=True)
 class ControllerInputs:
@@ -108,6 +158,8 @@ class Controller(ABC):
 
     def __init__(self, model: PlantModel, params: ParamStore) -> None:
         self.model = model
+        self.mdl: dict[str, float] = records.model_dict(model)
+        """The nominal model as the laws read it (field name → float)."""
         self.params = params
         self.configure()
         self.reset()
@@ -140,6 +192,69 @@ class Controller(ABC):
         self, est: StateEstimate, ref: Reference, inp: ControllerInputs
     ) -> ControlEffort:
         """One control step: the thesis's laws for U1..U4."""
+
+
+_ZPOS = ZMode.POSITION
+_XYPOS = XyMode.POSITION
+
+
+class LawController(Controller):
+    """A controller whose law is one of ``flightcore.laws``' plain functions (the built-in
+    PID, backstepping and sliding mode): the law is written once there and serves this
+    vehicle and the batch engine alike; the class keeps what does not fly.
+
+    - :meth:`configure` fills the gains dict ``g`` (``records.gains_dict``) from the
+      parameter store, once per change, not per tick;
+    - the law-state ``s`` (integrators, ``records.*_STATE`` fields) and the nominal model
+      ``mdl`` are dicts of floats made once; :meth:`reset` zeroes ``s`` in place;
+    - :meth:`update` copies the estimate and the reference into the preallocated lists
+      ``x`` (12 floats, ``records``' estimate layout) and ``r`` (16 floats, its reference
+      layout) and calls the law: no per-tick allocation but the returned effort.
+
+    Subclasses set ``law_name`` ("pid", "backstepping" or "smc": ``records.LAW_PARAMS``'
+    key) and ``law`` (the module with ``update`` and ``reset``)."""
+
+    law_name: ClassVar[str]
+    law: ClassVar[ModuleType]
+
+    def __init__(self, model: PlantModel, params: ParamStore) -> None:
+        self.s: dict[str, float] = records.state_dict(self.law_name)
+        """The law-state: its integrators [m s or rad s] by field name."""
+        self.x: list[float] = [0.0] * records.N_X
+        """The estimate as the law reads it (filled each tick)."""
+        self.r: list[float] = [0.0] * records.N_R
+        """The reference as the law reads it (filled each tick)."""
+        self._law_update = self.law.update
+        super().__init__(model, params)
+
+    def configure(self) -> None:
+        self.g: dict[str, float] = records.gains_dict(self.law_name, self.params)
+        """The law's gains by field name (``records.*_PARAMS`` maps them to parameters)."""
+
+    def reset(self) -> None:
+        self.law.reset(self.s)
+
+    def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
+        x = self.x
+        x[IX], x[IY], x[IZ] = est.pos_nwu_m
+        x[IXD], x[IYD], x[IZD] = est.vel_nwu_ms
+        x[IPHI], x[ITH], x[IPSI] = est.euler_rad
+        x[IPHID], x[ITHD], x[IPSID] = est.euler_rate_rads
+        r = self.r
+        r[R_X], r[R_Y], r[R_Z] = ref.pos_nwu_m
+        r[R_VX], r[R_VY], r[R_VZ] = ref.vel_nwu_ms
+        r[R_AX], r[R_AY], r[R_AZ] = ref.acc_nwu_mss
+        r[R_YAW] = ref.yaw_rad
+        r[R_YAW_RATE] = ref.yaw_rate_rads
+        r[R_ROLL] = ref.roll_rad
+        r[R_PITCH] = ref.pitch_rad
+        r[R_THRUST] = ref.thrust_n
+        r[R_ZPOS] = 1.0 if ref.z_mode == _ZPOS else 0.0
+        r[R_XYPOS] = 1.0 if ref.xy_mode == _XYPOS else 0.0
+        u1, u2, u3, u4, phi_d, theta_d = self._law_update(
+            self.g, self.s, self.mdl, x, r, inp.dt_s, inp.omega_bar_rads, inp.max_tilt_rad,
+            inp.limited)
+        return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)
 
 
 class AxisLaw(Protocol):
@@ -180,7 +295,7 @@ class ModelInversionController(Controller):
                 clear()
 
     def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
-        m = self.model
+        mdl = self.mdl
         dt, hold = inp.dt_s, inp.limited
         phi, theta, psi = est.euler_rad
         phid, thetad, psid = est.euler_rate_rads
@@ -189,18 +304,17 @@ class ModelInversionController(Controller):
 
         if ref.z_mode == ZMode.POSITION:
             v = self.law_z.demand(pos[2] - pos_d[2], vz - vel_d[2], acc_d[2], dt, hold)
-            c = max(math.cos(phi) * math.cos(theta), 0.5)
-            u1 = m.m / c * (v + m.g + m.kz * abs(vz) * vz)
+            u1 = thrust_from_demand(mdl, v, phi, theta, vz)
         else:
             u1 = ref.thrust_n
-        u1 = clamp(u1, 0.0, m.max_thrust_n)
+        u1 = clamp(u1, 0.0, mdl["max_thrust_n"])
 
         if ref.xy_mode == XyMode.POSITION:
             ax = self.law_x.demand(pos[0] - pos_d[0], vx - vel_d[0], acc_d[0], dt, hold) \
-                + m.kx * abs(vx) * vx
+                + mdl["kx"] * abs(vx) * vx
             ay = self.law_y.demand(pos[1] - pos_d[1], vy - vel_d[1], acc_d[1], dt, hold) \
-                + m.ky * abs(vy) * vy
-            ux, uy = virtual_from_accel(m.m, ax, ay, u1)
+                + mdl["ky"] * abs(vy) * vy
+            ux, uy = virtual_from_accel(mdl["m"], ax, ay, u1)
             phi_d, theta_d = tilt_from_virtual(ux, uy, psi, inp.max_tilt_rad)
         else:
             phi_d = clamp(ref.roll_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
@@ -208,12 +322,12 @@ class ModelInversionController(Controller):
 
         wbar = inp.omega_bar_rads
         v = self.law_roll.demand(phi - phi_d, phid, 0.0, dt, hold)
-        u2 = (v - m.a1 * psid * thetad - m.a2 * wbar * thetad + m.kphi * abs(phid) * phid) / m.b1
+        u2 = roll_from_demand(mdl, v, phid, thetad, psid, wbar)
         v = self.law_pitch.demand(theta - theta_d, thetad, 0.0, dt, hold)
-        u3 = (v - m.a3 * psid * phid - m.a4 * wbar * phid + m.ktheta * abs(thetad) * thetad) / m.b2
+        u3 = pitch_from_demand(mdl, v, phid, thetad, psid, wbar)
         v = self.law_yaw.demand(wrap_pi(psi - ref.yaw_rad), psid - ref.yaw_rate_rads, 0.0, dt,
                                 hold)
-        u4 = (v - m.a5 * thetad * phid + m.kpsi * abs(psid) * psid) / m.b3
+        u4 = yaw_from_demand(mdl, v, phid, thetad, psid)
         return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)
 
 
@@ -345,52 +459,3 @@ def controller_by_number(number: int) -> type[Controller]:
         if cls.number == number:
             return cls
     raise KeyError(number)
-
-
-# --------------------------------------------------------------------------- helpers
-
-
-def clamp(v: float, lo: float, hi: float) -> float:
-    return lo if v < lo else hi if v > hi else v
-
-
-def wrap_pi(a: float) -> float:
-    """Wrap an angle to (−π, π]."""
-    a = math.fmod(a + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
-
-
-def sat(s: float, boundary: float) -> float:
-    """sign(s) for boundary 0 (the thesis's law), else the boundary-layer sat(s/Φ)."""
-    if boundary <= 0.0:
-        return 1.0 if s > 0.0 else -1.0 if s < 0.0 else 0.0
-    return clamp(s / boundary, -1.0, 1.0)
-
-
-def tilt_from_virtual(ux: float, uy: float, psi: float, max_tilt_rad: float) -> tuple[float, float]:
-    """Attitude setpoints from the virtual inputs (SPEC §4)::
-
-        φd = asin(ux·sinψ − uy·cosψ)
-        ϑd = asin((ux·cosψ + uy·sinψ) / cos φd)
-
-    both clamped to ±max_tilt_rad (and the asin arguments to [−1, 1])."""
-    sp, cp = math.sin(psi), math.cos(psi)
-    s_lim = math.sin(max_tilt_rad)
-    phi_d = math.asin(clamp(ux * sp - uy * cp, -s_lim, s_lim))
-    th_d = math.asin(clamp((ux * cp + uy * sp) / math.cos(phi_d), -s_lim, s_lim))
-    return phi_d, th_d
-
-
-def virtual_from_accel(m: float, a_x: float, a_y: float, u1: float) -> tuple[float, float]:
-    """ux, uy such that ẍ = ux·U1/m equals the demanded acceleration (eq. 2.56)."""
-    u1 = max(u1, 1e-3)
-    return m * a_x / u1, m * a_y / u1
-
-
-def hover_thrust(model: PlantModel, phi: float, theta: float) -> float:
-    """U1 that holds altitude at this tilt: m·g/(cosφ·cosϑ), the tilt bounded at 60°."""
-    c = max(math.cos(phi) * math.cos(theta), 0.5)
-    return model.m * model.g / c
-

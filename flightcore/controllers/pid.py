@@ -16,18 +16,9 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from flightcore.controllers.base import (
-    Controller,
-    ControllerInputs,
-    clamp,
-    hover_thrust,
-    register,
-    tilt_from_virtual,
-    virtual_from_accel,
-    wrap_pi,
-)
+from flightcore.controllers.base import LawController, register
+from flightcore.laws import pid as pid_law
 from flightcore.params import ParamDef
-from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
 
 _LOOPS = ("RLL", "PIT", "YAW", "Z", "XY")
 
@@ -71,10 +62,16 @@ _WHAT = {"RLL": "roll→U2", "PIT": "pitch→U3", "YAW": "yaw→U4", "Z": "z→U
 
 
 @register
-class PidController(Controller):
+class PidController(LawController):
+    """The law is ``flightcore.laws.pid.update`` (gains ``records.PID_PARAMS``, the six
+    integrators in ``s``); this class keeps the parameters and presets (base.LawController
+    does the rest)."""
+
     name = "pid"
     number = 0
     title = "PID"
+    law_name = "pid"
+    law = pid_law
     PRESETS: ClassVar[dict[str, dict[str, float]]] = {"tuned": _TUNED, "thesis": _THESIS}
 
     @classmethod
@@ -94,69 +91,3 @@ class PidController(Controller):
             ParamDef("PID_XY_IMAX", 2.0, 0.0, 20.0, "m s", "PID x/y integrator limit"),
         ]
         return defs
-
-    def configure(self) -> None:
-        p = self.params
-        self.k = {n: p[n] for n in _TUNED}
-        # the gains as attributes: the update below runs every tick
-        (self.rp, self.ri, self.rd, self.pp, self.pi, self.pd, self.yp, self.yi, self.yd,
-         self.zp, self.zi, self.zd, self.xp, self.xi, self.xd) = (self.k[n] for n in _TUNED)
-        self.imax_att = p["PID_ATT_IMAX"]
-        self.imax_z = p["PID_Z_IMAX"]
-        self.imax_xy = p["PID_XY_IMAX"]
-
-    def reset(self) -> None:
-        self.i_roll = self.i_pitch = self.i_yaw = self.i_z = self.i_x = self.i_y = 0.0
-
-    def update(self, est: StateEstimate, ref: Reference, inp: ControllerInputs) -> ControlEffort:
-        dt = inp.dt_s
-        hold = inp.limited
-        phi, theta, psi = est.euler_rad
-        phid, thetad, psid = est.euler_rate_rads
-        m = self.model
-
-        # z → U1 (eq. 3.5 + hover feed-forward)
-        if ref.z_mode == ZMode.POSITION:
-            ez = ref.pos_nwu_m[2] - est.pos_nwu_m[2]
-            ezd = ref.vel_nwu_ms[2] - est.vel_nwu_ms[2]
-            if not hold:
-                self.i_z = clamp(self.i_z + ez * dt, -self.imax_z, self.imax_z)
-            u1 = hover_thrust(m, phi, theta) + (
-                self.zp * ez + self.zi * self.i_z + self.zd * ezd + m.m * ref.acc_nwu_mss[2]
-            )
-        else:
-            u1 = ref.thrust_n
-        u1 = clamp(u1, 0.0, m.max_thrust_n)
-
-        # x, y → ux, uy → φd, ϑd
-        if ref.xy_mode == XyMode.POSITION:
-            ex = ref.pos_nwu_m[0] - est.pos_nwu_m[0]
-            ey = ref.pos_nwu_m[1] - est.pos_nwu_m[1]
-            if not hold:
-                lim = self.imax_xy
-                self.i_x = clamp(self.i_x + ex * dt, -lim, lim)
-                self.i_y = clamp(self.i_y + ey * dt, -lim, lim)
-            kp, ki, kd = self.xp, self.xi, self.xd
-            ax = kp * ex + ki * self.i_x + kd * (ref.vel_nwu_ms[0] - est.vel_nwu_ms[0]) \
-                + ref.acc_nwu_mss[0]
-            ay = kp * ey + ki * self.i_y + kd * (ref.vel_nwu_ms[1] - est.vel_nwu_ms[1]) \
-                + ref.acc_nwu_mss[1]
-            ux, uy = virtual_from_accel(m.m, ax, ay, u1)
-            phi_d, theta_d = tilt_from_virtual(ux, uy, psi, inp.max_tilt_rad)
-        else:
-            phi_d = clamp(ref.roll_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
-            theta_d = clamp(ref.pitch_rad, -inp.max_tilt_rad, inp.max_tilt_rad)
-
-        # attitude (eq. 3.2-3.4)
-        e_r = phi_d - phi
-        e_p = theta_d - theta
-        e_y = wrap_pi(ref.yaw_rad - psi)
-        if not hold:
-            lim = self.imax_att
-            self.i_roll = clamp(self.i_roll + e_r * dt, -lim, lim)
-            self.i_pitch = clamp(self.i_pitch + e_p * dt, -lim, lim)
-            self.i_yaw = clamp(self.i_yaw + e_y * dt, -lim, lim)
-        u2 = self.rp * e_r + self.ri * self.i_roll - self.rd * phid
-        u3 = self.pp * e_p + self.pi * self.i_pitch - self.pd * thetad
-        u4 = self.yp * e_y + self.yi * self.i_yaw + self.yd * (ref.yaw_rate_rads - psid)
-        return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)

@@ -17,11 +17,8 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from flightcore.controllers.base import (
-    ModelInversionController,
-    register,
-    sat,
-)
+from flightcore.controllers.base import LawController, register
+from flightcore.laws import smc as smc_law
 from flightcore.params import ParamDef
 
 _AXES = (("X", "ZETA1", "ZETA2"), ("Y", "ZETA3", "ZETA4"), ("Z", "ZETA5", "ZETA6"),
@@ -67,22 +64,15 @@ def _presets() -> dict[str, dict[str, float]]:
     return {"thesis": thesis, "tuned": tuned}
 
 
-class _Surface:
-    __slots__ = ("zsw", "zlin", "eta", "phi")
-
-    def __init__(self) -> None:
-        self.zsw = self.zlin = self.eta = self.phi = 0.0
-
-    def demand(self, e: float, e_dot: float, acc_ref: float, dt: float, hold: bool) -> float:
-        """v = −ζsw·sat(s/Φ) − ζlin·s + ẍd − η·ε̇, with s = ε̇ + η·ε (eq. 4.93, 4.95); no
-        memory, so ``dt`` and ``hold`` are unused."""
-        s = e_dot + self.eta * e
-        return -self.zsw * sat(s, self.phi) - self.zlin * s + acc_ref - self.eta * e_dot
-
-
 @register
-class SlidingModeController(ModelInversionController):
+class SlidingModeController(LawController):
+    """The law is ``flightcore.laws.smc.update`` (gains ζsw, ζlin, η, Φ per axis,
+    ``records.SMC_PARAMS``; no memory); this class keeps the parameters and presets
+    (base.LawController does the rest)."""
+
     name = "smc"
+    law_name = "smc"
+    law = smc_law
     number = 2
     title = "sliding mode"
     PRESETS: ClassVar[dict[str, dict[str, float]]] = _presets()
@@ -104,19 +94,3 @@ class SlidingModeController(ModelInversionController):
             defs.append(ParamDef(f"SMC_{axis}_PHI", tuned[f"SMC_{axis}_PHI"], 0.0, 100.0,
                                  f"{x}/s", f"SMC {a} boundary layer Φ (0 = pure sign)"))
         return defs
-
-    def configure(self) -> None:
-        p = self.params
-        self.sf: dict[str, _Surface] = {}
-        for axis, zsw, zlin in _AXES:
-            s = _Surface()
-            s.zsw = p[f"SMC_{axis}_{zsw}"]
-            s.zlin = p[f"SMC_{axis}_{zlin}"]
-            s.eta = p[f"SMC_{axis}_ETA"]
-            s.phi = p[f"SMC_{axis}_PHI"]
-            self.sf[axis] = s
-        self.law_x, self.law_y, self.law_z = self.sf["X"], self.sf["Y"], self.sf["Z"]
-        self.law_roll, self.law_pitch, self.law_yaw = self.sf["RLL"], self.sf["PIT"], self.sf["YAW"]
-
-    def reset(self) -> None:
-        """Sliding mode keeps no memory between ticks."""
