@@ -19,6 +19,7 @@ keeps the vehicle's coefficients and turns its limit flags into a :class:`MixerO
 
 from __future__ import annotations
 
+from flightcore.compiled import have_numba, kernels_or_none, use_compiled
 from flightcore.laws.mixer import LIMIT_LOWER, LIMIT_RP, LIMIT_UPPER, LIMIT_YAW
 from flightcore.laws.mixer import mix as _mix
 from flightcore.types import ControlEffort, MixerOutput
@@ -35,17 +36,23 @@ MOTOR_TABLE: tuple[tuple[float, float, float], ...] = (
 class Mixer:
     """U = (U1, U2, U3, U4) → rotor speed commands Ω1..Ω4 [rad/s]."""
 
-    def __init__(self, b: float, d: float, omega_min_rads: float, omega_max_rads: float):
+    def __init__(self, b: float, d: float, omega_min_rads: float, omega_max_rads: float,
+                 compiled: bool | None = None):
         self.b = b
         self.d = d
         self.w2_min = omega_min_rads * omega_min_rads
         self.w2_max = omega_max_rads * omega_max_rads
+        want = use_compiled() if compiled is None else compiled and have_numba()
+        k = kernels_or_none() if want else None
+        self.compiled = k is not None
+        """Call ``flightcore.compiled``'s njit of ``mix`` (else the plain function)."""
+        self._mix = k.mix if k is not None else _mix
 
     def mix(self, u: ControlEffort) -> MixerOutput:
         """The rotor speed commands for ``u`` and the limits hit (``flightcore.laws.mixer.mix``
         does the arithmetic: the one mixer of the single vehicle and of the batch)."""
-        w1, w2, w3, w4, flags = _mix(u.u1_n, u.u2_n, u.u3_n, u.u4_nm, self.b, self.d,
-                                     self.w2_min, self.w2_max)
+        w1, w2, w3, w4, flags = self._mix(u.u1_n, u.u2_n, u.u3_n, u.u4_nm, self.b, self.d,
+                                          self.w2_min, self.w2_max)
         if not flags:
             return MixerOutput((w1, w2, w3, w4))
         return MixerOutput((w1, w2, w3, w4), True, bool(flags & LIMIT_YAW),

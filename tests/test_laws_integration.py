@@ -235,3 +235,51 @@ def test_mixer_class_is_the_plain_mix() -> None:
                 o.limit_rp) == tuple(bool(flags & b) for b in (
                     mixer.LIMIT_ANY, mixer.LIMIT_YAW, mixer.LIMIT_UPPER, mixer.LIMIT_LOWER,
                     mixer.LIMIT_RP))
+
+
+# ------------------------------------------------------------------ the compiled switch
+
+
+@pytest.mark.parametrize("name", list(LAWS))
+def test_compiled_switch_flies_the_same_numbers(name: str) -> None:
+    """``compiled=True`` (flightcore.compiled: njit of the same law, records for gains and
+    state) gives the plain path's effort and law-state bit for bit, gain changes included;
+    the compiled Mixer gives the plain Mixer's output."""
+    pytest.importorskip("numba")
+    from flightcore.mixer import Mixer
+
+    rng = random.Random(f"switch-{name}")
+    params = ParamStore(all_param_defs())
+    cls = REGISTRY[name]
+    plain, fast = cls(MODEL, params, compiled=False), cls(MODEL, params, compiled=True)
+    assert fast.compiled and not plain.compiled
+    v = load_vehicle()
+    mixers = [Mixer(MODEL.b, MODEL.d, v.motors.omega_min_rads, v.motors.omega_max_rads,
+                    compiled=c) for c in (False, True)]
+    for k in range(300):
+        if k == 150:  # a gain change: both configure from the store
+            n = records.LAW_PARAMS[name][-1][1] if name != "backstepping" else "BS_Z_LAM"
+            assert params.set(n, min(params[n] + 0.4, params.definition(n).max),
+                              save=False).ok
+            plain.configure()
+            fast.configure()
+        est = StateEstimate(
+            pos_nwu_m=(rng.uniform(-9, 9), rng.uniform(-9, 9), rng.uniform(0, 20)),
+            vel_nwu_ms=(rng.uniform(-4, 4), rng.uniform(-4, 4), rng.uniform(-4, 4)),
+            euler_rad=(rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(-3, 3)),
+            euler_rate_rads=(rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-3, 3)))
+        ref = Reference(
+            xy_mode=XyMode.POSITION if k % 2 else XyMode.ATTITUDE,
+            z_mode=ZMode.POSITION if k % 4 < 2 else ZMode.THRUST,
+            pos_nwu_m=(rng.uniform(-9, 9), rng.uniform(-9, 9), rng.uniform(0, 20)),
+            roll_rad=rng.uniform(-1, 1), pitch_rad=rng.uniform(-1, 1),
+            yaw_rad=rng.uniform(-4, 4), thrust_n=rng.uniform(0.0, MODEL.max_thrust_n))
+        inp = ControllerInputs(0.0025, rng.uniform(-300, 300), 0.6, rng.random() < 0.3)
+        a, b = plain.update(est, ref, inp), fast.update(est, ref, inp)
+        assert bits(effort_tuple(a)) == bits(effort_tuple(b)), k
+        names = records.LAW_STATE[name].names
+        assert bits(tuple(plain.s[f] for f in names)) == bits(tuple(fast.s[f] for f in names))
+        ma, mb = (m.mix(a) for m in mixers)
+        assert ma == mb, k
+    fast.reset()
+    assert all(fast.s[f] == 0.0 for f in records.LAW_STATE[name].names)

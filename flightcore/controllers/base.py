@@ -1,11 +1,17 @@
 """The one interface every controller implements, the registry, and shared helpers.
 
+The built-in controllers (PID, backstepping, sliding mode) are each a :class:`LawController`:
+thin classes over the plain functions of ``flightcore.laws``, the one implementation of
+each law that the batch engine runs too.
+
 Writing your own controller (a plug-in, see ``flightcore.controllers.plugins``): subclass
 :class:`Controller` (or :class:`ModelInversionController` with one :class:`AxisLaw` per
 axis, e.g. :class:`PDLaw`), give it a ``name`` and a CTRL_TYPE ``number``, declare its
 gains in ``param_defs`` (:func:`pd_param_defs` does it for PD gains), read them in
 ``configure`` and decorate the class with :func:`register`. ``examples/pd_controller.py``
-is a complete one.
+is a complete one. A plug-in stays ordinary Python (it is never compiled); the helpers
+below (``clamp``, ``sat``, ``wrap_pi``, ``tilt_from_virtual``, ``virtual_from_accel``,
+``hover_thrust``) are ``flightcore.laws.common``'s, re-exported here.
 
 A controller maps (state estimate, reference and its derivatives) → (U1, U2, U3, U4)
 (SPEC §4). It is pure: it imports nothing from ``sim_plant`` or ``mavlink_bridge``, keeps
@@ -22,8 +28,9 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from types import ModuleType
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
+from flightcore.compiled import have_numba, kernels_or_none, use_compiled
 from flightcore.laws import records
 from flightcore.laws.common import (  # noqa: F401  (re-exported: the helpers' one definition)
     clamp,
@@ -211,25 +218,50 @@ class LawController(Controller):
       ``x`` (12 floats, ``records``' estimate layout) and ``r`` (16 floats, its reference
       layout) and calls the law: no per-tick allocation but the returned effort.
 
+    ``compiled=True`` (default: ``flightcore.compiled.use_compiled()``, off unless
+    ``MAVQUAD_COMPILED=1``) calls numba's compilation of the same law instead, the gains,
+    state and model then in (1,) structured arrays and ``x``, ``r`` in float64 arrays; the
+    numbers are the same bit for bit (``tests/test_laws_integration.py``).
+
     Subclasses set ``law_name`` ("pid", "backstepping" or "smc": ``records.LAW_PARAMS``'
     key) and ``law`` (the module with ``update`` and ``reset``)."""
 
     law_name: ClassVar[str]
     law: ClassVar[ModuleType]
 
-    def __init__(self, model: PlantModel, params: ParamStore) -> None:
-        self.s: dict[str, float] = records.state_dict(self.law_name)
-        """The law-state: its integrators [m s or rad s] by field name."""
-        self.x: list[float] = [0.0] * records.N_X
-        """The estimate as the law reads it (filled each tick)."""
-        self.r: list[float] = [0.0] * records.N_R
-        """The reference as the law reads it (filled each tick)."""
+    def __init__(self, model: PlantModel, params: ParamStore,
+                 compiled: bool | None = None) -> None:
+        want = use_compiled() if compiled is None else compiled and have_numba()
+        k = kernels_or_none() if want else None
+        self.compiled = k is not None
+        """Call ``flightcore.compiled``'s njit of the law (else the plain function)."""
+        self.g: dict[str, float] = {}
+        """The law's gains by field name (``records.*_PARAMS`` maps them to parameters)."""
+        if k is not None:
+            import numpy as np
+
+            self._g_rec = np.zeros(1, records.LAW_GAINS[self.law_name])
+            self._s_rec = np.zeros(1, records.LAW_STATE[self.law_name])
+            self._m_rec = records.to_record(records.model_dict(model), records.MODEL_DTYPE)
+            self.s: Any = self._s_rec[0]  # a view: the kernel writes through it
+            self.x: Any = np.zeros(records.N_X)
+            self.r: Any = np.zeros(records.N_R)
+            self._kernel = getattr(k, f"{self.law_name}_update")
+        else:
+            self.s = records.state_dict(self.law_name)
+            """The law-state: its integrators [m s or rad s] by field name (a dict, or the
+            record the compiled law writes)."""
+            self.x = [0.0] * records.N_X
+            """The estimate as the law reads it (filled each tick)."""
+            self.r = [0.0] * records.N_R
+            """The reference as the law reads it (filled each tick)."""
         self._law_update = self.law.update
         super().__init__(model, params)
 
     def configure(self) -> None:
-        self.g: dict[str, float] = records.gains_dict(self.law_name, self.params)
-        """The law's gains by field name (``records.*_PARAMS`` maps them to parameters)."""
+        self.g = records.gains_dict(self.law_name, self.params)
+        if self.compiled:
+            records.fill(self._g_rec[0], self.g)
 
     def reset(self) -> None:
         self.law.reset(self.s)
@@ -251,9 +283,14 @@ class LawController(Controller):
         r[R_THRUST] = ref.thrust_n
         r[R_ZPOS] = 1.0 if ref.z_mode == _ZPOS else 0.0
         r[R_XYPOS] = 1.0 if ref.xy_mode == _XYPOS else 0.0
-        u1, u2, u3, u4, phi_d, theta_d = self._law_update(
-            self.g, self.s, self.mdl, x, r, inp.dt_s, inp.omega_bar_rads, inp.max_tilt_rad,
-            inp.limited)
+        if self.compiled:  # the same law, njit-compiled (flightcore.compiled)
+            u1, u2, u3, u4, phi_d, theta_d = self._kernel(
+                self._g_rec, self._s_rec, self._m_rec, x, r, inp.dt_s, inp.omega_bar_rads,
+                inp.max_tilt_rad, inp.limited)
+        else:
+            u1, u2, u3, u4, phi_d, theta_d = self._law_update(
+                self.g, self.s, self.mdl, x, r, inp.dt_s, inp.omega_bar_rads,
+                inp.max_tilt_rad, inp.limited)
         return ControlEffort(u1, u2, u3, u4, phi_d, theta_d, ref.yaw_rad)
 
 
