@@ -1,25 +1,27 @@
 """The one place the flight core compiles: ``numba.njit`` of ``flightcore.laws``' very
-functions (the three control laws and the mixer), behind one switch, off by default.
+functions (the three control laws and the mixer), behind one switch.
 
-The plain-Python laws are the reference and the default (``tests/test_laws.py`` checks the
-compiled ones equal them bit for bit, ``tests/test_laws_integration.py`` flies both). The
-switch is :func:`use_compiled`: the environment variable ``MAVQUAD_COMPILED=1`` (and numba
-installed); ``LawController(..., compiled=True)`` and ``Mixer(..., compiled=True)`` ask for
-it per object. Why off (measured on the 2-core machine, loaded): per call the compiled law
-is faster (controller update 5.4-5.6 µs against 7.3-9.3 µs plain, the mixer 0.7 µs against
-3.7 µs; FlightController.tick ~19 µs against ~26 µs), but loading the four entry points
-from numba's disk cache costs 0.7-0.8 s per process and a cold compile (first run after any
-change of a law) 11-19 s, where today's whole start-up is 0.5-0.7 s and the first HEARTBEAT
-must come within 1 s. (``laws.common.make_jitable``, needed only to compile, costs another
-1-2.5 s: it is skipped when the cache holds all four.)
+The plain-Python laws are the reference (``tests/test_laws.py`` checks the compiled ones
+equal them bit for bit, ``tests/test_laws_integration.py`` flies both). The switch is
+:func:`use_compiled`: on where numba is installed (as the plant kernel,
+``sim_plant/fast_dynamics.py``), off with the environment variable ``MAVQUAD_COMPILED=0``;
+``LawController(..., compiled=...)`` and ``Mixer(..., compiled=...)`` choose per object.
+Why on (measured on the 2-core machine, other jobs running): the compiled controller
+update costs 5.4-5.6 µs against 7.3-9.3 µs plain (the Python → numba call included), the
+mixer 0.7 µs against 3.7 µs, so FlightController.tick takes ~19 µs against ~26 µs before the
+laws were shared; loading the four entry points from numba's disk cache adds 0.03-0.06 s to
+a start-up that already initialised numba for the plant. A cold compile (the first run
+after any change of a law) takes 11-19 s: ``tests/conftest.py`` does it before the first
+test, a user's first ``mavquad run`` after an upgrade waits for it once.
 
 Caching (numba's ``cache=True``) is keyed on the laws' source: numba checks only the file
 that defines a cached function, so a law edited in ``flightcore/laws/common.py`` would keep
 the old machine code (STYLE.md, "Stale cache"). The entry points are therefore written to a
-small module named after a hash of every law file and of numba's version, in the user's
-cache directory (``$MAVQUAD_CACHE_DIR``, else ``$XDG_CACHE_HOME/mavquad`` or
-``~/.cache/mavquad``): a changed law is a new module, compiled afresh, and an unchanged one
-loads from disk.
+small module named after a hash of every law file, of numba's version and of the entry
+points' source, in the user's cache directory (``$MAVQUAD_CACHE_DIR``, else
+``$XDG_CACHE_HOME/mavquad`` or ``~/.cache/mavquad``): a changed law is a new module,
+compiled afresh, and an unchanged one loads from disk. ``laws.common.make_jitable`` (which
+registers the helpers with numba, 1-2.5 s) runs only when something must be compiled.
 
 The entry points take the gains, law-state and model as (1,) structured arrays (an array
 is numba's fastest argument type from Python; ``records.to_record``) and index ``[0]``
@@ -83,9 +85,9 @@ def have_numba() -> bool:
 
 
 def use_compiled() -> bool:
-    """The switch: compiled laws and mixer when ``MAVQUAD_COMPILED=1`` and numba is
-    installed; plain Python otherwise (the default)."""
-    return os.environ.get("MAVQUAD_COMPILED", "0") == "1" and have_numba()
+    """The switch: compiled laws and mixer where numba is installed, unless
+    ``MAVQUAD_COMPILED=0`` (plain Python)."""
+    return os.environ.get("MAVQUAD_COMPILED", "1") != "0" and have_numba()
 
 
 def laws_key() -> str:

@@ -8,6 +8,9 @@
   package is installed; when it is not (a source checkout whose installed metadata predates
   the entry point, or PYTEST_DISABLE_PLUGIN_AUTOLOAD), it is loaded from here instead, never
   twice.
+- The compiled control laws (flightcore/compiled.py) are loaded, or compiled when a law
+  changed (10-20 s), once before the first test, so that no emulator process a test starts
+  waits for the compiler before its first HEARTBEAT.
 """
 
 from __future__ import annotations
@@ -26,3 +29,10 @@ def _autoloaded() -> bool:
 
 
 pytest_plugins = [] if _autoloaded() else ["tools.pytest_plugin"]
+
+
+def pytest_sessionstart(session: object) -> None:
+    from flightcore import compiled
+
+    if compiled.use_compiled():
+        compiled.kernels_or_none()

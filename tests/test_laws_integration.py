@@ -59,6 +59,8 @@ def law_inputs(est: StateEstimate, ref: Reference) -> tuple[list[float], list[fl
 def test_built_in_controllers_are_their_laws(name: str) -> None:
     cls = REGISTRY[name]
     assert issubclass(cls, LawController) and cls.law is LAWS[name]
+    ctl = cls(MODEL, ParamStore(all_param_defs()), compiled=False)
+    assert not ctl.compiled and isinstance(ctl.s, dict) and isinstance(ctl.x, list)
 
 
 @pytest.mark.parametrize("name", list(LAWS))
@@ -88,7 +90,7 @@ def test_closed_loop_flight_is_the_law(name: str) -> None:
                           inp.limited)
         got = inner(est, ref, inp)
         assert bits(effort_tuple(got)) == bits(want), (sim.t_s, fc.mode.name)
-        assert bits(tuple(ctl.s.values())) == bits(tuple(s.values()))
+        assert bits(tuple(ctl.s[f] for f in s)) == bits(tuple(s.values()))
         seen["ticks"] += 1
         seen["zpos"] += r[records.R_ZPOS] > 0.5
         seen["xypos"] += r[records.R_XYPOS] > 0.5

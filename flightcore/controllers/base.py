@@ -218,10 +218,12 @@ class LawController(Controller):
       ``x`` (12 floats, ``records``' estimate layout) and ``r`` (16 floats, its reference
       layout) and calls the law: no per-tick allocation but the returned effort.
 
-    ``compiled=True`` (default: ``flightcore.compiled.use_compiled()``, off unless
-    ``MAVQUAD_COMPILED=1``) calls numba's compilation of the same law instead, the gains,
-    state and model then in (1,) structured arrays and ``x``, ``r`` in float64 arrays; the
-    numbers are the same bit for bit (``tests/test_laws_integration.py``).
+    ``compiled`` (default ``flightcore.compiled.use_compiled()``: on with numba, off with
+    ``MAVQUAD_COMPILED=0``) calls numba's compilation of the same law, the gains, state and
+    model then in (1,) structured arrays (``s`` a record view into its array) and ``x``,
+    ``r`` in float64 arrays; the numbers are the same bit for bit
+    (``tests/test_laws_integration.py``). ``compiled=False``: the plain function, dicts and
+    lists.
 
     Subclasses set ``law_name`` ("pid", "backstepping" or "smc": ``records.LAW_PARAMS``'
     key) and ``law`` (the module with ``update`` and ``reset``)."""
