@@ -38,10 +38,10 @@ class Mixer:
 
     def __init__(self, b: float, d: float, omega_min_rads: float, omega_max_rads: float,
                  compiled: bool | None = None):
-        self.b = b
-        self.d = d
-        self.w2_min = omega_min_rads * omega_min_rads
-        self.w2_max = omega_max_rads * omega_max_rads
+        self.b = float(b)
+        self.d = float(d)
+        self.w2_min = float(omega_min_rads * omega_min_rads)
+        self.w2_max = float(omega_max_rads * omega_max_rads)
         want = use_compiled() if compiled is None else compiled and have_numba()
         k = kernels_or_none() if want else None
         self.compiled = k is not None
@@ -51,8 +51,9 @@ class Mixer:
     def mix(self, u: ControlEffort) -> MixerOutput:
         """The rotor speed commands for ``u`` and the limits hit (``flightcore.laws.mixer.mix``
         does the arithmetic: the one mixer of the single vehicle and of the batch)."""
-        w1, w2, w3, w4, flags = self._mix(u.u1_n, u.u2_n, u.u3_n, u.u4_nm, self.b, self.d,
-                                          self.w2_min, self.w2_max)
+        w1, w2, w3, w4, flags = self._mix(float(u.u1_n), float(u.u2_n), float(u.u3_n),
+                                          float(u.u4_nm), self.b, self.d, self.w2_min,
+                                          self.w2_max)
         if not flags:
             return MixerOutput((w1, w2, w3, w4))
         return MixerOutput((w1, w2, w3, w4), True, bool(flags & LIMIT_YAW),

@@ -285,3 +285,22 @@ def test_compiled_switch_flies_the_same_numbers(name: str) -> None:
         assert ma == mb, k
     fast.reset()
     assert all(fast.s[f] == 0.0 for f in records.LAW_STATE[name].names)
+
+
+def test_compiled_calls_take_any_number_type() -> None:
+    """Whole numbers and numpy scalars where floats are expected reach the compiled law
+    and mixer as the floats and bool of the one cached signature (no compile in flight)."""
+    pytest.importorskip("numba")
+    from flightcore.mixer import Mixer
+
+    ctl = REGISTRY["pid"](MODEL, ParamStore(all_param_defs()), compiled=True)
+    ref = Reference(xy_mode=XyMode.POSITION, z_mode=ZMode.POSITION, pos_nwu_m=(0, 0, 10))
+    est = StateEstimate(pos_nwu_m=(0, 0, 9))
+    a = ctl.update(est, ref, ControllerInputs(np.float64(0.0025), 0, 1, np.bool_(False)))
+    ctl.reset()
+    b = ctl.update(est, ref, ControllerInputs(0.0025, 0.0, 1.0, False))
+    assert a == b
+    n_sigs = len(ctl._kernel.signatures)
+    m = Mixer(MODEL.b, MODEL.d, 0, 900, compiled=True)
+    assert m.mix(ControlEffort(20, 0, 0, 0)) == m.mix(ControlEffort(20.0, 0.0, 0.0, 0.0))
+    assert len(ctl._kernel.signatures) == n_sigs == 1

@@ -285,10 +285,11 @@ class LawController(Controller):
         r[R_THRUST] = ref.thrust_n
         r[R_ZPOS] = 1.0 if ref.z_mode == _ZPOS else 0.0
         r[R_XYPOS] = 1.0 if ref.xy_mode == _XYPOS else 0.0
-        if self.compiled:  # the same law, njit-compiled (flightcore.compiled)
+        if self.compiled:  # the same law, njit-compiled (flightcore.compiled); the scalars
+            # converted so that the call always matches the one cached signature
             u1, u2, u3, u4, phi_d, theta_d = self._kernel(
-                self._g_rec, self._s_rec, self._m_rec, x, r, inp.dt_s, inp.omega_bar_rads,
-                inp.max_tilt_rad, inp.limited)
+                self._g_rec, self._s_rec, self._m_rec, x, r, float(inp.dt_s),
+                float(inp.omega_bar_rads), float(inp.max_tilt_rad), bool(inp.limited))
         else:
             u1, u2, u3, u4, phi_d, theta_d = self._law_update(
                 self.g, self.s, self.mdl, x, r, inp.dt_s, inp.omega_bar_rads,
