@@ -248,15 +248,11 @@ def earth_to_body(phi: float, th: float, psi: float, v) -> tuple[float, float, f
                             math.cos(psi), math.sin(psi), v[0], v[1], v[2])
 
 
-def rk4_step_arrays(c, s, omega, cmd, tau: float, h: float, eff, ext, accel_out) -> None:
+def rk4_advance(c, s, omega, cmd, tau: float, h: float, eff, ext) -> None:
     """In place: advance state ``s`` (12) and rotor speeds ``omega`` (4) by ``h`` seconds
     (classic RK4), the rotor command ``cmd`` held over the step, the rotor speed the exact
-    solution of the first-order lag with time constant ``tau`` (0 = no lag).
-
-    Writes into ``accel_out`` (9) what the IMU model reads at the end of the step: the
-    kinematic acceleration NWU [m/s²], the body rates FLU [rad/s] and the specific force
-    Cᵀ·(a − g_vec) FLU [m/s²].
-    """
+    solution of the first-order lag with time constant ``tau`` (0 = no lag). The batch
+    engine's kernel calls this (compiled) directly: it reads no IMU outputs."""
     if tau > 0.0:
         kh = math.exp(-0.5 * h / tau)
     else:
@@ -281,7 +277,14 @@ def rk4_step_arrays(c, s, omega, cmd, tau: float, h: float, eff, ext, accel_out)
     omega[1] = wf2
     omega[2] = wf3
     omega[3] = wf4
-    d = derivative(c, s, wf1, wf2, wf3, wf4, eff, ext)
+
+
+def rk4_step_arrays(c, s, omega, cmd, tau: float, h: float, eff, ext, accel_out) -> None:
+    """:func:`rk4_advance`, then write into ``accel_out`` (9) what the IMU model reads at
+    the end of the step: the kinematic acceleration NWU [m/s²], the body rates FLU
+    [rad/s] and the specific force Cᵀ·(a − g_vec) FLU [m/s²]."""
+    rk4_advance(c, s, omega, cmd, tau, h, eff, ext)
+    d = derivative(c, s, omega[0], omega[1], omega[2], omega[3], eff, ext)
     ax = d[1]
     ay = d[3]
     az = d[5]

@@ -56,7 +56,7 @@ from sim_plant.dynamics import (
 )
 
 __all__ = ["HAVE_NUMBA", "N_COEFFS", "SOURCES", "KERNELS", "pack_coefficients",
-           "rk4_step_fast", "derivative_fast", "_deriv", "warm_up"]
+           "rk4_step_fast", "rk4_advance_fast", "derivative_fast", "_deriv", "warm_up"]
 
 # the coefficient layout under its former names
 _M, _G, _B, _D, _KX, _KY, _KZ, _KPHI, _KTH, _KPSI = (C_M, C_G, C_B, C_D, C_KX, C_KY, C_KZ,
@@ -69,7 +69,7 @@ SOURCES = (dynamics.__file__, __file__)
 
 KERNELS = (dynamics.rotor_inputs, dynamics.derivative, dynamics.derivative_into,
            dynamics._stage, dynamics.body_rates, dynamics.earth_to_body_cs,
-           dynamics.rk4_step_arrays)
+           dynamics.rk4_advance, dynamics.rk4_step_arrays)
 """The plain functions compiled here (everything ``rk4_step_arrays`` calls)."""
 
 _compiled = njit_functions(KERNELS, deps=SOURCES, cache=True, fastmath=False)
@@ -77,6 +77,9 @@ _compiled = njit_functions(KERNELS, deps=SOURCES, cache=True, fastmath=False)
 rk4_step_fast = _compiled["rk4_step_arrays"]
 """``rk4_step_fast(c, s, omega, cmd, tau, h, eff, ext, accel_out)``: in place, see
 ``dynamics.rk4_step_arrays``."""
+rk4_advance_fast = _compiled["rk4_advance"]
+"""``rk4_advance_fast(c, s, omega, cmd, tau, h, eff, ext)``: the RK4 step alone, in place
+(``dynamics.rk4_advance``; what the batch engine's kernel calls)."""
 derivative_fast = _compiled["derivative"]
 """``dynamics.derivative`` compiled: returns dX/dt as a 12-tuple."""
 _deriv = _compiled["derivative_into"]

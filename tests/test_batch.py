@@ -19,8 +19,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from sim_plant import dynamics
 from sim_plant.environment import Environment, Impulse, MotorFault
-from sim_plant.fast_dynamics import rk4_step_fast
+from sim_plant.fast_dynamics import rk4_advance_fast, rk4_step_fast
 from sim_plant.vehicle import load_vehicle
 from tools.batch import compiled
 from tools.batch.engine import Flight, _world, run_flights
@@ -91,8 +92,12 @@ def single(f: Flight, **kw: float) -> object:
 # ------------------------------------------------------------------ the kernel's parts
 
 
-def test_plant_step_equals_rk4_step_fast() -> None:
+def test_the_kernels_plant_step_is_the_plants() -> None:
+    """The kernel advances the plant with the plant's own compiled RK4 step (no copy of it);
+    that step is rk4_step_fast's, and the kernel's body rates are its IMU output's."""
     kern = compiled.kernel("pid")
+    assert kern.rk4_advance_fast is rk4_advance_fast
+    assert rk4_advance_fast.py_func.__code__ is dynamics.rk4_advance.__code__
     rng = np.random.default_rng(1)
     c = np.array(rng.uniform(0.01, 2.0, 21))
     for k in range(300):
@@ -105,7 +110,7 @@ def test_plant_step_equals_rk4_step_fast() -> None:
         s1, w1, out = s.copy(), w.copy(), np.zeros(9)
         rk4_step_fast(c, s1, w1, cmd, tau, 0.0025, eff, ext, out)
         s2, w2, rates = s.copy(), w.copy(), np.zeros(3)
-        kern.plant_step(c, s2, w2, cmd, tau, 0.0025, eff, ext, np.zeros((7, 12)))
+        rk4_advance_fast(c, s2, w2, cmd, tau, 0.0025, eff, ext)
         kern.body_rates(s2, rates)
         assert np.array_equal(s1, s2) and np.array_equal(w1, w2)
         assert np.array_equal(out[3:6], rates)

@@ -22,9 +22,9 @@ flightcore/flight_controller.py FlightController.tick, sim_plant/plant.py Plant.
    SUP_RATE_MAX stop the motors (and end the run);
 5. the motors' clamp to [Ω_min, Ω_max] (a non-finite command stops that motor); the world
    (:func:`disturbance`, ``sim_plant.environment.Environment.at``'s arithmetic); the plant
-   (:func:`plant_step`: ``sim_plant.fast_dynamics.rk4_step_fast``'s arithmetic on
-   ``_deriv``, without its per-call allocations); a touchdown zeroes the state as
-   ``Plant._touch_down`` does;
+   (``sim_plant.fast_dynamics.rk4_advance_fast``: the plant's own RK4 step, compiled
+   from ``sim_plant.dynamics.rk4_advance``, without the IMU outputs the batch does not
+   read); a touchdown zeroes the state as ``Plant._touch_down`` does;
 6. the run's checks (tools/step.py ``run_scenario``'s ``check``) and the streamed metrics.
 """
 
@@ -40,7 +40,7 @@ from flightcore.laws import pid as law
 from flightcore.laws.mixer import mix
 from flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ
 from sim_plant.environment import WIND_TURB_TC_S as TURB_TC_S
-from sim_plant.fast_dynamics import _deriv
+from sim_plant.fast_dynamics import rk4_advance_fast
 from tools.batch.layout import (
     A_CHAT_N,
     A_CHAT_SUM,
@@ -158,46 +158,6 @@ def disturbance(cfg, world, gusts, n_gusts, gauss, turb, imp, t, ext, k_gauss):
 
 
 @njit(cache=True, fastmath=False)
-def plant_step(c, s, omega, cmd, tau, h, eff, ext, wk):
-    """In place: advance ``s`` (12) and ``omega`` (4) by ``h``: the RK4 of
-    ``sim_plant.fast_dynamics.rk4_step_fast``, the same operations in the same order on
-    the same ``_deriv``, with the stage vectors in the scratch ``wk`` (7, 12) rather than
-    seven fresh arrays per call (0.7 µs of its 1.9 µs here) and without the end-of-step
-    IMU outputs, which the batch does not read (tests/test_batch.py checks both equal bit
-    for bit)."""
-    if tau > 0.0:
-        kh = math.exp(-0.5 * h / tau)
-    else:
-        kh = 0.0
-    kf = kh * kh
-    wh = wk[0]
-    wf = wk[1]
-    k1 = wk[2]
-    k2 = wk[3]
-    k3 = wk[4]
-    k4 = wk[5]
-    tmp = wk[6]
-    for i in range(4):
-        wh[i] = cmd[i] + (omega[i] - cmd[i]) * kh
-        wf[i] = cmd[i] + (omega[i] - cmd[i]) * kf
-    _deriv(c, s, omega[0], omega[1], omega[2], omega[3], eff, ext, k1)
-    for i in range(12):
-        tmp[i] = s[i] + 0.5 * h * k1[i]
-    _deriv(c, tmp, wh[0], wh[1], wh[2], wh[3], eff, ext, k2)
-    for i in range(12):
-        tmp[i] = s[i] + 0.5 * h * k2[i]
-    _deriv(c, tmp, wh[0], wh[1], wh[2], wh[3], eff, ext, k3)
-    for i in range(12):
-        tmp[i] = s[i] + h * k3[i]
-    _deriv(c, tmp, wf[0], wf[1], wf[2], wf[3], eff, ext, k4)
-    h6 = h / 6.0
-    for i in range(12):
-        s[i] = s[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    for i in range(4):
-        omega[i] = wf[i]
-
-
-@njit(cache=True, fastmath=False)
 def body_rates(s, rates):
     """(p, q, r) FLU [rad/s] from the Euler rates: ``rk4_step_fast``'s ``accel_out[3:6]``."""
     phi = s[6]
@@ -228,7 +188,6 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     x = np.empty(12)
     cmd = np.empty(4)
     ext = np.zeros(6)
-    wk = np.empty((7, 12))
     imp = impulse[i]
     turb = np.zeros(3)  # (the pre-roll's Environment.at(0) set its last time to 0)
     a = acc[i]
@@ -370,7 +329,7 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
                 v = 0.0
             cmd[j] = wmin if v < wmin else wmax if v > wmax else v
         k_gauss = disturbance(f, wv, gs, ng, gv, turb, imp, t, ext, k_gauss)
-        plant_step(c, s, omega, cmd, tau, h, e, ext, wk)
+        rk4_advance_fast(c, s, omega, cmd, tau, h, e, ext)
         have_rates = False
         if s[IZ] < 0.0:  # Plant._touch_down: the ground stops the vehicle
             s[IZ] = 0.0
