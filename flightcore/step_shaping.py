@@ -47,6 +47,13 @@ ANG_JUMP_RAD = 0.02
 LAG_SPAN = 10.0
 """A move ends this many lags (τ) after its plan: its reference is then e^(−10) (5e-5) of
 the lag's deficit from the target."""
+SUP_RATE_SHARE = 0.75
+"""An attitude move never plans an angular rate above this share of SUP_RATE_MAX (the
+supervisor stops the motors beyond it): its acceleration limit is lowered to
+(share·SUP_RATE_MAX)²/|step| where that is less, which bounds the peak rate of any
+rest-to-rest move (v² ≤ a·|step|). At the default SUP_RATE_MAX (20 rad/s) no tuned step
+is touched (their peaks are under 7 rad/s); at its floor (6 rad/s) a full-stick reversal
+is planned at 4.5 rad/s."""
 _TARGET_TOL = 1e-9
 """How far [m or rad] the raw target may move while a move runs (else: passed through)."""
 
@@ -246,21 +253,33 @@ class StepShaper:
                 self.v = _Move(plan(dz, a_acc, a_brk, jerk), t, (p[2],), (q[2],), self.tau)
         if xy == _ATTITUDE and prev.xy_mode == _ATTITUDE:
             acc, jerk = self.rp
-            if self.roll is None and abs(ref.roll_rad - prev.roll_rad) > ANG_JUMP_RAD:
-                self.roll = _Move(plan(ref.roll_rad - prev.roll_rad, acc, acc, jerk), t,
-                                  (prev.roll_rad,), (ref.roll_rad,), self.tau)
-            if self.pitch is None and abs(ref.pitch_rad - prev.pitch_rad) > ANG_JUMP_RAD:
-                self.pitch = _Move(plan(ref.pitch_rad - prev.pitch_rad, acc, acc, jerk), t,
-                                   (prev.pitch_rad,), (ref.pitch_rad,), self.tau)
+            d = ref.roll_rad - prev.roll_rad
+            if self.roll is None and abs(d) > ANG_JUMP_RAD:
+                a = self._rate_capped(acc, d)
+                self.roll = _Move(plan(d, a, a, jerk), t, (prev.roll_rad,), (ref.roll_rad,),
+                                  self.tau)
+            d = ref.pitch_rad - prev.pitch_rad
+            if self.pitch is None and abs(d) > ANG_JUMP_RAD:
+                a = self._rate_capped(acc, d)
+                self.pitch = _Move(plan(d, a, a, jerk), t, (prev.pitch_rad,),
+                                   (ref.pitch_rad,), self.tau)
         if xy != _RATE and prev.xy_mode != _RATE and self.yw is None \
                 and ref.yaw_rate_rads == 0.0 and prev.yaw_rate_rads == 0.0:
             dpsi = _wrap_pi(ref.yaw_rad - prev.yaw_rad)
             if abs(dpsi) > ANG_JUMP_RAD:
                 acc, jerk = self.yaw
-                self.yw = _Move(plan(dpsi, acc, acc, jerk), t, (prev.yaw_rad,),
+                a = self._rate_capped(acc, dpsi)
+                self.yw = _Move(plan(dpsi, a, a, jerk), t, (prev.yaw_rad,),
                                 (ref.yaw_rad,), self.tau)
         self.active = not (self.h is None and self.v is None and self.roll is None
                            and self.pitch is None and self.yw is None)
+
+    def _rate_capped(self, acc: float, step: float) -> float:
+        """The angular acceleration limit [rad/s²] for an attitude move over ``step``
+        [rad]: ``acc``, lowered so the move's peak rate stays under SUP_RATE_SHARE of
+        SUP_RATE_MAX (read now: it is not a shaping parameter)."""
+        v_max = SUP_RATE_SHARE * self.params["SUP_RATE_MAX"]
+        return min(acc, v_max * v_max / abs(step))
 
     def _apply(self, ref: Reference, t: float, dt: float) -> Reference:
         """The shaped copy of ``ref``; ends the moves that are over or overtaken."""

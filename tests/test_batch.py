@@ -304,3 +304,16 @@ def test_batch_is_the_sweeps_default_engine() -> None:
 
     spec = parse_spec('controllers = ["pid"]\nscenarios = ["z"]\n', "s.toml")
     assert spec.engine == "batch" and RUNNERS["batch"] == "tools.batch.sweep:run_chunk_batch"
+
+
+def test_bench_throughput_figures() -> None:
+    """``mavquad bench``'s batch phase, small: its per-N figures are measured and
+    consistent (the cold-compile figure is left out: a minute of compiling)."""
+    from tools.bench_batch import throughput
+
+    fig = throughput((1, 4), seconds=0.5, settle_s=0.5)
+    for n in ("1", "4"):
+        run = fig["runs"][n]
+        assert run["vehicle_steps_per_s"] > 0 and run["cpu_ns_per_vehicle_step"] > 0, run
+        assert run["kernel_s"] <= run["wall_s"], run
+    assert fig["ticks_per_vehicle"] == 200  # the measured 0.5 s at 400 Hz

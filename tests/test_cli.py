@@ -72,7 +72,8 @@ def test_params_file_is_loaded_and_errors_reported(tmp_path) -> None:
 def test_bench_prints_its_figures() -> None:
     r = _mavquad("bench", "--lockstep-seconds", "2", "--pacing-seconds", "1",
                  "--flood-seconds", "2", "--flood-rate", "2000", "--swarm-sizes", "none",
-                 timeout=300)  # the swarm phase: tests/test_swarm.py
+                 "--batch-sizes", "none",
+                 timeout=300)  # the swarm phase: tests/test_swarm.py; batch: test_batch.py
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
     assert report["lockstep"]["no_mavlink_x"] > 1.0
