@@ -227,3 +227,23 @@ def test_the_shaped_copy_carries_every_field_of_the_reference() -> None:
     dst = Reference()
     step_shaping._copy(dst, src)
     assert dst == src
+
+
+def test_an_attitude_move_never_plans_a_rate_the_supervisor_would_stop() -> None:
+    """At SUP_RATE_MAX's floor (6 rad/s) a full-stick roll reversal (+35° → −35°) is
+    planned at no more than 75 % of it; at the default (20 rad/s) the same move keeps the
+    full SHP_RP_ACC and peaks higher (the tuned steps are untouched)."""
+    peaks = {}
+    for sup in (6.0, 20.0):
+        s = _shaper()
+        assert s.params.set("SUP_RATE_MAX", sup, save=False).ok
+        right = Reference(xy_mode=XyMode.ATTITUDE, z_mode=ZMode.POSITION,
+                          pos_nwu_m=(0.0, 0.0, 10.0), roll_rad=0.61)
+        left = Reference(xy_mode=XyMode.ATTITUDE, z_mode=ZMode.POSITION,
+                         pos_nwu_m=(0.0, 0.0, 10.0), roll_rad=-0.61)
+        s.shape(right, 0.0, DT, True)
+        rates = [s.shape(left, k * DT, DT, True).roll_rate_rads for k in range(1, 800)]
+        peaks[sup] = max(abs(r) for r in rates)
+        assert not s.active
+    assert peaks[6.0] <= 0.75 * 6.0 + 1e-9, peaks
+    assert peaks[20.0] > 0.75 * 6.0, peaks
