@@ -336,12 +336,20 @@ their delay from there, so a loaded machine's slow start does not move the inter
 into the interpreter's imports."""
 
 
+def _as_a_terminal() -> None:
+    """In the child before exec: SIGINT as a user's shell leaves it (default action, not
+    blocked), whatever the test runner's process inherited (an ignored or blocked SIGINT
+    is passed on to children through exec)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _interrupt(args: list[str], after_s: float, timeout: float = 60.0
                ) -> subprocess.CompletedProcess:
     """SIGINT ``after_s`` [s] after the command's imports are done."""
     proc = subprocess.Popen([sys.executable, "-c", READY, *args], cwd=ROOT,
                             env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            stdin=subprocess.DEVNULL, text=True)
+                            stdin=subprocess.DEVNULL, text=True, preexec_fn=_as_a_terminal)
     assert proc.stderr is not None
     first = proc.stderr.readline()
     assert first == "ready\n", first + proc.communicate(timeout=timeout)[1]
@@ -351,6 +359,7 @@ def _interrupt(args: list[str], after_s: float, timeout: float = 60.0
     return subprocess.CompletedProcess(args, proc.returncode, out, err)
 
 
+@pytest.mark.quiet  # signal timing: run alone (.ci/run's second part)
 def test_ctrl_c_in_step_stops_cleanly_and_writes_nothing(tmp_path) -> None:
     js, figs = tmp_path / "m.json", tmp_path / "figs"
     r = _interrupt(["step", "--json", str(js), "--plot", str(figs)], after_s=4.0)
@@ -359,6 +368,7 @@ def test_ctrl_c_in_step_stops_cleanly_and_writes_nothing(tmp_path) -> None:
     assert not figs.exists() or not list(figs.iterdir())
 
 
+@pytest.mark.quiet  # signal timing: run alone (.ci/run's second part)
 def test_ctrl_c_in_bench_stops_cleanly_and_writes_nothing(tmp_path) -> None:
     out = tmp_path / "bench.json"
     r = _interrupt(["bench", "--out", str(out), "--flood-seconds", "0"], after_s=4.0)
@@ -366,6 +376,7 @@ def test_ctrl_c_in_bench_stops_cleanly_and_writes_nothing(tmp_path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.quiet  # signal timing: run alone (.ci/run's second part)
 def test_ctrl_c_in_plot_and_at_run_start_stops_cleanly(tmp_path, flight_tlog) -> None:
     out = tmp_path / "f.png"
     r = _interrupt(["plot", str(flight_tlog), "--out", str(out)], after_s=1.5)

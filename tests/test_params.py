@@ -111,7 +111,12 @@ def test_preset_switch_writes_gains() -> None:
 def test_parameter_doc_is_generated_from_the_declarations() -> None:
     from tools import paramdoc
 
-    assert paramdoc.DOC.read_text() == paramdoc.render(), "run python -m tools.paramdoc"
+    # rendered in a fresh interpreter: a plug-in an earlier test registered in this one
+    # (its CTRL_TYPE number, its gains) is not part of the project's document
+    fresh = subprocess.run([sys.executable, "-c", "import sys; from tools import paramdoc; "
+                            "sys.stdout.write(paramdoc.render())"], capture_output=True,
+                           text=True, check=True, cwd=paramdoc.DOC.parent.parent)
+    assert paramdoc.DOC.read_text() == fresh.stdout, "run python -m tools.paramdoc"
 
 
 def test_overrides_are_in_force_but_not_saved_until_a_real_set(tmp_path) -> None:

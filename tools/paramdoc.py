@@ -19,7 +19,7 @@ DOC = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
 def render() -> str:
     thesis: dict[str, float] = {}
     for cls in REGISTRY.values():
-        thesis.update(cls.PRESETS["thesis"])
+        thesis.update(cls.PRESETS.get("thesis", {}))  # (a plug-in may have none)
     lines = [
         "# Parameters",
         "",
