@@ -212,7 +212,9 @@ def test_one_client_flies_three_vehicles_on_one_link() -> None:
             # the homes: a grid 10 m apart (2 a row): 2 is east of 1, 3 north of 1
             assert gcs.until(lambda: len(gcs.pos) == 3, 30)
             lat1, lon1 = gcs.pos[1].lat, gcs.pos[1].lon
-            assert gcs.pos[2].lat == pytest.approx(lat1, abs=2)
+            # (each vehicle's own noisy estimate: a few cm apart; 45e-7° is 0.5 m, the
+            # tolerance of the 10 m spacing below)
+            assert gcs.pos[2].lat == pytest.approx(lat1, abs=45)
             assert (gcs.pos[2].lon - lon1) * 1e-7 * 111319.5 * math.cos(
                 math.radians(lat1 * 1e-7)) == pytest.approx(10.0, abs=0.5)
             assert (gcs.pos[3].lat - lat1) * 1e-7 * 111319.5 == pytest.approx(10.0, abs=0.5)
