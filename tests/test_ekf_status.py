@@ -5,6 +5,7 @@ its place in the stream table (EXTRA3, as ArduCopter)."""
 from __future__ import annotations
 
 import os
+import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -134,7 +135,11 @@ def test_requestable_on_the_wire() -> None:
         return got
     try:
         c.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-        count(3.0)  # (a new peer's streams may take a second or two to start)
+        # a new loopback peer's streams start once its packets have not bounced for
+        # links.CONFIRM_S of *wall* time, which lockstep ticks may outrun: wait for the first
+        deadline = time.monotonic() + 10.0
+        while not count(0.1) and time.monotonic() < deadline:
+            pass
         got = count(3.0)
         assert 2 <= len(got) <= 4 and got[-1].flags == HEALTHY_GPS_FLAGS  # 1 Hz by default
         c.send(M.MAVLink_command_long_message(
