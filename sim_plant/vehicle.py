@@ -85,6 +85,29 @@ class SensorSpec:
     gps_noise_vert_m: float
     gps_vel_noise_ms: float
     gps_num_sats: int
+    fb_pos_noise_m: float
+    """``sensors="feedback-noise"`` (sim_plant/feedback_noise.py, where the defaults were
+    measured): the estimate's horizontal position error [m], 1 σ."""
+    fb_alt_noise_m: float
+    """Its vertical position error [m], 1 σ."""
+    fb_pos_tc_s: float
+    """The position error's correlation time [s] (0: white)."""
+    fb_vel_noise_ms: float
+    """Horizontal velocity error [m/s], 1 σ."""
+    fb_vz_noise_ms: float
+    """Vertical velocity error [m/s], 1 σ."""
+    fb_vel_tc_s: float
+    """The velocity error's correlation time [s]."""
+    fb_att_noise_rad: float
+    """Roll, pitch and yaw error about their offsets [rad], 1 σ."""
+    fb_att_tc_s: float
+    """Its correlation time [s]."""
+    fb_att_bias_rad: float
+    """Roll and pitch offset, drawn once a flight [rad], 1 σ."""
+    fb_yaw_bias_rad: float
+    """Yaw offset, drawn once a flight [rad], 1 σ."""
+    fb_rate_noise_rads: float
+    """Euler-rate error, white [rad/s], 1 σ."""
 
     def noiseless(self) -> SensorSpec:
         """The same sensors with every noise and bias set to zero."""
@@ -172,6 +195,8 @@ LIMITS: dict[str, Limit] = {
     "imu_rate_hz": _POS, "baro_rate_hz": _POS, "mag_rate_hz": _POS, "gps_rate_hz": _POS,
     "gps_latency_s": Limit(0.0, 2.0, lo_incl=True),
     "gps_num_sats": Limit(0.0, 255.0, lo_incl=True),
+    "fb_pos_tc_s": Limit(0.0, 100.0, lo_incl=True), "fb_vel_tc_s": Limit(0.0, 100.0, lo_incl=True),
+    "fb_att_tc_s": Limit(0.0, 100.0, lo_incl=True),
     # [battery]
     "cells": Limit(0.0, 14.0), "capacity_mah": _POS, "internal_resistance_ohm": _NONNEG,
     "efficiency": Limit(0.0, 1.0), "avionics_current_a": _NONNEG, "sensor_rate_hz": _POS,

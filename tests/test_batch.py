@@ -82,7 +82,7 @@ def assert_same(a: object, b: object, trajectory: bool = True) -> None:
 
 
 def single(f: Flight, **kw: float) -> object:
-    return run_scenario(f.controller, f.gains, f.scenario, "perfect", f.seed,
+    return run_scenario(f.controller, f.gains, f.scenario, f.sensors, f.seed,
                         overrides=dict(f.overrides), vehicle=f.vehicle,
                         controller_vehicle=f.controller_vehicle,
                         environment=f.environment, initial_euler_rad=f.initial_euler_rad,
@@ -172,6 +172,33 @@ def test_batch_equals_the_single_vehicle_for_the_model_inversion_laws(law: str) 
           Flight(law, "thesis", "pitch_dist")]
     for f, a in zip(fl, run_flights(fl, keep=[0, 1], **SHORT), strict=True):
         assert_same(a, single(f, **SHORT))
+
+
+def test_feedback_noise_flies_in_the_kernel_as_in_the_single_vehicle() -> None:
+    """sensors="feedback-noise" (sim_plant/feedback_noise.py) is flown by the kernel, not
+    the plain path, bit for bit as the single vehicle flies it; the noise is there (the
+    flight is not the perfect-sensing one) and is the vehicle's own (seeds differ)."""
+    from tools import batch
+
+    wind = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 200.0, "SIM_WIND_TURB": 0.5}
+    fl = [Flight("pid", "tuned", "x", 3, dict(wind), perturbed(), NOMINAL,
+                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1),
+                 sensors="feedback-noise"),
+          Flight("pid", "tuned", "x", 4, dict(wind), perturbed(), NOMINAL,
+                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1),
+                 sensors="feedback-noise"),
+          Flight("pid", "thesis", "yaw", 1, sensors="feedback-noise"),
+          Flight("backstepping", "tuned", "z", 2, sensors="feedback-noise"),
+          Flight("smc", "tuned", "roll_dist", 5, sensors="feedback-noise")]
+    got = run_flights(fl, keep=range(len(fl)), plain_fallback=False, **SHORT)
+    assert batch.LAST_LAUNCH["vehicles"] >= 1
+    for f, a in zip(fl, got, strict=True):
+        assert a.sensors == "feedback-noise"
+        assert_same(a, single(f, **SHORT))
+    clean = run_flights([replace(fl[0], sensors="perfect")], keep=[0], **SHORT)[0]
+    d = np.abs(got[0].state - clean.state).max(axis=0)
+    assert 1e-4 < d[0] < 0.2  # x [m]: the noise moved the flight, a little
+    assert not np.array_equal(got[0].state, got[1].state)  # seeds 3 and 4
 
 
 def test_a_vehicles_result_does_not_depend_on_n_chunk_or_threads(monkeypatch) -> None:

@@ -8,8 +8,12 @@ the batch engine with perfect sensing, the kernel's cold compile and cache load 
 - ``cold_compile_s`` / ``cache_load_s``: a fresh process with an empty cache directory
   compiles the PID kernel; a second one loads it (``import_s``, the imports of the engine
   and of ``tools.step``, counted apart).
+- ``feedback_noise``: the same at N = min(largest N, 1000) with ``sensors =
+  "feedback-noise"`` (sim_plant/feedback_noise.py), beside perfect sensing at that N.
 - ``plain_vehicle_s``: one such flight through ``tools.step.run_scenario`` (the path a
-  plug-in controller takes in a batch) against the batch's wall time per vehicle.
+  plug-in controller takes in a batch) against the batch's wall time per vehicle;
+  ``noisy_vehicle_s`` one with the noisy sensors and the estimator (the path noisy
+  sensing takes).
 """
 
 from __future__ import annotations
@@ -55,7 +59,7 @@ def compile_figures() -> dict[str, float]:
 
 
 def throughput(sizes: tuple[int, ...], seconds: float = 10.0, settle_s: float = 3.0,
-               chunk: int | None = None) -> dict[str, Any]:
+               chunk: int | None = None, sensors: str = "perfect") -> dict[str, Any]:
     """Vehicle-steps per second at each N (module docstring)."""
     import numba
 
@@ -67,9 +71,9 @@ def throughput(sizes: tuple[int, ...], seconds: float = 10.0, settle_s: float = 
     chunk = chunk or DEFAULT_CHUNK
     ticks = int(round(seconds * 400.0))
     out: dict[str, Any] = {"threads": _threads(), "threading_layer": None, "chunk": chunk,
-                           "ticks_per_vehicle": ticks, "runs": {}}
+                           "ticks_per_vehicle": ticks, "sensors": sensors, "runs": {}}
     for n in sizes:
-        flights = [Flight("pid", "tuned", "z") for _ in range(n)]
+        flights = [Flight("pid", "tuned", "z", seed=i, sensors=sensors) for i in range(n)]
         k0, c0, t0 = batch.KERNEL_S[0], time.process_time(), time.perf_counter()
         run_flights(flights, duration_s=seconds - settle_s, settle_s=settle_s,
                     chunk_size=chunk)
@@ -89,12 +93,13 @@ def throughput(sizes: tuple[int, ...], seconds: float = 10.0, settle_s: float = 
     return out
 
 
-def plain_figure(seconds: float = 10.0, settle_s: float = 3.0) -> float:
-    """Wall seconds of one flight through ``run_scenario`` (perfect sensing)."""
+def plain_figure(seconds: float = 10.0, settle_s: float = 3.0,
+                 sensors: str = "perfect") -> float:
+    """Wall seconds of one flight through ``run_scenario``."""
     from tools.step import run_scenario
 
     t0 = time.perf_counter()
-    run_scenario("pid", "tuned", "z", "perfect", duration_s=seconds - settle_s,
+    run_scenario("pid", "tuned", "z", sensors, duration_s=seconds - settle_s,
                  settle_s=settle_s)
     return time.perf_counter() - t0
 
@@ -103,8 +108,18 @@ def batch_figures(sizes: tuple[int, ...] = (1, 100, 1000, 10_000)) -> dict[str, 
     """Every figure of the module docstring."""
     fig: dict[str, Any] = {"kernel": compile_figures()}
     fig.update(throughput(sizes))
+    if sizes:  # feedback noise against perfect sensing, side by side at one N
+        n_fb = min(max(sizes), 1000)
+        pair = {s: throughput((n_fb,), sensors=s)["runs"][str(n_fb)]
+                for s in ("perfect", "feedback-noise")}
+        fig["feedback_noise"] = {
+            "n": n_fb, "vehicle_steps_per_s": pair["feedback-noise"]["vehicle_steps_per_s"],
+            "perfect_vehicle_steps_per_s": pair["perfect"]["vehicle_steps_per_s"],
+            "cpu_ns_per_vehicle_step": pair["feedback-noise"]["cpu_ns_per_vehicle_step"],
+            "perfect_cpu_ns_per_vehicle_step": pair["perfect"]["cpu_ns_per_vehicle_step"]}
     plain = plain_figure()
     fig["plain_vehicle_s"] = round(plain, 3)
+    fig["noisy_vehicle_s"] = round(plain_figure(sensors="noisy"), 3)
     big = fig["runs"].get(str(max(sizes))) if sizes else None
     if big:
         per = big["wall_s"] / max(sizes)

@@ -342,8 +342,10 @@ def build_parser() -> argparse.ArgumentParser:
                             "applied after --gains (default: none)")
         p.add_argument("--seed", type=_int_in(0, None, "a seed"), default=0,
                        help="seed of the sensor noise and disturbances")
-        p.add_argument("--sensors", default="noisy", choices=["noisy", "perfect"],
-                       help="noisy: IMU/baro/mag/GPS models + estimator; perfect: true state")
+        p.add_argument("--sensors", default="noisy",
+                       choices=["noisy", "perfect", "feedback-noise"],
+                       help="noisy: IMU/baro/mag/GPS models + estimator; perfect: true state; "
+                            "feedback-noise: true state + the estimator's measured errors")
         p.add_argument("--rate", type=_rate, default=400.0, metavar="HZ",
                        help=f"flight-loop rate [Hz], {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g}")
         p.add_argument("--vehicle", type=Path, metavar="FILE",
@@ -409,8 +411,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gain preset to run (repeatable; default: both)")
     s.add_argument("--scenario", action="append",
                    help="scenario to run (repeatable; default: all, see --list)")
-    s.add_argument("--sensors", default="perfect", choices=["noisy", "perfect"],
-                   help="noisy: sensor models + estimator; perfect: true state")
+    s.add_argument("--sensors", default="perfect",
+                   choices=["noisy", "perfect", "feedback-noise"],
+                   help="noisy: sensor models + estimator; perfect: true state; "
+                        "feedback-noise: true state + the estimator's measured errors")
     s.add_argument("--seed", type=_int_in(0, None, "a seed"), default=0,
                    help="seed of the sensor noise")
     s.add_argument("--json", type=_out_file, metavar="FILE",

@@ -70,7 +70,9 @@ class SimConfig:
     gains: str | None = None
     """"tuned" or "thesis" written into the gains; None keeps the stored gains."""
     sensors: str = "noisy"
-    """"noisy": the IMU/baro/mag/GPS models and the estimator; "perfect": true state."""
+    """"noisy": the IMU/baro/mag/GPS models and the estimator; "perfect": true state;
+    "feedback-noise": the true state plus the estimator's measured errors
+    (sim_plant/feedback_noise.py)."""
     seed: int = 0
     vehicle_file: Path | None = None
     params_file: Path | None = None
@@ -189,7 +191,14 @@ class Simulation:
             return ComplementaryEstimator(
                 EstimatorGains(), gravity_mss=self.vehicle.airframe.gravity_mss,
                 mag_declination_rad=self.sensors.mag_declination_rad)
-        raise ValueError(f"unknown sensor model {cfg.sensors!r} (perfect or noisy)")
+        if cfg.sensors == "feedback-noise":
+            from sim_plant.feedback_noise import FeedbackNoiseEstimator
+
+            self.sensors = PerfectSensing(self.vehicle.sensors)
+            return FeedbackNoiseEstimator(self.vehicle.sensors, 1.0 / cfg.loop_rate_hz,
+                                          cfg.seed, self.vehicle.airframe.gravity_mss)
+        raise ValueError(f"unknown sensor model {cfg.sensors!r} "
+                         f"(perfect, noisy or feedback-noise)")
 
     def _watch_crash(self) -> None:
         """The simulator's impact detector (a monitor): a touchdown beyond the airframe's

@@ -26,7 +26,9 @@ Common to all scenarios
 - **Feedback**: ``--sensors perfect`` (default) gives the controllers the true state
   (PerfectSensing + TruthEstimator, as in the thesis); ``--sensors noisy`` the IMU, baro,
   magnetometer and GPS models and the complementary estimator (``--seed``, default 0, the
-  same noise for every controller).
+  same noise for every controller); ``--sensors feedback-noise`` the true state plus the
+  errors those leave in the estimate, as measured (``sim_plant/feedback_noise.py``; what
+  the batch engine flies for noisy Monte Carlo).
 - **Measured**: the true state of the plant (never the estimate).
 
 The scenarios
@@ -92,8 +94,8 @@ legend, and the largest rotor command with the Ω_max and hover-speed lines belo
 
 ``--json FILE`` writes::
 
-    {"sensors": "perfect" | "noisy", "seed": int, "duration_s": 10.0, "settle_s": 3.0,
-     "loop_rate_hz": 400.0,
+    {"sensors": "perfect" | "noisy" | "feedback-noise", "seed": int, "duration_s": 10.0,
+     "settle_s": 3.0, "loop_rate_hz": 400.0,
      "scenarios": {name: {"axis", "step", "unit", "xy_mode", "z_mode", "reference": {...},
                           "disturbance": {...} (``_dist`` only)}},
      "thesis_table_4_3": {axis: {controller: {"settling_s", "rise_s"} | null}},

@@ -9,13 +9,15 @@ Every key is optional except ``controllers`` and ``scenarios``; units are SI::
     seed = 1                     # the population's seed (vehicle i draws from
                                  # numpy default_rng([seed, i]): chunking-independent)
     controllers = ["pid", "backstepping", "smc"]
-    sensors = ["perfect"]        # "perfect" and/or "noisy" (a dimension of the sweep)
+    sensors = ["perfect"]        # "perfect", "feedback-noise" (the true state plus the
+                                 # estimator's measured errors, sim_plant/feedback_noise.py)
+                                 # and/or "noisy" (a dimension of the sweep)
     duration_s = 10.0            # measured time after the step [s] (default 10)
     settle_s = 3.0               # hold before the step [s] (default 3)
     chunk_size = 16              # vehicles per task (default 16; --chunk-size overrides)
     engine = "batch"             # the chunk runner (RUNNERS): "batch" (default) flies a
                                  # chunk at once in the compiled kernel (tools/batch;
-                                 # noisy sensing and plug-ins fall back to "plain");
+                                 # "noisy" sensing and plug-ins fall back to "plain");
                                  # "plain": one vehicle at a time through
                                  # tools.step.run_scenario
 
@@ -151,7 +153,7 @@ _SCENARIO_ENV = {"wind_speed_ms": "SIM_WIND_SPD", "wind_dir_deg": "SIM_WIND_DIR"
                  "engine_fail": "SIM_ENGINE_FAIL", "engine_mul": "SIM_ENGINE_MUL"}
 _TOP_KEYS = {"seed", "controllers", "sensors", "duration_s", "settle_s", "chunk_size",
              "engine", "scenarios", "gains", "population"}
-SENSING = ("perfect", "noisy")
+SENSING = ("perfect", "noisy", "feedback-noise")
 
 
 class SpecError(ValueError):
@@ -1055,7 +1057,7 @@ def _write_csv(summary: list[dict[str, Any]], path: Path) -> None:
 
 def format_summary(doc: dict[str, Any]) -> str:
     """The terminal table: one line per group."""
-    lines = [f"{'controller':<13}{'gains':<14}{'scenario':<11}{'sensing':<8}{'runs':>5} "
+    lines = [f"{'controller':<13}{'gains':<14}{'scenario':<11}{'sensing':<15}{'runs':>5} "
              f"{'success':>8} {'settle p5/p50/p95 [s]':>23} {'worst':>7} {'bound':>6} "
              f"{'OS p95 %':>8} {'tilt max':>8}"]
 
@@ -1066,7 +1068,7 @@ def format_summary(doc: dict[str, Any]) -> str:
         st = d["settling_s"]
         settle = "–" if st is None else f"{st['p5']:.2f}/{st['p50']:.2f}/{st['p95']:.2f}"
         lines.append(
-            f"{d['controller']:<13}{d['gains']:<14}{d['scenario']:<11}{d['sensors']:<8}"
+            f"{d['controller']:<13}{d['gains']:<14}{d['scenario']:<11}{d['sensors']:<15}"
             f"{d['runs']:>5} {100 * d['success_rate']:>7.1f}% {settle:>23} "
             f"{q(st, 'worst'):>7} {q(d['bound_s'], 'p50'):>6} "
             f"{q(d['overshoot_pct'], 'p95', '{:.1f}'):>8} "

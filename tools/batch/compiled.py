@@ -7,7 +7,8 @@ copied, once per law, into ``<cache>/batch-<hash>/kernel_<law>.py`` and imported
 there, where ``<hash>`` is a SHA-256 over the template and its constants
 (``layout.py``), every ``flightcore/laws`` source, ``sim_plant/fast_dynamics.py``,
 ``sim_plant/dynamics.py`` (the plant kernel and its reference), ``sim_plant/environment.py``
-(whose arithmetic the kernel's world follows) and numba's version: an edit to any of
+(whose arithmetic the kernel's world follows), ``sim_plant/feedback_noise.py`` and numba's
+version: an edit to any of
 them names a new directory, whose numba cache starts empty. ``<cache>`` is
 ``$MAVQUAD_CACHE_DIR``, else ``$XDG_CACHE_HOME/mavquad``, else ``~/.cache/mavquad``.
 
@@ -43,7 +44,7 @@ def sources() -> list[Path]:
     laws = sorted((_ROOT / "flightcore" / "laws").glob("*.py"))
     return [_TEMPLATE, _TEMPLATE.with_name("layout.py"), *laws,
             _ROOT / "sim_plant" / "fast_dynamics.py", _ROOT / "sim_plant" / "dynamics.py",
-            _ROOT / "sim_plant" / "environment.py"]
+            _ROOT / "sim_plant" / "environment.py", _ROOT / "sim_plant" / "feedback_noise.py"]
 
 
 def source_hash(files: list[Path] | None = None) -> str:

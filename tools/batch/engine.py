@@ -1,12 +1,13 @@
 """The batch engine: N vehicles through the step scenarios at once, without MAVLink.
 
-Each flight is what ``tools.step.run_scenario(..., sensors="perfect")`` flies (same
+Each flight is what ``tools.step.run_scenario(..., sensors="perfect")`` (or
+``"feedback-noise"``: the true state plus ``sim_plant.feedback_noise``'s noise) flies (same
 vehicle, nominal model, gains, world, initial attitude, settle and step), and comes back
 as the same :class:`tools.step.RunResult`, its metrics streamed inside the kernel
 (``tools/batch/kernel.py``) rather than computed from kept trajectories. Flights the
 kernel cannot fly go through ``run_scenario`` one by one (the plain path): a plug-in
 controller (plain Python, not compiled), noisy sensing (the estimator is not vectorised
-in this engine, nor is sensor noise on the feedback), an environment with impulses of its
+in this engine; ``"feedback-noise"`` is its stand-in), an environment with impulses of its
 own or motor faults that start later than t = 0, a start leaning beyond the arming check
 (run_scenario refuses it at once).
 
@@ -36,6 +37,7 @@ import numpy as np
 
 from flightcore.laws import records
 from flightcore.types import Reference, XyMode, ZMode
+from sim_plant import feedback_noise as fbn
 from sim_plant.dynamics import ModelCoefficients
 from sim_plant.environment import Environment
 from sim_plant.fast_dynamics import pack_coefficients, rk4_step_fast
@@ -275,9 +277,13 @@ def _threads() -> int:
     return numba.config.NUMBA_NUM_THREADS
 
 
+KERNEL_SENSING = ("perfect", "feedback-noise")
+"""The sensor models the kernel flies (noisy sensing needs the estimator)."""
+
+
 def compilable(f: Flight) -> bool:
     """The kernel can fly it (else it goes through ``run_scenario``)."""
-    return f.controller in compiled.LAW_MODULES and f.sensors == "perfect"
+    return f.controller in compiled.LAW_MODULES and f.sensors in KERNEL_SENSING
 
 
 def run_flights(flights: Sequence[Flight], *, duration_s: float = 10.0,
@@ -352,6 +358,8 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
     tab_rows: list[np.ndarray] = []
     world = np.zeros(n, np.int64)
     impulse = np.zeros((n, 6))
+    fb_seed = np.ones((n, 6), np.int64)
+    fb_coef = np.zeros((n, 4, fbn.N_CH))
     worlds: list[_World | None] = []
     refused = [""] * n
     hold_r, step_r = ref_row(scn.hold_reference()), ref_row(scn.step_reference())
@@ -390,6 +398,10 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         s0[j] = (0.0, 0.0, 0.0, 0.0, START_ALT_M, 0.0, phi0, 0.0, th0, 0.0, psi0, 0.0)
         eff[j] = wd.eff
         world[j] = wd.flags
+        if f.sensors == "feedback-noise":
+            world[j] |= L.W_FB_NOISE
+            fb_seed[j] = fbn.seed_state(f.seed)
+            fb_coef[j] = fbn.coefficients(vehicle.sensors, dt)
         t0 = t_step + DIST_T_S
         impulse[j, :3] = scn.force_nwu_n
         impulse[j, 3:] = scn.torque_n
@@ -467,12 +479,12 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
     if len(ok) < n:  # fly only the accepted ones (compact copies)
         arrays = [a[sel] for a in (coef, cfg, eff, gains, lstate, model, s0, w0, rates0,
                                    ref_hold, ref_step, tab_of, world, gusts, n_gusts, gauss,
-                                   impulse)]
+                                   impulse, fb_seed, fb_coef)]
         slot_k = slot[sel]
         acc_k, why_k_, whyk_k, whyv_k = acc[sel], why[sel], why_k[sel], why_v[sel]
     else:
         arrays = [coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
-                  tab_of, world, gusts, n_gusts, gauss, impulse]
+                  tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef]
         slot_k, acc_k, why_k_, whyk_k, whyv_k = slot, acc, why, why_k, why_v
     axis = _AXIS_INDEX[scn.axis]
     dist_t = DIST_T_S if scn.disturbed else -1.0
@@ -488,7 +500,7 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
     for pos, j in enumerate(ok):
         f = flights[j]
         su, vehicle = setups[j]
-        res = RunResult(controller, f.gains, scn.name, "perfect", f.seed,
+        res = RunResult(controller, f.gains, scn.name, f.sensors, f.seed,
                         overrides=dict(f.overrides))
         res.bound_s = settling_bound_s(vehicle, scn.axis, scn.step, su.max_tilt)
         _finish(res, acc_k[pos], int(why_k_[pos]), int(whyk_k[pos]), whyv_k[pos], dt,

@@ -12,6 +12,9 @@ flightcore/flight_controller.py FlightController.tick, sim_plant/plant.py Plant.
 1. perfect sensing: the estimate is the plant state, ψ wrapped to (−π, π] (as
    ``Plant.truth``); the body rates the supervisor checks are the plant kernel's
    (``rk4_step_fast``'s ``accel_out[3:6]`` arithmetic, as ``PerfectSensing``'s IMU);
+   where the vehicle has W_FB_NOISE, that estimate plus the feedback noise
+   (``sim_plant.feedback_noise``: its own functions, its generator's state per vehicle,
+   one noise step per tick as ``FeedbackNoiseEstimator.update``, one in the pre-roll);
 2. the reference: the hold reference, the step reference from the step's time on; or,
    where the gain set shapes steps (SHP_ENABLE), the shaped reference of that tick,
    computed once per chunk and gain set by the flight controller's own
@@ -39,6 +42,7 @@ from flightcore.laws import common
 from flightcore.laws import pid as law
 from flightcore.laws.mixer import mix
 from flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ
+from sim_plant import feedback_noise as fbn
 from sim_plant.environment import WIND_TURB_TC_S as TURB_TC_S
 from sim_plant.fast_dynamics import rk4_advance_fast
 from tools.batch.layout import (
@@ -88,6 +92,7 @@ from tools.batch.layout import (
     SUP_RATE,
     SUP_TILT,
     TILT,
+    W_FB_NOISE,
     W_GUST,
     W_IMPULSE,
     W_WIND,
@@ -173,8 +178,9 @@ def body_rates(s, rates):
 
 @njit(cache=True, fastmath=False)
 def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
-            tab_of, world, gusts, n_gusts, gauss, impulse, ref_tab, n_settle, n_meas, axis,
-            step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot):
+            tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, ref_tab,
+            n_settle, n_meas, axis, step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj,
+            traj_slot):
     """Fly vehicle ``i`` (arguments: :func:`fly`)."""
     c = coef[i]
     f = cfg[i]
@@ -243,6 +249,15 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     a[A_CHAT_N] = 0.0
     a[A_LAST] = -1.0
     why[i] = OK
+    noisy = (wv & W_FB_NOISE) != 0
+    fst = fb_seed[i].copy()
+    fc = fb_coef[i]
+    fbias = np.zeros(12)
+    fn = np.zeros(12)
+    fw = np.zeros(12)
+    if noisy:  # FeedbackNoiseEstimator: built (reset), then the pre-roll's update
+        fbn.start(fst, fc[2], fc[3], fbias, fn, fw)
+        fbn.advance(fst, fc[0], fc[1], fn, fw)
     n_total = n_settle + n_meas
     for k in range(n_total + 1):
         km = k - n_settle  # measured tick index (0: the state at the step)
@@ -281,6 +296,11 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
         for j in range(12):
             x[j] = s[j]
         x[IPSI] = common.wrap_pi(s[IPSI])
+        ct_est = ct
+        if noisy:
+            fbn.advance(fst, fc[0], fc[1], fn, fw)
+            fbn.apply(x, fbias, fn)
+            ct_est = math.cos(x[IPHI]) * math.cos(x[ITH])
         t = n_steps * h
         # ---- 2 reference, 3 law and mixer
         if tab >= 0:  # a shaped reference (flightcore/step_shaping.py), tick by tick
@@ -296,9 +316,9 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
         stop = OK
         if not math.isfinite(m1 + m2 + m3 + m4 + u1 + u2 + u3 + u4):
             stop = SUP_NONFINITE
-        elif not ct >= sup_cos:
+        elif not ct_est >= sup_cos:
             stop = SUP_TILT
-            why_v[i, 0] = math.acos(max(-1.0, min(1.0, ct)))
+            why_v[i, 0] = math.acos(max(-1.0, min(1.0, ct_est)))
         else:
             # |p| <= |φ̇| + |ψ̇|, |q|, |r| <= |ϑ̇| + |ψ̇|: the rates proper only near the limit
             if not have_rates and (abs(s[7]) + abs(s[11]) > sup_rate
@@ -392,9 +412,8 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
 
 @njit(cache=True, fastmath=False, parallel=True)
 def fly(coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step, tab_of,
-        world, gusts, n_gusts, gauss, impulse, ref_tab, n_settle, n_meas, axis, step, pre,
-        dist_t, n_ss,
-        acc, why, why_k, why_v, traj, traj_slot):
+        world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, ref_tab, n_settle, n_meas,
+        axis, step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot):
     """Fly every vehicle of a chunk through the settle and the measured ticks.
 
     Per vehicle i: ``coef[i]`` the plant (``fast_dynamics.pack_coefficients``), ``cfg[i]``
@@ -403,10 +422,13 @@ def fly(coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step
     body rates, ``ref_hold[i]``/``ref_step[i]`` the references (records.R_*), or where
     ``tab_of[i] >= 0`` the shaped reference ``ref_tab[tab_of[i], k]`` of tick k, ``world[i]``
     the W_* flags, ``gusts[i, :n_gusts[i]]`` (t0, Fx, Fy, Fz), ``gauss[i]`` its normals,
-    ``impulse[i]`` the pulse's force and torque. Outputs: ``acc[i]`` (A_*), ``why[i]``,
+    ``impulse[i]`` the pulse's force and torque, ``fb_seed[i]`` (6 int64) and
+    ``fb_coef[i]`` (4, 12) the feedback noise's generator state and coefficients
+    (``sim_plant.feedback_noise``; read where W_FB_NOISE). Outputs: ``acc[i]`` (A_*), ``why[i]``,
     ``why_k[i]``, ``why_v[i]`` (reason code, tick since the step, values), trajectories in
     ``traj[traj_slot[i]]`` where ``traj_slot[i] >= 0``."""
     for i in prange(coef.shape[0]):
         fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
-                tab_of, world, gusts, n_gusts, gauss, impulse, ref_tab, n_settle, n_meas, axis,
-                step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot)
+                tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, ref_tab,
+                n_settle, n_meas, axis, step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj,
+                traj_slot)

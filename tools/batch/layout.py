@@ -11,6 +11,7 @@ N_CFG = 24
 W_WIND = 1  # mean wind or turbulence
 W_GUST = 2
 W_IMPULSE = 4
+W_FB_NOISE = 8  # sensors = "feedback-noise" (sim_plant/feedback_noise.py)
 # ---- outputs: acc[i, ...] streamed metrics -------------------------------------------
 (A_LO, A_UP, A_REACHED, A_LAST_OUT, A_YMAX, A_SS_SUM, A_SQ_SUM, A_DIST_PEAK,
  A_DIST_LAST_OUT, A_SAT, A_MIN_COS, A_CHAT_SUM, A_CHAT_N, A_LAST) = range(14)
