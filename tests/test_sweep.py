@@ -119,6 +119,13 @@ def test_cli_answers_a_bad_spec_with_exit_2(tmp_path: Path,
     assert not (tmp_path / "o" / "results.parquet").exists()
 
 
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "examples").glob("*.toml")))
+def test_the_example_specs_parse(name: str) -> None:
+    """Every sweep spec in examples/ is valid, sensing and all (the README runs them)."""
+    spec = parse_spec((ROOT / "examples" / name).read_text(), name)
+    assert spec.combos()
+
+
 def test_gain_designs_expand() -> None:
     s = parse_spec("""
     controllers = ["pid", "smc"]
