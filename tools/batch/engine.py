@@ -88,6 +88,11 @@ class _ControllerSetup:
 
 
 _SETUPS: dict[Any, _ControllerSetup] = {}
+_SETUPS_BY_ID: dict[Any, tuple[Vehicle, _ControllerSetup]] = {}
+"""The same, keyed on the nominal vehicle object's id (it is kept, so the id stays its)."""
+_SIM_DEFAULTS: dict[str, float] = {}
+_ROWS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+"""A setup's gains and model as records (by the setup's id)."""
 _DEFAULT_VEHICLE: list[Vehicle] = []
 
 
@@ -104,9 +109,14 @@ def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
 
     own = tuple(sorted((k, float(v)) for k, v in overrides.items()
                        if k not in SIM_PARAM_NAMES))
+    fast = (controller, gains, own, id(nominal))
+    hit = _SETUPS_BY_ID.get(fast)
+    if hit is not None and hit[0] is nominal:  # (the same object: skip its repr)
+        return hit[1]
     key = (controller, gains, own, repr(nominal))
     got = _SETUPS.get(key)
     if got is not None:
+        _SETUPS_BY_ID[fast] = (nominal, got)
         return got
     sim = Simulation(SimConfig(controller=controller, gains=gains, sensors="perfect",
                                initial_alt_m=10.0, battery="ideal", vehicle=nominal,
@@ -132,6 +142,7 @@ def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
         mix=(mx.b, mx.d, mx.w2_min, mx.w2_max), hold0=bool(fc.mix.saturated),
         shaper=fc.step_shaper if fc.step_shaper.enabled else None)
     _SETUPS[key] = got
+    _SETUPS_BY_ID[fast] = (nominal, got)
     return got
 
 
@@ -199,14 +210,18 @@ def _world(f: Flight, vehicle: Vehicle, n_ticks: int, t_end: float, disturbed: b
         raise Unsupported("an environment with its own impulses")
     if any(m.t_s > 0.0 for m in env.motor_faults):
         raise Unsupported("a motor fault after t = 0")
-    env = _copy_env(env)
-    faults = SimFaults(env, seed=f.seed)  # SIM_* → wind, motor multipliers (as Simulation)
-    faults.load({d.name: d.default for d in sim_param_defs()})
-    for name, value in vehicle.faults.items():
-        faults.on_param(name, float(value))
-    for name, value in f.overrides.items():
-        if name in SIM_PARAM_NAMES:
+    sim_over = [(k, v) for k, v in f.overrides.items() if k in SIM_PARAM_NAMES]
+    if f.environment is not None or vehicle.faults or sim_over:
+        env = _copy_env(env)
+        faults = SimFaults(env, seed=f.seed)  # SIM_* → wind, motor multipliers (as Simulation)
+        if not _SIM_DEFAULTS:
+            _SIM_DEFAULTS.update({d.name: d.default for d in sim_param_defs()})
+        faults.load(dict(_SIM_DEFAULTS))
+        for name, value in vehicle.faults.items():
             faults.on_param(name, float(value))
+        for name, value in sim_over:
+            faults.on_param(name, float(value))
+    # (else: a fresh calm Environment, which the SIM_* defaults leave calm)
     w = _World()
     if env.is_calm and not disturbed:
         return w
@@ -392,8 +407,12 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         worlds.append(wd)
         air, mot = vehicle.airframe, vehicle.motors
         coef[j] = pack_coefficients(ModelCoefficients.from_airframe(air))
-        records.fill(gains[j], su.gains)
-        records.fill(model[j], su.model)
+        rows = _ROWS.get(id(su))
+        if rows is None:  # (the setups are kept in _SETUPS: their ids stay theirs)
+            rows = _ROWS[id(su)] = (records.to_record(su.gains, gdt),
+                                    records.to_record(su.model, records.MODEL_DTYPE))
+        gains[j] = rows[0][0]
+        model[j] = rows[1][0]
         phi0, th0, psi0 = f.initial_euler_rad
         s0[j] = (0.0, 0.0, 0.0, 0.0, START_ALT_M, 0.0, phi0, 0.0, th0, 0.0, psi0, 0.0)
         eff[j] = wd.eff
