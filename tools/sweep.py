@@ -1099,11 +1099,13 @@ def write_figures(spec: SweepSpec, out: Path) -> list[Path]:
 
     df = pd.read_parquet(out / "results.parquet")
     paths: list[Path] = []
+    several = len(spec.sensors) > 1  # (then each sensing is a curve of its own)
     for scn, g in df.groupby("scenario", sort=False):
         fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-        for (ctrl, gains), h in g.groupby(["controller", "gains"], sort=False):
+        for (ctrl, gains, sens), h in g.groupby(["controller", "gains", "sensors"],
+                                                 sort=False):
             x = np.sort(h["settling_s"].dropna().to_numpy())
-            label = f"{ctrl} {gains} ({len(x)}/{len(h)} settled)"
+            label = f"{ctrl} {gains}{f' {sens}' if several else ''} ({len(x)}/{len(h)} settled)"
             if len(x):
                 ax1.hist(x, bins=min(30, max(5, len(x) // 3)), alpha=0.5, label=label)
                 ax2.step(x, np.arange(1, len(x) + 1) / len(h), where="post", label=label)
@@ -1143,39 +1145,41 @@ def _heatmaps(spec: SweepSpec, df: Any, out: Path, plt: Any) -> list[Path]:
         kx, ky = list(sets[0].grid or {})
         xs = sorted({g.grid[kx] for g in sets if g.grid})
         ys = sorted({g.grid[ky] for g in sets if g.grid})
-        for ctrl in sets[0].controllers:
-            for scn in spec.scenarios:
-                med = np.full((len(ys), len(xs)), np.nan)
-                ok = np.full((len(ys), len(xs)), np.nan)
-                for g in sets:
-                    h = df[(df.gains == g.name) & (df.controller == ctrl)
-                           & (df.scenario == scn.name)]
-                    if h.empty or not g.grid:
-                        continue
-                    i, j = ys.index(g.grid[ky]), xs.index(g.grid[kx])
-                    s = h["settling_s"].dropna()
-                    med[i, j] = s.median() if len(s) else np.nan
-                    ok[i, j] = h["success"].mean()
-                fig, axs = plt.subplots(1, 2, figsize=(11, 4.2))
-                for ax, data, title, cmap in ((axs[0], med, "median settling time [s]",
-                                               "viridis_r"),
-                                              (axs[1], ok, "success rate", "RdYlGn")):
-                    im = ax.imshow(data, origin="lower", cmap=cmap, aspect="auto")
-                    ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
-                    ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
-                    ax.set_xlabel(kx)
-                    ax.set_ylabel(ky)
-                    ax.set_title(f"{ctrl}, {scn.name}: {title}")
-                    for (i, j), v in np.ndenumerate(data):
-                        ax.text(j, i, "–" if not np.isfinite(v) else f"{v:.2f}",
-                                ha="center", va="center", fontsize=8, color="k",
-                                bbox={"facecolor": "w", "alpha": 0.7, "lw": 0})
-                    fig.colorbar(im, ax=ax)
-                fig.tight_layout()
-                p = out / f"heatmap_{_safe(fam)}_{ctrl}_{_safe(scn.name)}.png"
-                fig.savefig(p, dpi=100)
-                plt.close(fig)
-                paths.append(p)
+        combos = [(c, sc, se) for c in sets[0].controllers for sc in spec.scenarios
+                  for se in spec.sensors]
+        for ctrl, scn, sens in combos:  # one figure per controller, scenario, sensing
+            tag = f"_{_safe(sens)}" if len(spec.sensors) > 1 else ""
+            med = np.full((len(ys), len(xs)), np.nan)
+            ok = np.full((len(ys), len(xs)), np.nan)
+            for g in sets:
+                h = df[(df.gains == g.name) & (df.controller == ctrl)
+                       & (df.scenario == scn.name) & (df.sensors == sens)]
+                if h.empty or not g.grid:
+                    continue
+                i, j = ys.index(g.grid[ky]), xs.index(g.grid[kx])
+                s = h["settling_s"].dropna()
+                med[i, j] = s.median() if len(s) else np.nan
+                ok[i, j] = h["success"].mean()
+            fig, axs = plt.subplots(1, 2, figsize=(11, 4.2))
+            for ax, data, title, cmap in ((axs[0], med, "median settling time [s]",
+                                           "viridis_r"),
+                                          (axs[1], ok, "success rate", "RdYlGn")):
+                im = ax.imshow(data, origin="lower", cmap=cmap, aspect="auto")
+                ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
+                ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
+                ax.set_xlabel(kx)
+                ax.set_ylabel(ky)
+                ax.set_title(f"{ctrl}, {scn.name}{', ' + sens if tag else ''}: {title}")
+                for (i, j), v in np.ndenumerate(data):
+                    ax.text(j, i, "–" if not np.isfinite(v) else f"{v:.2f}",
+                            ha="center", va="center", fontsize=8, color="k",
+                            bbox={"facecolor": "w", "alpha": 0.7, "lw": 0})
+                fig.colorbar(im, ax=ax)
+            fig.tight_layout()
+            p = out / f"heatmap_{_safe(fam)}_{ctrl}_{_safe(scn.name)}{tag}.png"
+            fig.savefig(p, dpi=100)
+            plt.close(fig)
+            paths.append(p)
     return paths
 
 
