@@ -151,3 +151,25 @@ def test_a_users_project(tmp_path: Path) -> None:
     assert len(kept) == 1, kept  # the passing tests' tlogs were deleted
     assert not list((tmp_path / "bt").rglob("*.tlog.tmp"))
     assert os.path.getsize(log) > 0
+
+
+def test_a_port_taken_before_the_vehicle_binds_it_is_picked_anew() -> None:
+    """The race of every "free port": another process binds the port picked for
+    ``--listen`` before the vehicle does. The vehicle says so and exits; the plugin picks
+    fresh ports and starts it again, and the client connects."""
+    import socket
+
+    from tools.pytest_plugin import Vehicle
+
+    v = Vehicle(speedup="max")
+    taken = v.listen_port
+    squatter = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    squatter.bind(("127.0.0.1", taken))
+    try:
+        with v:
+            c = v.connect(timeout=60)
+            assert c is not None and v.listen_port != taken
+            assert v._respawns == 1
+            assert f"udpin:127.0.0.1:{taken}" not in v.args
+    finally:
+        squatter.close()

@@ -196,4 +196,5 @@ def test_the_same_events_reach_a_ground_station_as_statustext() -> None:
         assert warning is not None, (seen, vehicle.log_text())
         assert warning.severity == 4  # MAV_SEVERITY_WARNING
         assert "Takeoff to 5.0 m" in seen
-        assert "WARNING: Not holding" in vehicle.log_text()
+        # (the same words reach its stderr a moment later: under load, after the text)
+        assert vehicle.wait_log("WARNING: Not holding"), vehicle.log_text()

@@ -191,6 +191,9 @@ class Vehicle:
         fresh = free_udp_ports(need_listen + need_out)
         self.listen_ports = listen or fresh[:need_listen]
         self.out_ports = out or fresh[need_listen:]
+        self._picked = not listen and not out
+        """Every port was picked here (then :meth:`_respawn_if_port_taken` may pick anew)."""
+        self._respawns = 0
         self._tmp: tempfile.TemporaryDirectory | None = None
         if workdir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="mavquad-vehicle-")
@@ -350,6 +353,37 @@ class Vehicle:
         """The last ``n`` lines of :meth:`log_text`."""
         return "\n".join(self.log_text().splitlines()[-n:])
 
+    def wait_log(self, text: str, timeout: float = 10.0) -> bool:
+        """Wait until ``text`` is in :meth:`log_text` (the vehicle writes its stderr lines
+        a moment after it sends the same words over MAVLink); True if it came."""
+        end = time.monotonic() + timeout
+        while text not in self.log_text():
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.05)
+        return True
+
+    def _respawn_if_port_taken(self) -> bool:
+        """The process exited because a port picked free here was taken by another
+        process before the vehicle bound it (the race every "free port" has): pick fresh
+        ports and start again, up to 3 times. True if it did."""
+        if (self.proc is None or self.proc.poll() is None or not self._picked
+                or self._respawns >= 3 or "is already in use" not in self.log_text()):
+            return False
+        self._respawns += 1
+        old = [*self.listen_ports, *self.out_ports]
+        fresh = free_udp_ports(len(old))
+        pairs = list(zip(old, fresh, strict=True))
+        swap = {f"udpin:127.0.0.1:{p}": f"udpin:127.0.0.1:{q}" for p, q in pairs}
+        swap.update({f"udpout:127.0.0.1:{p}": f"udpout:127.0.0.1:{q}" for p, q in pairs})
+        self.args = [swap.get(a, a) for a in self.args]
+        n = len(self.listen_ports)
+        self.listen_ports, self.out_ports = fresh[:n], fresh[n:]
+        if self._log is not None:
+            self._log.close()
+        self.start()
+        return True
+
     # ------------------------------------------------------------------ pymavlink clients
     def connect(self, source_system: int = 255, source_component: int = 190,
                 timeout: float = 40.0, *, index: int = 0, signing_key: bytes | None = None,
@@ -373,6 +407,12 @@ class Vehicle:
                 c.target_system, c.target_component = hb.get_srcSystem(), 1
                 return c
             if self.proc is not None and self.proc.poll() is not None:
+                if self._respawn_if_port_taken():
+                    c.close()
+                    self.clients.remove(c)
+                    return self.connect(source_system, source_component, timeout,
+                                        index=index, signing_key=signing_key,
+                                        require=require)
                 raise RuntimeError("vehicle exited:\n" + self.log_tail())
         if not require:
             return c
