@@ -57,27 +57,7 @@ from flightcore.laws.records import (
     IYD,
     IZ,
     IZD,
-    R_AX,
-    R_AY,
-    R_AZ,
-    R_PITCH,
-    R_PITCH_ACC,
-    R_PITCH_RATE,
-    R_ROLL,
-    R_ROLL_ACC,
-    R_ROLL_RATE,
-    R_THRUST,
-    R_VX,
-    R_VY,
-    R_VZ,
-    R_X,
-    R_XYPOS,
-    R_Y,
-    R_YAW,
-    R_YAW_ACC,
-    R_YAW_RATE,
-    R_Z,
-    R_ZPOS,
+    fill_reference,
 )
 from flightcore.params import ParamDef, ParamStore
 from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
@@ -206,10 +186,6 @@ class Controller(ABC):
         """One control step: the thesis's laws for U1..U4."""
 
 
-_ZPOS = ZMode.POSITION
-_XYPOS = XyMode.POSITION
-
-
 class LawController(Controller):
     """A controller whose law is one of ``flightcore.laws``' plain functions (the built-in
     PID, backstepping and sliding mode): the law is written once there and serves this
@@ -220,7 +196,7 @@ class LawController(Controller):
     - the law-state ``s`` (integrators, ``records.*_STATE`` fields) and the nominal model
       ``mdl`` are dicts of floats made once; :meth:`reset` zeroes ``s`` in place;
     - :meth:`update` copies the estimate and the reference into the preallocated lists
-      ``x`` (12 floats, ``records``' estimate layout) and ``r`` (16 floats, its reference
+      ``x`` (12 floats, ``records``' estimate layout) and ``r`` (21 floats, its reference
       layout) and calls the law: no per-tick allocation but the returned effort.
 
     ``compiled`` (default ``flightcore.compiled.use_compiled()``: on with numba, off with
@@ -280,21 +256,7 @@ class LawController(Controller):
         x[IPHI], x[ITH], x[IPSI] = est.euler_rad
         x[IPHID], x[ITHD], x[IPSID] = est.euler_rate_rads
         r = self.r
-        r[R_X], r[R_Y], r[R_Z] = ref.pos_nwu_m
-        r[R_VX], r[R_VY], r[R_VZ] = ref.vel_nwu_ms
-        r[R_AX], r[R_AY], r[R_AZ] = ref.acc_nwu_mss
-        r[R_YAW] = ref.yaw_rad
-        r[R_YAW_RATE] = ref.yaw_rate_rads
-        r[R_ROLL] = ref.roll_rad
-        r[R_PITCH] = ref.pitch_rad
-        r[R_THRUST] = ref.thrust_n
-        r[R_ZPOS] = 1.0 if ref.z_mode == _ZPOS else 0.0
-        r[R_XYPOS] = 1.0 if ref.xy_mode == _XYPOS else 0.0
-        r[R_ROLL_RATE] = ref.roll_rate_rads  # (a shaped setpoint's feed-forward, else 0)
-        r[R_PITCH_RATE] = ref.pitch_rate_rads
-        r[R_ROLL_ACC] = ref.roll_acc_rads2
-        r[R_PITCH_ACC] = ref.pitch_acc_rads2
-        r[R_YAW_ACC] = ref.yaw_acc_rads2
+        fill_reference(r, ref)
         if self.compiled:  # the same law, njit-compiled (flightcore.compiled); the scalars
             # converted so that the call always matches the one cached signature
             u1, u2, u3, u4, phi_d, theta_d = self._kernel(

@@ -1,5 +1,5 @@
 """Layouts the laws index by: the estimate ``x`` (12 floats), the reference ``r``
-(16 floats), and the numpy structured dtypes of the nominal model, of each law's gains
+(21 floats), and the numpy structured dtypes of the nominal model, of each law's gains
 and of each law's state, with helpers that fill a dict (the plain path) or a record (the
 batch) from a ``PlantModel`` or from the controller's parameter values.
 
@@ -32,6 +32,31 @@ R_ZPOS = 1.0 for z position control (0.0: thrust), R_XYPOS = 1.0 for x/y positio
 control (0.0: attitude setpoints); then the feed-forward of a shaped attitude setpoint
 (``flightcore/step_shaping.py``; 0 otherwise): φ̇d, ϑ̇d [rad/s], φ̈d, ϑ̈d, ψ̈d [rad/s²]
 (``Reference.roll_rate_rads`` … ``yaw_acc_rads2``)."""
+
+
+
+def fill_reference(r: Any, ref: Any) -> None:
+    """Write ``ref`` (a ``flightcore.types.Reference``) into ``r`` (N_R floats, a list or a
+    float64 array) in the R_* layout: the one place the layout is filled, for the single
+    vehicle's law (every tick) and the batch engine's references alike."""
+    from flightcore.types import XyMode, ZMode
+
+    r[R_X], r[R_Y], r[R_Z] = ref.pos_nwu_m
+    r[R_VX], r[R_VY], r[R_VZ] = ref.vel_nwu_ms
+    r[R_AX], r[R_AY], r[R_AZ] = ref.acc_nwu_mss
+    r[R_YAW] = ref.yaw_rad
+    r[R_YAW_RATE] = ref.yaw_rate_rads
+    r[R_ROLL] = ref.roll_rad
+    r[R_PITCH] = ref.pitch_rad
+    r[R_THRUST] = ref.thrust_n
+    r[R_ZPOS] = 1.0 if ref.z_mode == ZMode.POSITION else 0.0
+    r[R_XYPOS] = 1.0 if ref.xy_mode == XyMode.POSITION else 0.0
+    r[R_ROLL_RATE] = ref.roll_rate_rads  # (a shaped setpoint's feed-forward, else 0)
+    r[R_PITCH_RATE] = ref.pitch_rate_rads
+    r[R_ROLL_ACC] = ref.roll_acc_rads2
+    r[R_PITCH_ACC] = ref.pitch_acc_rads2
+    r[R_YAW_ACC] = ref.yaw_acc_rads2
+
 
 # ------------------------------------------------------------------ the nominal model
 

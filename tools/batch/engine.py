@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from flightcore.laws import records
-from flightcore.types import Reference, XyMode, ZMode
+from flightcore.types import Reference
 from sim_plant import feedback_noise as fbn
 from sim_plant.dynamics import ModelCoefficients
 from sim_plant.environment import Environment
@@ -148,13 +148,9 @@ def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
 
 def ref_row(r: Reference) -> list[float]:
     """A ``Reference`` as the floats of ``records.R_*``."""
-    return [r.pos_nwu_m[0], r.pos_nwu_m[1], r.pos_nwu_m[2], r.vel_nwu_ms[0], r.vel_nwu_ms[1],
-            r.vel_nwu_ms[2], r.acc_nwu_mss[0], r.acc_nwu_mss[1], r.acc_nwu_mss[2], r.yaw_rad,
-            r.yaw_rate_rads, r.roll_rad, r.pitch_rad, r.thrust_n,
-            1.0 if r.z_mode == ZMode.POSITION else 0.0,
-            1.0 if r.xy_mode == XyMode.POSITION else 0.0,
-            r.roll_rate_rads, r.pitch_rate_rads, r.roll_acc_rads2, r.pitch_acc_rads2,
-            r.yaw_acc_rads2]
+    row = [0.0] * records.N_R
+    records.fill_reference(row, r)
+    return row
 
 
 def shaped_references(shaper: Any, hold: Reference, stepped: Reference, dt: float,
