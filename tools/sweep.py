@@ -1213,8 +1213,8 @@ def _worst_median(spec: SweepSpec, df: Any, out: Path, plt: Any) -> list[Path]:
                    label="desired")
         for ci, combo in enumerate(combos):
             ctrl, gains, s, sens = combo
-            if s.name != scn.name or ci != _first_combo(combos, ctrl, s.name):
-                continue  # one gain set per controller: the first
+            if s.name != scn.name or ci != _first_combo(combos, ctrl, s.name, sens):
+                continue  # one gain set per controller and sensing: the first
             h = df[(df.controller == ctrl) & (df.gains == gains.name)
                    & (df.scenario == s.name) & (df.sensors == sens)]
             for which, row in _pick(h).items():
@@ -1225,9 +1225,10 @@ def _worst_median(spec: SweepSpec, df: Any, out: Path, plt: Any) -> list[Path]:
                 st = row["settling_s"]
                 tag = ("diverged" if row["diverged"] else "not settled" if st != st
                        or st is None else f"settle {st:.2f} s")
+                sensing = f" {sens}" if len(spec.sensors) > 1 else ""
                 ax.plot(res.t, y, ls="-" if which == "median" else ":",
-                        label=f"{ctrl} {gains.name} {which} (vehicle {int(row['vehicle'])},"
-                              f" {tag})")
+                        label=f"{ctrl} {gains.name}{sensing} {which} "
+                              f"(vehicle {int(row['vehicle'])}, {tag})")
         ax.set_xlabel("time since the step [s]")
         ax.set_ylabel(f"{base.axis} [{base.unit}]")
         ax.set_title(f"{scn.name}: the worst and the median run of each controller")
@@ -1241,8 +1242,11 @@ def _worst_median(spec: SweepSpec, df: Any, out: Path, plt: Any) -> list[Path]:
     return paths
 
 
-def _first_combo(combos: list[Any], ctrl: str, scn: str) -> int:
-    return next(i for i, c in enumerate(combos) if c[0] == ctrl and c[2].name == scn)
+def _first_combo(combos: list[Any], ctrl: str, scn: str, sens: str) -> int:
+    """The index of the first combination of ``ctrl``, scenario ``scn`` and sensing
+    ``sens`` (the gain set a worst/median figure draws)."""
+    return next(i for i, c in enumerate(combos)
+                if c[0] == ctrl and c[2].name == scn and c[3] == sens)
 
 
 # --------------------------------------------------------------------------- CLI
