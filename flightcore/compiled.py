@@ -30,7 +30,6 @@ inside.
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import os
 import sys
@@ -92,14 +91,12 @@ def use_compiled() -> bool:
 
 def laws_key() -> str:
     """Hash of every ``flightcore/laws`` source file, of numba's version and of the
-    entry points' source."""
+    entry points' source (``flightcore.jitcache.source_key``)."""
     import numba
 
-    h = hashlib.sha256(numba.__version__.encode() + _SOURCE.encode())
-    for f in sorted(_LAWS_DIR.glob("*.py")):
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    from flightcore.jitcache import source_key
+
+    return source_key(_LAWS_DIR.glob("*.py"), extra=numba.__version__ + _SOURCE)[:16]
 
 
 def cache_dir() -> Path:

@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
+from flightcore.laws.common import wrap_pi
 from flightcore.laws.shaping import lag_step, plan, sample, z_limits
 from flightcore.params import ParamDef, ParamStore
 from flightcore.types import Reference, XyMode, ZMode
@@ -112,10 +113,6 @@ def shaping_param_defs() -> list[ParamDef]:
                  "Step shaping: lag of the vertical and angular accelerations behind their "
                  "commands (the rotor lag)"),
     ]
-
-
-def _wrap_pi(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 class _Move:
@@ -265,7 +262,7 @@ class StepShaper:
                                    (ref.pitch_rad,), self.tau)
         if xy != _RATE and prev.xy_mode != _RATE and self.yw is None \
                 and ref.yaw_rate_rads == 0.0 and prev.yaw_rate_rads == 0.0:
-            dpsi = _wrap_pi(ref.yaw_rad - prev.yaw_rad)
+            dpsi = wrap_pi(ref.yaw_rad - prev.yaw_rad)
             if abs(dpsi) > ANG_JUMP_RAD:
                 acc, jerk = self.yaw
                 a = self._rate_capped(acc, dpsi)
@@ -326,11 +323,11 @@ class StepShaper:
         m = self.yw
         if m is not None:
             if ref.xy_mode == _RATE or ref.yaw_rate_rads != 0.0 \
-                    or abs(_wrap_pi(ref.yaw_rad - m.target[0])) > _TARGET_TOL or t >= m.end:
+                    or abs(wrap_pi(ref.yaw_rad - m.target[0])) > _TARGET_TOL or t >= m.end:
                 self.yw = None
             else:
                 s, out.yaw_rate_rads, out.yaw_acc_rads2 = m.next(t, dt)
-                out.yaw_rad = _wrap_pi(m.start[0] + s)
+                out.yaw_rad = wrap_pi(m.start[0] + s)
         self.active = not (self.h is None and self.v is None and self.roll is None
                            and self.pitch is None and self.yw is None)
         return out if self.active else ref  # (every move over or overtaken: the raw one)

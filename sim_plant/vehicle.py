@@ -64,6 +64,12 @@ class GroundSpec:
     crash_tilt_rad: float
 
 
+SENSOR_MODELS = ("perfect", "noisy", "feedback-noise")
+"""How a vehicle's sensing is flown (``SimConfig.sensors``, ``--sensors``, a sweep's
+``sensors``): the true state; the sensor models and the estimator; the true state plus the
+``fb_*`` noise of :class:`SensorSpec` (sim_plant/feedback_noise.py)."""
+
+
 @dataclass(frozen=True, slots=True)
 class SensorSpec:
     imu_rate_hz: float

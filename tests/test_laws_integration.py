@@ -55,6 +55,15 @@ def law_inputs(est: StateEstimate, ref: Reference) -> tuple[list[float], list[fl
     return x, r
 
 
+def _random_estimate(rng: random.Random) -> StateEstimate:
+    """An estimate anywhere in the flight envelope (position, velocity, attitude, rates)."""
+    return StateEstimate(
+        pos_nwu_m=(rng.uniform(-9, 9), rng.uniform(-9, 9), rng.uniform(0, 20)),
+        vel_nwu_ms=(rng.uniform(-4, 4), rng.uniform(-4, 4), rng.uniform(-4, 4)),
+        euler_rad=(rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(-3, 3)),
+        euler_rate_rads=(rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-3, 3)))
+
+
 @pytest.mark.parametrize("name", list(LAWS))
 def test_built_in_controllers_are_their_laws(name: str) -> None:
     cls = REGISTRY[name]
@@ -183,11 +192,7 @@ def test_plugin_api_equals_the_built_in_law(name: str) -> None:
     s = records.state_dict(name)
     mdl = records.model_dict(MODEL)
     for k in range(400):
-        est = StateEstimate(
-            pos_nwu_m=(rng.uniform(-9, 9), rng.uniform(-9, 9), rng.uniform(0, 20)),
-            vel_nwu_ms=(rng.uniform(-4, 4), rng.uniform(-4, 4), rng.uniform(-4, 4)),
-            euler_rad=(rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(-3, 3)),
-            euler_rate_rads=(rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-3, 3)))
+        est = _random_estimate(rng)
         ref = Reference(
             xy_mode=XyMode.POSITION if k % 2 else XyMode.ATTITUDE,
             z_mode=ZMode.POSITION if k % 4 < 2 else ZMode.THRUST,
@@ -265,11 +270,7 @@ def test_compiled_switch_flies_the_same_numbers(name: str) -> None:
                               save=False).ok
             plain.configure()
             fast.configure()
-        est = StateEstimate(
-            pos_nwu_m=(rng.uniform(-9, 9), rng.uniform(-9, 9), rng.uniform(0, 20)),
-            vel_nwu_ms=(rng.uniform(-4, 4), rng.uniform(-4, 4), rng.uniform(-4, 4)),
-            euler_rad=(rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(-3, 3)),
-            euler_rate_rads=(rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-3, 3)))
+        est = _random_estimate(rng)
         ref = Reference(
             xy_mode=XyMode.POSITION if k % 2 else XyMode.ATTITUDE,
             z_mode=ZMode.POSITION if k % 4 < 2 else ZMode.THRUST,

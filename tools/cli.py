@@ -28,7 +28,10 @@ from flightcore.controllers.base import PluginError
 from flightcore.params import ParamFileError, ParamValueError
 from flightcore.storage import StoredFileError
 from mavlink_bridge.links import LinkError, check_link_url
-from sim_plant.vehicle import VehicleFileError
+from sim_plant.vehicle import SENSOR_MODELS, VehicleFileError
+
+SENSORS_HELP = ("perfect: true state; noisy: IMU/baro/mag/GPS models + estimator; "
+                "feedback-noise: true state + the estimator's measured errors")
 
 DEFAULT_OUT = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]
 DEFAULT_LISTEN = ["udpin:127.0.0.1:14560"]
@@ -342,10 +345,8 @@ def build_parser() -> argparse.ArgumentParser:
                             "applied after --gains (default: none)")
         p.add_argument("--seed", type=_int_in(0, None, "a seed"), default=0,
                        help="seed of the sensor noise and disturbances")
-        p.add_argument("--sensors", default="noisy",
-                       choices=["noisy", "perfect", "feedback-noise"],
-                       help="noisy: IMU/baro/mag/GPS models + estimator; perfect: true state; "
-                            "feedback-noise: true state + the estimator's measured errors")
+        p.add_argument("--sensors", default="noisy", choices=SENSOR_MODELS,
+                       help=SENSORS_HELP)
         p.add_argument("--rate", type=_rate, default=400.0, metavar="HZ",
                        help=f"flight-loop rate [Hz], {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g}")
         p.add_argument("--vehicle", type=Path, metavar="FILE",
@@ -411,10 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gain preset to run (repeatable; default: both)")
     s.add_argument("--scenario", action="append",
                    help="scenario to run (repeatable; default: all, see --list)")
-    s.add_argument("--sensors", default="perfect",
-                   choices=["noisy", "perfect", "feedback-noise"],
-                   help="noisy: sensor models + estimator; perfect: true state; "
-                        "feedback-noise: true state + the estimator's measured errors")
+    s.add_argument("--sensors", default="perfect", choices=SENSOR_MODELS, help=SENSORS_HELP)
     s.add_argument("--seed", type=_int_in(0, None, "a seed"), default=0,
                    help="seed of the sensor noise")
     s.add_argument("--json", type=_out_file, metavar="FILE",

@@ -45,7 +45,7 @@ from sim_plant.environment import Environment
 from sim_plant.faults import SimFaults, sim_param_defs
 from sim_plant.plant import Plant
 from sim_plant.sensors import PerfectSensing, SensorSuite
-from sim_plant.vehicle import Vehicle, VehicleFileError, load_vehicle
+from sim_plant.vehicle import SENSOR_MODELS, Vehicle, VehicleFileError, load_vehicle
 from tools.onboard_log import OnboardLog, log_param_defs, onboard_log_dir
 
 
@@ -198,7 +198,7 @@ class Simulation:
             return FeedbackNoiseEstimator(self.vehicle.sensors, 1.0 / cfg.loop_rate_hz,
                                           cfg.seed, self.vehicle.airframe.gravity_mss)
         raise ValueError(f"unknown sensor model {cfg.sensors!r} "
-                         f"(perfect, noisy or feedback-noise)")
+                         f"(one of {', '.join(SENSOR_MODELS)})")
 
     def _watch_crash(self) -> None:
         """The simulator's impact detector (a monitor): a touchdown beyond the airframe's

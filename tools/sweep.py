@@ -124,6 +124,8 @@ from typing import Any
 
 import numpy as np
 
+from sim_plant.vehicle import SENSOR_MODELS
+
 RUNNERS: dict[str, str] = {"plain": "tools.sweep:run_chunk_plain",
                            "batch": "tools.batch.sweep:run_chunk_batch"}
 """Chunk runners by name (the spec's ``engine``): "module:function", imported on the
@@ -153,7 +155,6 @@ _SCENARIO_ENV = {"wind_speed_ms": "SIM_WIND_SPD", "wind_dir_deg": "SIM_WIND_DIR"
                  "engine_fail": "SIM_ENGINE_FAIL", "engine_mul": "SIM_ENGINE_MUL"}
 _TOP_KEYS = {"seed", "controllers", "sensors", "duration_s", "settle_s", "chunk_size",
              "engine", "scenarios", "gains", "population"}
-SENSING = ("perfect", "noisy", "feedback-noise")
 
 
 class SpecError(ValueError):
@@ -324,8 +325,8 @@ class _Checker:
         if isinstance(sensors, str):
             sensors = [sensors]
         if (not isinstance(sensors, list) or not sensors
-                or any(s not in SENSING for s in sensors)):
-            self.err("sensors", f"must be a list of {', '.join(SENSING)}, got {sensors!r}")
+                or any(s not in SENSOR_MODELS for s in sensors)):
+            self.err("sensors", f"must be a list of {', '.join(SENSOR_MODELS)}, got {sensors!r}")
             sensors = ["perfect"]
         duration = self.number(doc, "duration_s", 10.0, lo=0.1, hi=600.0)
         settle = self.number(doc, "settle_s", 3.0, lo=0.0, hi=60.0)

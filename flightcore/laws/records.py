@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from flightcore.types import XyMode, ZMode
+
 N_X = 12
 IX, IXD, IY, IYD, IZ, IZD, IPHI, IPHID, ITH, ITHD, IPSI, IPSID = range(N_X)
 
@@ -34,13 +36,13 @@ control (0.0: attitude setpoints); then the feed-forward of a shaped attitude se
 (``Reference.roll_rate_rads`` … ``yaw_acc_rads2``)."""
 
 
+_ZPOS, _XYPOS = ZMode.POSITION, XyMode.POSITION
+
 
 def fill_reference(r: Any, ref: Any) -> None:
     """Write ``ref`` (a ``flightcore.types.Reference``) into ``r`` (N_R floats, a list or a
     float64 array) in the R_* layout: the one place the layout is filled, for the single
     vehicle's law (every tick) and the batch engine's references alike."""
-    from flightcore.types import XyMode, ZMode
-
     r[R_X], r[R_Y], r[R_Z] = ref.pos_nwu_m
     r[R_VX], r[R_VY], r[R_VZ] = ref.vel_nwu_ms
     r[R_AX], r[R_AY], r[R_AZ] = ref.acc_nwu_mss
@@ -49,8 +51,8 @@ def fill_reference(r: Any, ref: Any) -> None:
     r[R_ROLL] = ref.roll_rad
     r[R_PITCH] = ref.pitch_rad
     r[R_THRUST] = ref.thrust_n
-    r[R_ZPOS] = 1.0 if ref.z_mode == ZMode.POSITION else 0.0
-    r[R_XYPOS] = 1.0 if ref.xy_mode == XyMode.POSITION else 0.0
+    r[R_ZPOS] = 1.0 if ref.z_mode == _ZPOS else 0.0
+    r[R_XYPOS] = 1.0 if ref.xy_mode == _XYPOS else 0.0
     r[R_ROLL_RATE] = ref.roll_rate_rads  # (a shaped setpoint's feed-forward, else 0)
     r[R_PITCH_RATE] = ref.pitch_rate_rads
     r[R_ROLL_ACC] = ref.roll_acc_rads2

@@ -10,7 +10,8 @@ there, where ``<hash>`` is a SHA-256 over the template and its constants
 (whose arithmetic the kernel's world follows), ``sim_plant/feedback_noise.py`` and numba's
 version: an edit to any of
 them names a new directory, whose numba cache starts empty. ``<cache>`` is
-``$MAVQUAD_CACHE_DIR``, else ``$XDG_CACHE_HOME/mavquad``, else ``~/.cache/mavquad``.
+``flightcore.compiled.cache_dir()`` (the compiled laws' own): ``$MAVQUAD_CACHE_DIR``, else
+``$XDG_CACHE_HOME/mavquad``, else ``~/.cache/mavquad``.
 
 The threading layer is pinned to numba's ``workqueue`` (no OpenMP spin-waiting: STYLE.md,
 "Threads"); the tick loop runs inside the kernel, so a launch per chunk costs nothing
@@ -19,13 +20,14 @@ that matters.
 
 from __future__ import annotations
 
-import hashlib
 import importlib.util
 import os
 import sys
 import time
 from pathlib import Path
 from types import ModuleType
+
+from flightcore.compiled import cache_dir
 
 LAW_MODULES = {"pid": "pid", "backstepping": "backstepping", "smc": "smc"}
 """Controller name → its module in ``flightcore.laws`` (the laws the kernel compiles)."""
@@ -48,24 +50,14 @@ def sources() -> list[Path]:
 
 
 def source_hash(files: list[Path] | None = None) -> str:
-    """16 hex digits of SHA-256 over ``files`` (default :func:`sources`) and numba's
-    version."""
+    """16 hex digits of ``flightcore.jitcache.source_key`` over ``files`` (default
+    :func:`sources`) and numba's version."""
     import numba
 
-    h = hashlib.sha256(numba.__version__.encode())
-    for f in files if files is not None else sources():
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+    from flightcore.jitcache import source_key
 
-
-def cache_root() -> Path:
-    """Where the generated kernels and their numba caches live."""
-    env = os.environ.get("MAVQUAD_CACHE_DIR")
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "mavquad"
+    return source_key(files if files is not None else sources(),
+                      extra=numba.__version__)[:16]
 
 
 def pin_threading() -> None:
@@ -78,7 +70,7 @@ def pin_threading() -> None:
 
 def kernel_path(law: str, digest: str | None = None) -> Path:
     """The generated kernel file of ``law`` for the present sources."""
-    return cache_root() / f"batch-{digest or source_hash()}" / f"kernel_{law}.py"
+    return cache_dir() / f"batch-{digest or source_hash()}" / f"kernel_{law}.py"
 
 
 def kernel(law: str) -> ModuleType:

@@ -25,6 +25,7 @@ tick: 83 kB for 13 s at 400 Hz), plus 12 floats a tick for a kept trajectory.
 
 from __future__ import annotations
 
+import functools
 import math
 import random
 import sys
@@ -85,14 +86,15 @@ class _ControllerSetup:
     shaper: Any = None
     """The flight controller's ``StepShaper`` as the pre-roll left it, if the gain set
     shapes steps (SHP_ENABLE), else None: :func:`shaped_references` runs a copy of it."""
+    gains_rec: Any = None
+    """``gains`` as a (1,) record of the law's ``records.LAW_GAINS`` dtype."""
+    model_rec: Any = None
+    """``model`` as a (1,) ``records.MODEL_DTYPE`` record."""
 
 
 _SETUPS: dict[Any, _ControllerSetup] = {}
 _SETUPS_BY_ID: dict[Any, tuple[Vehicle, _ControllerSetup]] = {}
 """The same, keyed on the nominal vehicle object's id (it is kept, so the id stays its)."""
-_SIM_DEFAULTS: dict[str, float] = {}
-_ROWS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-"""A setup's gains and model as records (by the setup's id)."""
 _DEFAULT_VEHICLE: list[Vehicle] = []
 
 
@@ -141,6 +143,8 @@ def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
         sup_tilt_cos=math.cos(sim.params["SUP_TILT_MAX"]), sup_rate=sim.params["SUP_RATE_MAX"],
         mix=(mx.b, mx.d, mx.w2_min, mx.w2_max), hold0=bool(fc.mix.saturated),
         shaper=fc.step_shaper if fc.step_shaper.enabled else None)
+    got.gains_rec = records.to_record(got.gains, records.LAW_GAINS[controller])
+    got.model_rec = records.to_record(got.model, records.MODEL_DTYPE)
     _SETUPS[key] = got
     _SETUPS_BY_ID[fast] = (nominal, got)
     return got
@@ -193,13 +197,21 @@ class _World:
     gauss: list[float] = field(default_factory=list)
 
 
+@functools.cache
+def _sim_defaults() -> dict[str, float]:
+    """The SIM_* parameters' defaults (read-only: ``SimFaults.load`` only reads it)."""
+    from sim_plant.faults import sim_param_defs
+
+    return {d.name: d.default for d in sim_param_defs()}
+
+
 def _world(f: Flight, vehicle: Vehicle, n_ticks: int, t_end: float, disturbed: bool
            ) -> _World:
     """The flight's world from the same ``Environment`` and SIM_* parameters the single
     vehicle would have; its random streams (gusts, turbulence) drawn here, per vehicle,
     in the order ``Environment`` draws them, so a result depends on nothing but the
     flight itself (not on N, the chunk or the thread)."""
-    from sim_plant.faults import SIM_PARAM_NAMES, SimFaults, sim_param_defs
+    from sim_plant.faults import SIM_PARAM_NAMES, SimFaults
 
     env = f.environment if f.environment is not None else Environment(seed=f.seed)
     if env.impulses:
@@ -210,9 +222,7 @@ def _world(f: Flight, vehicle: Vehicle, n_ticks: int, t_end: float, disturbed: b
     if f.environment is not None or vehicle.faults or sim_over:
         env = _copy_env(env)
         faults = SimFaults(env, seed=f.seed)  # SIM_* → wind, motor multipliers (as Simulation)
-        if not _SIM_DEFAULTS:
-            _SIM_DEFAULTS.update({d.name: d.default for d in sim_param_defs()})
-        faults.load(dict(_SIM_DEFAULTS))
+        faults.load(_sim_defaults())
         for name, value in vehicle.faults.items():
             faults.on_param(name, float(value))
         for name, value in sim_over:
@@ -403,12 +413,8 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         worlds.append(wd)
         air, mot = vehicle.airframe, vehicle.motors
         coef[j] = pack_coefficients(ModelCoefficients.from_airframe(air))
-        rows = _ROWS.get(id(su))
-        if rows is None:  # (the setups are kept in _SETUPS: their ids stay theirs)
-            rows = _ROWS[id(su)] = (records.to_record(su.gains, gdt),
-                                    records.to_record(su.model, records.MODEL_DTYPE))
-        gains[j] = rows[0][0]
-        model[j] = rows[1][0]
+        gains[j] = su.gains_rec[0]
+        model[j] = su.model_rec[0]
         phi0, th0, psi0 = f.initial_euler_rad
         s0[j] = (0.0, 0.0, 0.0, 0.0, START_ALT_M, 0.0, phi0, 0.0, th0, 0.0, psi0, 0.0)
         eff[j] = wd.eff
