@@ -91,14 +91,25 @@ def _stamp_cache(dispatcher: Any, key: str) -> bool:
     return True
 
 
+def functions_key(funcs: Iterable[Callable[..., Any]], deps: Iterable[Source] = (),
+                  options: dict[str, Any] | None = None, inline: Iterable[str] = ()) -> str:
+    """The cache key :func:`njit_functions` stamps on ``funcs`` compiled with ``options``
+    and ``inline``."""
+    return source_key([*funcs, *deps], extra=repr(sorted((options or {}).items()))
+                      + repr(sorted(inline)))
+
+
 def njit_functions(funcs: Sequence[Callable[..., Any]], *, deps: Iterable[Source] = (),
-                   cache: bool = True, **options: Any) -> dict[str, Any]:
+                   cache: bool = True, inline: Iterable[str] = (),
+                   **options: Any) -> dict[str, Any]:
     """``numba.njit(**options)`` of each plain function in ``funcs``, by name.
 
     Calls among ``funcs`` (by a global name bound to one of them) call the compiled
-    versions. With ``cache``, each is cached on disk under :func:`source_key` of the files
-    defining ``funcs``, of ``deps`` and of ``options``. Without numba, the plain functions
-    are returned unchanged.
+    versions. The functions named in ``inline`` are compiled with ``inline="always"``:
+    numba pastes their code into each compiled caller (numba ``developer/inlining.rst``).
+    With ``cache``, each is cached on disk under :func:`source_key` of the files
+    defining ``funcs``, of ``deps``, of ``options`` and of ``inline``. Without numba, the
+    plain functions are returned unchanged.
     """
     if not HAVE_NUMBA:
         return {f.__name__: f for f in funcs}
@@ -106,12 +117,14 @@ def njit_functions(funcs: Sequence[Callable[..., Any]], *, deps: Iterable[Source
     for f in funcs:
         if not isinstance(f, types.FunctionType):
             raise TypeError(f"{f!r} is not a plain Python function")
-    key = source_key([*funcs, *deps], extra=repr(sorted(options.items())))
+    inline = sorted(inline)
+    key = functions_key(funcs, deps, options, inline)
     module_globals: dict[int, dict[str, Any]] = {}
     dispatchers: dict[int, Any] = {}
     for f in funcs:
         g = module_globals.setdefault(id(f.__globals__), dict(f.__globals__))
-        dispatchers[id(f)] = numba.njit(**options)(_clone(f, g))  # type: ignore[union-attr]
+        opts = dict(options, inline="always") if f.__name__ in inline else options
+        dispatchers[id(f)] = numba.njit(**opts)(_clone(f, g))  # type: ignore[union-attr]
     # compiled code calls compiled code: bind the names to the dispatchers (compilation is
     # lazy, so this happens before numba reads these globals)
     for g in module_globals.values():

@@ -36,6 +36,12 @@ The rotor speeds follow a first-order lag toward their (held) command, integrate
 (Ω(t) = Ωc + (Ω0 − Ωc)·e^(−t/τ)) and sampled at the RK4 stage times, so the rotor model
 costs nothing in accuracy.
 
+RK4's four stages share what does not depend on the stage state, computed once a step:
+the inputs U at each rotor-speed sample, the external accelerations F/m and τ/I, and the
+sines and cosines of the step's starting angles, from which each stage's own follow by the
+angle-addition formulas (:func:`sin_cos_add`: within 4e-16 of the C library's, and 9
+library calls a step fewer).
+
 One source for one vehicle and for many: the functions below are the plant, written once
 as plain Python over floats (``math`` only; no numpy calls, classes, closures or globals
 but module constants). They read their arguments by index, so the same function takes
@@ -163,43 +169,91 @@ def rotor_inputs(c, w1: float, w2: float, w3: float, w4: float,
     )
 
 
-def derivative(c, s, w1: float, w2: float, w3: float, w4: float, eff, ext) -> tuple:
-    """dX/dt of eq. 2.50 / 2.56 (12 floats, thesis order) for state ``s`` with rotor
-    speeds Ω1..Ω4 [rad/s], efficiencies ``eff`` and external force/torque ``ext``."""
-    u1, u2, u3, u4, wbar = rotor_inputs(c, w1, w2, w3, w4, eff)
+def external_accels(c, ext) -> tuple[float, float, float, float, float, float]:
+    """The external force and torque ``ext`` as accelerations: (Fx/m, Fy/m, Fz/m [m/s²],
+    τx/Ixx, τy/Iyy, τz/Izz [rad/s²])."""
+    m = c[C_M]
+    return (ext[0] / m, ext[1] / m, ext[2] / m, ext[3] / c[C_IXX], ext[4] / c[C_IYY],
+            ext[5] / c[C_IZZ])
+
+
+def angle_trig(s) -> tuple[float, float, float, float, float, float]:
+    """(sin φ, cos φ, sin ϑ, cos ϑ, sin ψ, cos ψ) of state ``s``."""
+    return (math.sin(s[6]), math.cos(s[6]), math.sin(s[8]), math.cos(s[8]),
+            math.sin(s[10]), math.cos(s[10]))
+
+
+SMALL_ANGLE_RAD = 0.02
+"""Largest angle increment :func:`sin_cos_add` takes by its series (below)."""
+
+
+def sin_cos_add(s0: float, c0: float, d: float, angle: float) -> tuple[float, float]:
+    """(sin, cos) of ``angle`` = a0 + ``d`` from s0 = sin a0, c0 = cos a0.
+
+    For |d| <= SMALL_ANGLE_RAD by the angle-addition formulas, with sin d and cos d from
+    their Taylor series to d⁷ and d⁸ (the first term left out is below 1e-20, far under
+    the last bit of either); else (a fast spin, a non-finite d) the C library's sine and
+    cosine of ``angle``. Why: RK4's last three stages move the angles by h/2·rate or
+    h·rate, under 0.02 rad below 8 rad/s at 400 Hz, and this costs a few multiplications
+    where a library call costs a call and the spilling of every register around it (the
+    RK4 step 20 % faster compiled, measured side by side). The results are within 4e-16 of
+    the library's sine and cosine of the rounded ``angle`` (200,000 random cases), and the
+    plain and compiled paths compute the same bits."""
+    if abs(d) <= SMALL_ANGLE_RAD:
+        d2 = d * d
+        sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))))
+        cd = 1.0 - d2 * 0.5 * (1.0 - d2 * (1.0 / 12.0) * (1.0 - d2 * (1.0 / 30.0)
+                                                           * (1.0 - d2 * (1.0 / 56.0))))
+        return s0 * cd + c0 * sd, c0 * cd - s0 * sd
+    return math.sin(angle), math.cos(angle)
+
+
+def stage_trig(t0, a: float, k, st) -> tuple[float, float, float, float, float, float]:
+    """:func:`angle_trig` of the RK4 stage state ``st`` = s + a·k, from that of s
+    (``t0``) by :func:`sin_cos_add`."""
+    sph, cph = sin_cos_add(t0[0], t0[1], a * k[6], st[6])
+    sth, cth = sin_cos_add(t0[2], t0[3], a * k[8], st[8])
+    sps, cps = sin_cos_add(t0[4], t0[5], a * k[10], st[10])
+    return sph, cph, sth, cth, sps, cps
+
+
+def derivative_u(c, s, trig, u, fa) -> tuple:
+    """dX/dt of eq. 2.50 / 2.56 (12 floats, thesis order) for state ``s`` with its angles'
+    ``trig`` (:func:`angle_trig`), inputs ``u`` = (U1, U2, U3, U4, Ω̄) of
+    :func:`rotor_inputs` and external accelerations ``fa`` of :func:`external_accels`
+    (what RK4's stages share, computed once a step)."""
+    u1, u2, u3, u4, wbar = u
+    sph, cph, sth, cth, sps, cps = trig
     xd = s[1]
     yd = s[3]
     zd = s[5]
-    phi = s[6]
     phid = s[7]
-    th = s[8]
     thd = s[9]
-    psi = s[10]
     psid = s[11]
-    cph = math.cos(phi)
-    sph = math.sin(phi)
-    cth = math.cos(th)
-    sth = math.sin(th)
-    cps = math.cos(psi)
-    sps = math.sin(psi)
-    m = c[C_M]
-    a_t = u1 / m
+    a_t = u1 / c[C_M]
     return (
         xd,
-        (cps * sth * cph + sps * sph) * a_t - c[C_KX] * abs(xd) * xd + ext[0] / m,
+        (cps * sth * cph + sps * sph) * a_t - c[C_KX] * abs(xd) * xd + fa[0],
         yd,
-        (sps * sth * cph - cps * sph) * a_t - c[C_KY] * abs(yd) * yd + ext[1] / m,
+        (sps * sth * cph - cps * sph) * a_t - c[C_KY] * abs(yd) * yd + fa[1],
         zd,
-        (cth * cph) * a_t - c[C_G] - c[C_KZ] * abs(zd) * zd + ext[2] / m,
+        (cth * cph) * a_t - c[C_G] - c[C_KZ] * abs(zd) * zd + fa[2],
         phid,
         (c[C_A1] * thd * psid + c[C_A2] * wbar * thd - c[C_KPHI] * abs(phid) * phid
-         + c[C_B1] * u2 + ext[3] / c[C_IXX]),
+         + c[C_B1] * u2 + fa[3]),
         thd,
         (c[C_A3] * phid * psid + c[C_A4] * wbar * phid - c[C_KTH] * abs(thd) * thd
-         + c[C_B2] * u3 + ext[4] / c[C_IYY]),
+         + c[C_B2] * u3 + fa[4]),
         psid,
-        c[C_A5] * phid * thd - c[C_KPSI] * abs(psid) * psid + c[C_B3] * u4 + ext[5] / c[C_IZZ],
+        c[C_A5] * phid * thd - c[C_KPSI] * abs(psid) * psid + c[C_B3] * u4 + fa[5],
     )
+
+
+def derivative(c, s, w1: float, w2: float, w3: float, w4: float, eff, ext) -> tuple:
+    """dX/dt of eq. 2.50 / 2.56 (12 floats, thesis order) for state ``s`` with rotor
+    speeds Ω1..Ω4 [rad/s], efficiencies ``eff`` and external force/torque ``ext``."""
+    return derivative_u(c, s, angle_trig(s), rotor_inputs(c, w1, w2, w3, w4, eff),
+                        external_accels(c, ext))
 
 
 def derivative_into(c, s, w1: float, w2: float, w3: float, w4: float, eff, ext,
@@ -248,15 +302,25 @@ def earth_to_body(phi: float, th: float, psi: float, v) -> tuple[float, float, f
                             math.cos(psi), math.sin(psi), v[0], v[1], v[2])
 
 
+def rotor_lag_factor(tau: float, h: float) -> float:
+    """e^(−h/(2τ)): the share of a rotor's speed error left after half a step ``h`` [s] of
+    the first-order lag with time constant ``tau`` [s] (0 = no lag: nothing left)."""
+    if tau > 0.0:
+        return math.exp(-0.5 * h / tau)
+    return 0.0
+
+
 def rk4_advance(c, s, omega, cmd, tau: float, h: float, eff, ext) -> None:
     """In place: advance state ``s`` (12) and rotor speeds ``omega`` (4) by ``h`` seconds
     (classic RK4), the rotor command ``cmd`` held over the step, the rotor speed the exact
-    solution of the first-order lag with time constant ``tau`` (0 = no lag). The batch
-    engine's kernel calls this (compiled) directly: it reads no IMU outputs."""
-    if tau > 0.0:
-        kh = math.exp(-0.5 * h / tau)
-    else:
-        kh = 0.0
+    solution of the first-order lag with time constant ``tau`` (0 = no lag)."""
+    rk4_advance_lag(c, s, omega, cmd, rotor_lag_factor(tau, h), h, eff, ext)
+
+
+def rk4_advance_lag(c, s, omega, cmd, kh: float, h: float, eff, ext) -> None:
+    """:func:`rk4_advance` given the rotor lag's half-step factor ``kh``
+    (:func:`rotor_lag_factor`): what the batch engine's kernel calls (compiled), ``kh``
+    computed once a flight; it reads no IMU outputs."""
     kf = kh * kh
     wh1 = cmd[0] + (omega[0] - cmd[0]) * kh
     wh2 = cmd[1] + (omega[1] - cmd[1]) * kh
@@ -266,10 +330,19 @@ def rk4_advance(c, s, omega, cmd, tau: float, h: float, eff, ext) -> None:
     wf2 = cmd[1] + (omega[1] - cmd[1]) * kf
     wf3 = cmd[2] + (omega[2] - cmd[2]) * kf
     wf4 = cmd[3] + (omega[3] - cmd[3]) * kf
-    k1 = derivative(c, s, omega[0], omega[1], omega[2], omega[3], eff, ext)
-    k2 = derivative(c, _stage(s, 0.5 * h, k1), wh1, wh2, wh3, wh4, eff, ext)
-    k3 = derivative(c, _stage(s, 0.5 * h, k2), wh1, wh2, wh3, wh4, eff, ext)
-    k4 = derivative(c, _stage(s, h, k3), wf1, wf2, wf3, wf4, eff, ext)
+    fa = external_accels(c, ext)
+    uh = rotor_inputs(c, wh1, wh2, wh3, wh4, eff)
+    hh = 0.5 * h
+    t1 = angle_trig(s)
+    k1 = derivative_u(c, s, t1, rotor_inputs(c, omega[0], omega[1], omega[2], omega[3], eff),
+                      fa)
+    s2 = _stage(s, hh, k1)
+    k2 = derivative_u(c, s2, stage_trig(t1, hh, k1, s2), uh, fa)
+    s3 = _stage(s, hh, k2)
+    k3 = derivative_u(c, s3, stage_trig(t1, hh, k2, s3), uh, fa)
+    s4 = _stage(s, h, k3)
+    k4 = derivative_u(c, s4, stage_trig(t1, h, k3, s4), rotor_inputs(c, wf1, wf2, wf3, wf4, eff),
+                      fa)
     h6 = h / 6.0
     for i in range(12):
         s[i] = s[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])

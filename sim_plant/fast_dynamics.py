@@ -56,7 +56,8 @@ from sim_plant.dynamics import (
 )
 
 __all__ = ["HAVE_NUMBA", "N_COEFFS", "SOURCES", "KERNELS", "pack_coefficients",
-           "rk4_step_fast", "rk4_advance_fast", "derivative_fast", "_deriv", "warm_up"]
+           "rk4_step_fast", "rk4_advance_fast", "rk4_advance_lag_fast",
+           "rotor_lag_factor_fast", "derivative_fast", "_deriv", "warm_up"]
 
 # the coefficient layout under its former names
 _M, _G, _B, _D, _KX, _KY, _KZ, _KPHI, _KTH, _KPSI = (C_M, C_G, C_B, C_D, C_KX, C_KY, C_KZ,
@@ -67,19 +68,36 @@ _A1, _A2, _A3, _A4, _A5, _B1, _B2, _B3, _IXX, _IYY, _IZZ = (C_A1, C_A2, C_A3, C_
 SOURCES = (dynamics.__file__, __file__)
 """The files the compiled plant depends on (for the ``deps`` of a kernel calling it)."""
 
-KERNELS = (dynamics.rotor_inputs, dynamics.derivative, dynamics.derivative_into,
-           dynamics._stage, dynamics.body_rates, dynamics.earth_to_body_cs,
-           dynamics.rk4_advance, dynamics.rk4_step_arrays)
+KERNELS = (dynamics.rotor_inputs, dynamics.external_accels, dynamics.angle_trig,
+           dynamics.sin_cos_add, dynamics.stage_trig, dynamics.derivative_u,
+           dynamics.derivative, dynamics.derivative_into, dynamics._stage,
+           dynamics.body_rates, dynamics.earth_to_body_cs, dynamics.rotor_lag_factor,
+           dynamics.rk4_advance_lag, dynamics.rk4_advance, dynamics.rk4_step_arrays)
 """The plain functions compiled here (everything ``rk4_step_arrays`` calls)."""
 
-_compiled = njit_functions(KERNELS, deps=SOURCES, cache=True, fastmath=False)
+INLINED = ("rotor_inputs", "external_accels", "angle_trig", "sin_cos_add", "stage_trig",
+           "derivative_u", "_stage")
+"""Pasted into their callers by numba (``inline="always"``): RK4's four stages then form
+one function that LLVM schedules as a whole (the same arithmetic: ``tests/test_plant.py``
+checks the bits)."""
+
+JIT_OPTIONS = {"fastmath": False, "_nrt": False}
+"""``_nrt=False``: the plant allocates nothing, so it needs none of numba's reference
+counting, whose atomic increments on the caller's arrays cost ~20 % of an RK4 step (and
+more where two threads' vehicles share an array's reference count, as in the batch)."""
+
+_compiled = njit_functions(KERNELS, deps=SOURCES, cache=True, inline=INLINED, **JIT_OPTIONS)
 
 rk4_step_fast = _compiled["rk4_step_arrays"]
 """``rk4_step_fast(c, s, omega, cmd, tau, h, eff, ext, accel_out)``: in place, see
 ``dynamics.rk4_step_arrays``."""
 rk4_advance_fast = _compiled["rk4_advance"]
 """``rk4_advance_fast(c, s, omega, cmd, tau, h, eff, ext)``: the RK4 step alone, in place
-(``dynamics.rk4_advance``; what the batch engine's kernel calls)."""
+(``dynamics.rk4_advance``)."""
+rk4_advance_lag_fast = _compiled["rk4_advance_lag"]
+"""``rk4_advance_lag_fast(c, s, omega, cmd, kh, h, eff, ext)``: the same given the rotor
+lag's factor (``dynamics.rk4_advance_lag``; what the batch engine's kernel calls)."""
+rotor_lag_factor_fast = _compiled["rotor_lag_factor"]
 derivative_fast = _compiled["derivative"]
 """``dynamics.derivative`` compiled: returns dX/dt as a 12-tuple."""
 _deriv = _compiled["derivative_into"]

@@ -127,14 +127,17 @@ def test_compiled_plant_equals_plain_plant_bit_for_bit() -> None:
 def test_compiled_plant_cache_is_keyed_on_the_sources() -> None:
     """The kernel loaded in this process carries the stamp of today's sources (an edit
     to dynamics.py or fast_dynamics.py recompiles; see test_jit_cache for the mechanism)."""
-    from flightcore.jitcache import source_key
+    from flightcore.jitcache import functions_key, source_key
     from sim_plant import fast_dynamics
 
     if not fast_dynamics.HAVE_NUMBA:
         pytest.skip("numba not installed")
     fast_dynamics.warm_up()
-    key = source_key([*fast_dynamics.KERNELS, *fast_dynamics.SOURCES],
-                     extra=repr([("fastmath", False)]))
+    key = functions_key(fast_dynamics.KERNELS, fast_dynamics.SOURCES,
+                        fast_dynamics.JIT_OPTIONS, fast_dynamics.INLINED)
+    assert key == source_key([*fast_dynamics.KERNELS, *fast_dynamics.SOURCES],
+                             extra=repr(sorted(fast_dynamics.JIT_OPTIONS.items()))
+                             + repr(sorted(fast_dynamics.INLINED)))
     stamp = fast_dynamics.rk4_step_fast._cache._cache_file._source_stamp
     assert stamp == ("mavquad-source-sha256", key)
 
