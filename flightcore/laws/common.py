@@ -41,7 +41,9 @@ def make_jitable() -> None:
         _overload_fmod()
     for f in JITABLE:
         if id(f) not in _REGISTERED:
-            register_jitable(f)
+            # _nrt=False: no law allocates, so none needs numba's reference counting, whose
+            # atomic increments on the arrays it is given would cost more than many a law
+            register_jitable(_nrt=False)(f)
             _REGISTERED.add(id(f))
 
 
@@ -102,11 +104,13 @@ def tilt_from_virtual(ux: float, uy: float, psi: float, max_tilt_rad: float) -> 
         φd = asin(ux·sinψ − uy·cosψ)
         ϑd = asin((ux·cosψ + uy·sinψ) / cos φd)
 
-    both clamped to ±max_tilt_rad (and the asin arguments to [−1, 1])."""
+    both clamped to ±max_tilt_rad (and the asin arguments to [−1, 1]). (Clamping the
+    angle rather than the asin argument to ±sin(max_tilt_rad) is the same clamp, asin
+    being monotonic, to the last bit, and saves a sine a tick.)"""
     sp, cp = math.sin(psi), math.cos(psi)
-    s_lim = math.sin(max_tilt_rad)
-    phi_d = math.asin(clamp(ux * sp - uy * cp, -s_lim, s_lim))
-    th_d = math.asin(clamp((ux * cp + uy * sp) / math.cos(phi_d), -s_lim, s_lim))
+    phi_d = clamp(math.asin(clamp(ux * sp - uy * cp, -1.0, 1.0)), -max_tilt_rad, max_tilt_rad)
+    th_d = clamp(math.asin(clamp((ux * cp + uy * sp) / math.cos(phi_d), -1.0, 1.0)),
+                 -max_tilt_rad, max_tilt_rad)
     return phi_d, th_d
 
 
