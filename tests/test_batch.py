@@ -21,7 +21,7 @@ import pytest
 
 from sim_plant import dynamics
 from sim_plant.environment import Environment, Impulse, MotorFault
-from sim_plant.fast_dynamics import rk4_advance_fast, rk4_step_fast
+from sim_plant.fast_dynamics import rk4_advance_fast, rk4_advance_lag_fast, rk4_step_fast
 from sim_plant.vehicle import load_vehicle
 from tools.batch import compiled
 from tools.batch.engine import Flight, _world, run_flights
@@ -96,8 +96,9 @@ def test_the_kernels_plant_step_is_the_plants() -> None:
     """The kernel advances the plant with the plant's own compiled RK4 step (no copy of it);
     that step is rk4_step_fast's, and the kernel's body rates are its IMU output's."""
     kern = compiled.kernel("pid")
-    assert kern.rk4_advance_fast is rk4_advance_fast
-    assert rk4_advance_fast.py_func.__code__ is dynamics.rk4_advance.__code__
+    assert kern.rk4_advance_lag_fast is rk4_advance_lag_fast
+    assert rk4_advance_lag_fast.py_func.__code__ is dynamics.rk4_advance_lag.__code__
+    assert kern.rotor_lag_factor_fast.py_func.__code__ is dynamics.rotor_lag_factor.__code__
     rng = np.random.default_rng(1)
     c = np.array(rng.uniform(0.01, 2.0, 21))
     for k in range(300):
@@ -110,10 +111,14 @@ def test_the_kernels_plant_step_is_the_plants() -> None:
         s1, w1, out = s.copy(), w.copy(), np.zeros(9)
         rk4_step_fast(c, s1, w1, cmd, tau, 0.0025, eff, ext, out)
         s2, w2, rates = s.copy(), w.copy(), np.zeros(3)
-        rk4_advance_fast(c, s2, w2, cmd, tau, 0.0025, eff, ext)
+        kh = kern.rotor_lag_factor_fast(tau, 0.0025)
+        rk4_advance_lag_fast(c, s2, w2, cmd, kh, 0.0025, eff, ext)
         kern.body_rates(s2, rates)
         assert np.array_equal(s1, s2) and np.array_equal(w1, w2)
         assert np.array_equal(out[3:6], rates)
+        s3, w3 = s.copy(), w.copy()
+        rk4_advance_fast(c, s3, w3, cmd, tau, 0.0025, eff, ext)
+        assert np.array_equal(s1, s3) and np.array_equal(w1, w3)
 
 
 def test_world_equals_environment_at() -> None:

@@ -25,10 +25,18 @@ flightcore/flight_controller.py FlightController.tick, sim_plant/plant.py Plant.
    SUP_RATE_MAX stop the motors (and end the run);
 5. the motors' clamp to [Ω_min, Ω_max] (a non-finite command stops that motor); the world
    (:func:`disturbance`, ``sim_plant.environment.Environment.at``'s arithmetic); the plant
-   (``sim_plant.fast_dynamics.rk4_advance_fast``: the plant's own RK4 step, compiled
-   from ``sim_plant.dynamics.rk4_advance``, without the IMU outputs the batch does not
-   read); a touchdown zeroes the state as ``Plant._touch_down`` does;
+   (``sim_plant.fast_dynamics.rk4_advance_lag_fast``: the plant's own RK4 step, compiled
+   from ``sim_plant.dynamics.rk4_advance_lag``, without the IMU outputs the batch does not
+   read, the rotor lag's factor computed once a flight); a touchdown zeroes the state as
+   ``Plant._touch_down`` does;
 6. the run's checks (tools/step.py ``run_scenario``'s ``check``) and the streamed metrics.
+
+Speed (``mavquad bench``'s batch figures): the tick loop creates no array view and calls
+nothing that counts references (the plant, the laws and :func:`disturbance` are compiled
+with ``_nrt=False``; they allocate nothing). numba's reference counts are atomic
+increments on the *parent* array, which two threads' vehicles share: views a tick cost
+about a fifth of the kernel's time before they went. A world without gusts, impulse or
+wind is its constant force, set once.
 """
 
 from __future__ import annotations
@@ -41,10 +49,10 @@ from numba import njit, prange
 from flightcore.laws import common
 from flightcore.laws import pid as law
 from flightcore.laws.mixer import mix
-from flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ
+from flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ, N_R
 from sim_plant import feedback_noise as fbn
 from sim_plant.environment import WIND_TURB_TC_S as TURB_TC_S
-from sim_plant.fast_dynamics import rk4_advance_fast
+from sim_plant.fast_dynamics import rk4_advance_lag_fast, rotor_lag_factor_fast
 from tools.batch.layout import (
     A_CHAT_N,
     A_CHAT_SUM,
@@ -100,9 +108,14 @@ from tools.batch.layout import (
 
 common.make_jitable()
 
+# offsets into a vehicle's working block (float64 elements; 8 = one 64-byte cache line)
+WS_S, WS_W, WS_RATES, WS_X, WS_CMD, WS_EXT, WS_TURB, WS_R, WS_FB = (
+    0, 16, 24, 32, 48, 56, 64, 72, 96)
+WS_SIZE = WS_FB + 48 + 16  # (+ a margin of two lines before the next block)
 
 
-@njit(cache=True, fastmath=False)
+
+@njit(cache=True, fastmath=False, _nrt=False)
 def disturbance(cfg, world, gusts, n_gusts, gauss, turb, imp, t, ext, k_gauss):
     """``Environment.at(t)`` for one vehicle, into ``ext`` (Fx, Fy, Fz NWU [N], τ [N m]):
     constant force, gusts (1 − cos pulses, precomputed times and forces), the scenario's
@@ -162,7 +175,7 @@ def disturbance(cfg, world, gusts, n_gusts, gauss, turb, imp, t, ext, k_gauss):
     return k_gauss
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, _nrt=False)
 def body_rates(s, rates):
     """(p, q, r) FLU [rad/s] from the Euler rates: ``rk4_step_fast``'s ``accel_out[3:6]``."""
     phi = s[6]
@@ -188,14 +201,21 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     st = lstate[i]
     mdl = model[i]
     e = eff[i]
-    s = s0[i].copy()
-    omega = w0[i].copy()
-    rates = rates0[i].copy()
-    x = np.empty(12)
-    cmd = np.empty(4)
-    ext = np.zeros(6)
+    # the vehicle's working arrays, carved from one block of its own (lines of 64 bytes
+    # apart): arrays of two threads' vehicles that share a cache line cost each write
+    ws = np.zeros(WS_SIZE)
+    s = ws[WS_S:WS_S + 12]
+    s[:] = s0[i]
+    omega = ws[WS_W:WS_W + 4]
+    omega[:] = w0[i]
+    rates = ws[WS_RATES:WS_RATES + 3]
+    rates[:] = rates0[i]
+    x = ws[WS_X:WS_X + 12]
+    r = ws[WS_R:WS_R + N_R]  # this tick's reference (a copy: a view a tick costs atomics)
+    cmd = ws[WS_CMD:WS_CMD + 4]
+    ext = ws[WS_EXT:WS_EXT + 6]
     imp = impulse[i]
-    turb = np.zeros(3)  # (the pre-roll's Environment.at(0) set its last time to 0)
+    turb = ws[WS_TURB:WS_TURB + 3]  # (the pre-roll's Environment.at(0) set its last t to 0)
     a = acc[i]
     gs = gusts[i]
     ng = n_gusts[i]
@@ -212,7 +232,7 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     w2max = f[C_W2MAX]
     wmin = f[C_WMIN]
     wmax = f[C_WMAX]
-    tau = f[C_TAU]
+    kh = rotor_lag_factor_fast(f[C_TAU], h)  # (the plant's own, once a flight)
     sup_cos = f[C_SUP_TILT_COS]
     sup_rate = f[C_SUP_RATE]
     w_lo = wmin + 1e-6
@@ -250,14 +270,21 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     a[A_LAST] = -1.0
     why[i] = OK
     noisy = (wv & W_FB_NOISE) != 0
+    # a world without gusts, impulse or wind is the constant force alone: set once
+    varying = (wv & (W_GUST | W_IMPULSE | W_WIND)) != 0
+    ext[0] = f[C_FX0]
+    ext[1] = f[C_FY0]
+    ext[2] = f[C_FZ0]
     fst = fb_seed[i].copy()
     fc = fb_coef[i]
-    fbias = np.zeros(12)
-    fn = np.zeros(12)
-    fw = np.zeros(12)
+    fa = fc[0]  # (the rows as views once: a view a tick would cost atomics)
+    fb = fc[1]
+    fbias = ws[WS_FB:WS_FB + 12]
+    fn = ws[WS_FB + 16:WS_FB + 28]
+    fw = ws[WS_FB + 32:WS_FB + 44]
     if noisy:  # FeedbackNoiseEstimator: built (reset), then the pre-roll's update
         fbn.start(fst, fc[2], fc[3], fbias, fn, fw)
-        fbn.advance(fst, fc[0], fc[1], fn, fw)
+        fbn.advance(fst, fa, fb, fn, fw)
     n_total = n_settle + n_meas
     for k in range(n_total + 1):
         km = k - n_settle  # measured tick index (0: the state at the step)
@@ -298,15 +325,20 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
         x[IPSI] = common.wrap_pi(s[IPSI])
         ct_est = ct
         if noisy:
-            fbn.advance(fst, fc[0], fc[1], fn, fw)
+            fbn.advance(fst, fa, fb, fn, fw)
             fbn.apply(x, fbias, fn)
             ct_est = math.cos(x[IPHI]) * math.cos(x[ITH])
         t = n_steps * h
         # ---- 2 reference, 3 law and mixer
         if tab >= 0:  # a shaped reference (flightcore/step_shaping.py), tick by tick
-            r = ref_tab[tab, k]
+            for j in range(N_R):
+                r[j] = ref_tab[tab, k, j]
+        elif t >= t_step - half:
+            for j in range(N_R):
+                r[j] = ref_step[i, j]
         else:
-            r = ref_step[i] if t >= t_step - half else ref_hold[i]
+            for j in range(N_R):
+                r[j] = ref_hold[i, j]
         wbar = wc0 + wc2 - wc1 - wc3
         u1, u2, u3, u4, _phi_d, _theta_d = law.update(g, st, mdl, x, r, dt, wbar, max_tilt,
                                                       limited)
@@ -348,8 +380,9 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
             if not fin and not math.isfinite(v):
                 v = 0.0
             cmd[j] = wmin if v < wmin else wmax if v > wmax else v
-        k_gauss = disturbance(f, wv, gs, ng, gv, turb, imp, t, ext, k_gauss)
-        rk4_advance_fast(c, s, omega, cmd, tau, h, e, ext)
+        if varying:
+            k_gauss = disturbance(f, wv, gs, ng, gv, turb, imp, t, ext, k_gauss)
+        rk4_advance_lag_fast(c, s, omega, cmd, kh, h, e, ext)
         have_rates = False
         if s[IZ] < 0.0:  # Plant._touch_down: the ground stops the vehicle
             s[IZ] = 0.0
