@@ -205,6 +205,14 @@ def _sim_defaults() -> dict[str, float]:
     return {d.name: d.default for d in sim_param_defs()}
 
 
+@functools.cache
+def _calm_environment() -> Environment:
+    """A default ``Environment``: calm, no gusts, no turbulence (read only)."""
+    env = Environment()
+    assert env.is_calm and env.gust_peak_n == 0.0 and env.wind_turb_ms == 0.0
+    return env
+
+
 def _world(f: Flight, vehicle: Vehicle, n_ticks: int, t_end: float, disturbed: bool
            ) -> _World:
     """The flight's world from the same ``Environment`` and SIM_* parameters the single
@@ -213,12 +221,15 @@ def _world(f: Flight, vehicle: Vehicle, n_ticks: int, t_end: float, disturbed: b
     flight itself (not on N, the chunk or the thread)."""
     from sim_plant.faults import SIM_PARAM_NAMES, SimFaults
 
-    env = f.environment if f.environment is not None else Environment(seed=f.seed)
+    sim_over = [(k, v) for k, v in f.overrides.items() if k in SIM_PARAM_NAMES]
+    if f.environment is None and not vehicle.faults and not sim_over:
+        env = _calm_environment()  # (the default world: its seed would draw nothing)
+    else:
+        env = f.environment if f.environment is not None else Environment(seed=f.seed)
     if env.impulses:
         raise Unsupported("an environment with its own impulses")
     if any(m.t_s > 0.0 for m in env.motor_faults):
         raise Unsupported("a motor fault after t = 0")
-    sim_over = [(k, v) for k, v in f.overrides.items() if k in SIM_PARAM_NAMES]
     if f.environment is not None or vehicle.faults or sim_over:
         env = _copy_env(env)
         faults = SimFaults(env, seed=f.seed)  # SIM_* → wind, motor multipliers (as Simulation)
@@ -386,6 +397,11 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
     hold_r, step_r = ref_row(scn.hold_reference()), ref_row(scn.step_reference())
     setups = []
     dt0 = None
+    # (within a chunk, what many flights share is computed once: a vehicle's coefficients,
+    # the pre-roll of one vehicle in one world, a settling bound)
+    coef_of: dict[int, np.ndarray] = {}
+    pre_roll: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = {}
+    bounds: dict[tuple[int, float], float] = {}
     for j, f in enumerate(flights):
         vehicle = f.vehicle if f.vehicle is not None else _default_vehicle()
         nominal = f.controller_vehicle if f.controller_vehicle is not None else vehicle
@@ -412,7 +428,9 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
             continue
         worlds.append(wd)
         air, mot = vehicle.airframe, vehicle.motors
-        coef[j] = pack_coefficients(ModelCoefficients.from_airframe(air))
+        if id(air) not in coef_of:
+            coef_of[id(air)] = pack_coefficients(ModelCoefficients.from_airframe(air))
+        coef[j] = coef_of[id(air)]
         gains[j] = su.gains_rec[0]
         model[j] = su.model_rec[0]
         phi0, th0, psi0 = f.initial_euler_rad
@@ -451,11 +469,13 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         w_h = air.hover_omega_rads
         w_c = mot.omega_min_rads if w_h < mot.omega_min_rads else \
             mot.omega_max_rads if w_h > mot.omega_max_rads else w_h
-        s_pre, w_pre, out9 = s0[j].copy(), np.full(4, w_h), np.zeros(9)
-        ext = np.array([*wd.force0, 0.0, 0.0, 0.0])
-        rk4_step_fast(coef[j], s_pre, w_pre, np.full(4, w_c), tau, dt, eff[j], ext, out9)
-        w0[j] = w_pre
-        rates0[j] = out9[3:6]
+        pre_key = (id(vehicle), wd.force0, wd.eff, f.initial_euler_rad, dt)
+        if pre_key not in pre_roll:
+            s_pre, w_pre, out9 = s0[j].copy(), np.full(4, w_h), np.zeros(9)
+            ext = np.array([*wd.force0, 0.0, 0.0, 0.0])
+            rk4_step_fast(coef[j], s_pre, w_pre, np.full(4, w_c), tau, dt, eff[j], ext, out9)
+            pre_roll[pre_key] = (w_pre, out9[3:6])
+        w0[j], rates0[j] = pre_roll[pre_key]
         ref_hold[j] = hold_r
         ref_step[j] = step_r
         if su.shaper is not None:
@@ -523,7 +543,10 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         su, vehicle = setups[j]
         res = RunResult(controller, f.gains, scn.name, f.sensors, f.seed,
                         overrides=dict(f.overrides))
-        res.bound_s = settling_bound_s(vehicle, scn.axis, scn.step, su.max_tilt)
+        b_key = (id(vehicle), su.max_tilt)
+        if b_key not in bounds:
+            bounds[b_key] = settling_bound_s(vehicle, scn.axis, scn.step, su.max_tilt)
+        res.bound_s = bounds[b_key]
         _finish(res, acc_k[pos], int(why_k_[pos]), int(whyk_k[pos]), whyv_k[pos], dt,
                 n_settle, n_meas, n_ss, float(scn.step), scn.disturbed,
                 traj[slot_k[pos]] if slot_k[pos] >= 0 else None, axis,
