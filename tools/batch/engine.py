@@ -31,6 +31,7 @@ import random
 import sys
 import time
 from collections.abc import Iterable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -338,19 +339,34 @@ def run_flights(flights: Sequence[Flight], *, duration_s: float = 10.0,
             raise KeyError(f"unknown scenario {f.scenario!r}")
         (groups.setdefault((f.controller, f.scenario), []) if compilable(f)
          else plain).append(i)
-    for (controller, scenario), idx in groups.items():
-        for a in range(0, len(idx), chunk_size):
-            part = idx[a:a + chunk_size]
-            res, refused = _fly_chunk(controller, SCENARIOS[scenario],
-                                      [flights[i] for i in part], duration_s, settle_s,
-                                      [i in keep for i in part])
-            for j, i in enumerate(part):
-                if res[j] is None:
-                    if not plain_fallback:
-                        raise Unsupported(refused[j])
-                    plain.append(i)
-                else:
-                    out[i] = res[j]
+    parts = [(controller, scenario, idx[a:a + chunk_size])
+             for (controller, scenario), idx in groups.items()
+             for a in range(0, len(idx), chunk_size)]
+
+    def collect(part: list[int], res: list[Any], refused: list[str]) -> None:
+        for j, i in enumerate(part):
+            if res[j] is None:
+                if not plain_fallback:
+                    raise Unsupported(refused[j])
+                plain.append(i)
+            else:
+                out[i] = res[j]
+
+    # a pipeline: the next chunk is set up (Python, holding the GIL) while the kernel flies
+    # this one in another thread (compiled, without the GIL), so no core idles during the
+    # set-up; the results are the same as one chunk after another
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavquad-batch") as pool:
+        flying: tuple[Any, ...] | None = None
+        for controller, scenario, part in parts:
+            chunk = _prepare_chunk(controller, SCENARIOS[scenario],
+                                   [flights[i] for i in part], duration_s, settle_s,
+                                   [i in keep for i in part])
+            launch = pool.submit(_launch, chunk) if chunk.ok else None
+            if flying is not None:
+                collect(flying[0], *_finish_chunk(flying[1], flying[2]))
+            flying = (part, chunk, launch)
+        if flying is not None:
+            collect(flying[0], *_finish_chunk(flying[1], flying[2]))
     for i in sorted(plain):
         f = flights[i]
         out[i] = run_scenario(f.controller, f.gains, f.scenario, f.sensors, f.seed,
@@ -361,15 +377,53 @@ def run_flights(flights: Sequence[Flight], *, duration_s: float = 10.0,
     return out
 
 
-def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: float,
-               settle_s: float, keep: list[bool]) -> tuple[list[Any], list[str]]:
-    """One kernel launch; (RunResult or None where refused, why refused)."""
+@dataclass
+class _Chunk:
+    """A chunk set up for one kernel launch (:func:`_prepare_chunk`)."""
+
+    controller: str
+    scn: Any
+    flights: list[Flight]
+    setups: list[Any]
+    refused: list[str]
+    ok: list[int]
+    kern: Any = None
+    args: tuple[Any, ...] = ()
+    dt: float = 0.0
+    n_settle: int = 0
+    n_meas: int = 0
+    n_ss: int = 1
+    axis: int = 0
+    outputs: tuple[Any, ...] = ()
+    threads: int = 1
+
+
+def _launch(chunk: _Chunk) -> None:
+    """The kernel launch of a prepared chunk (in any thread: the kernel holds no GIL)."""
     import numba
 
     from tools import batch
+
+    numba.set_num_threads(chunk.threads)  # (a setting of the calling thread, in numba)
+    # vehicles handed to the threads 8 at a time, not half each: a thread the set-up of the
+    # next chunk slows down then takes fewer, and none waits for the other at the end
+    old_chunksize = numba.set_parallel_chunksize(8)
+    t0 = time.perf_counter()
+    try:
+        chunk.kern.fly(*chunk.args)
+    finally:
+        numba.set_parallel_chunksize(old_chunksize)
+    batch.LAST_LAUNCH["vehicles"] = len(chunk.ok)
+    batch.LAST_LAUNCH["ticks"] = chunk.n_settle + chunk.n_meas
+    batch.LAST_LAUNCH["kernel_s"] = time.perf_counter() - t0
+    batch.KERNEL_S[0] += batch.LAST_LAUNCH["kernel_s"]
+
+
+def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: float,
+                   settle_s: float, keep: list[bool]) -> _Chunk:
+    """Set up one kernel launch: every flight's arrays, or why the kernel refuses it."""
     from tools.batch import layout as L
-    from tools.bounds import settling_bound_s
-    from tools.step import _AXIS_INDEX, DIST_T_S, START_ALT_M, RunResult
+    from tools.step import _AXIS_INDEX, DIST_T_S, START_ALT_M
 
     kern = compiled.kernel(controller)
     n = len(flights)
@@ -401,7 +455,6 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
     # the pre-roll of one vehicle in one world, a settling bound)
     coef_of: dict[int, np.ndarray] = {}
     pre_roll: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = {}
-    bounds: dict[tuple[int, float], float] = {}
     for j, f in enumerate(flights):
         vehicle = f.vehicle if f.vehicle is not None else _default_vehicle()
         nominal = f.controller_vehicle if f.controller_vehicle is not None else vehicle
@@ -486,9 +539,9 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
                                                   n_settle + n_meas))
             tab_of[j] = tables[id(su)]
     ok = [j for j in range(n) if worlds[j] is not None]
-    results: list[Any] = [None] * n
+    chunk = _Chunk(controller, scn, flights, setups, refused, ok, threads=_threads())
     if not ok:
-        return results, refused
+        return chunk
     assert dt0 is not None
     dt = dt0
     n_settle = int(round(settle_s / dt))
@@ -529,30 +582,47 @@ def _fly_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: flo
         slot_k, acc_k, why_k_, whyk_k, whyv_k = slot, acc, why, why_k, why_v
     axis = _AXIS_INDEX[scn.axis]
     dist_t = DIST_T_S if scn.disturbed else -1.0
-    numba.set_num_threads(_threads())
-    t0 = time.perf_counter()
     ref_tab = np.stack(tab_rows) if tab_rows else np.zeros((1, 1, records.N_R))
-    kern.fly(*arrays, ref_tab, n_settle, n_meas, axis, float(scn.step), float(scn.pre_step_value),
-             dist_t, n_ss, acc_k, why_k_, whyk_k, whyv_k, traj, slot_k)
-    batch.LAST_LAUNCH["vehicles"] = len(ok)
-    batch.LAST_LAUNCH["ticks"] = n_settle + n_meas
-    batch.LAST_LAUNCH["kernel_s"] = time.perf_counter() - t0
-    batch.KERNEL_S[0] += batch.LAST_LAUNCH["kernel_s"]
-    for pos, j in enumerate(ok):
-        f = flights[j]
-        su, vehicle = setups[j]
-        res = RunResult(controller, f.gains, scn.name, f.sensors, f.seed,
+    chunk.kern = kern
+    chunk.args = (*arrays, ref_tab, n_settle, n_meas, axis, float(scn.step),
+                  float(scn.pre_step_value), dist_t, n_ss, acc_k, why_k_, whyk_k, whyv_k,
+                  traj, slot_k)
+    chunk.dt, chunk.n_settle, chunk.n_meas, chunk.n_ss, chunk.axis = (
+        dt, n_settle, n_meas, n_ss, axis)
+    chunk.outputs = (acc_k, why_k_, whyk_k, whyv_k, traj, slot_k)
+    return chunk
+
+
+def _finish_chunk(chunk: _Chunk, launch: Future[None] | None = None
+                  ) -> tuple[list[Any], list[str]]:
+    """(RunResult or None where refused, why refused) of a flown chunk; ``launch`` its
+    kernel launch where it runs in another thread (waited for here)."""
+    from tools.bounds import settling_bound_s
+    from tools.step import RunResult
+
+    if launch is not None:
+        launch.result()
+    scn, dt = chunk.scn, chunk.dt
+    results: list[Any] = [None] * len(chunk.flights)
+    if not chunk.ok:
+        return results, chunk.refused
+    acc_k, why_k_, whyk_k, whyv_k, traj, slot_k = chunk.outputs
+    bounds: dict[tuple[int, float], float] = {}
+    for pos, j in enumerate(chunk.ok):
+        f = chunk.flights[j]
+        su, vehicle = chunk.setups[j]
+        res = RunResult(chunk.controller, f.gains, scn.name, f.sensors, f.seed,
                         overrides=dict(f.overrides))
         b_key = (id(vehicle), su.max_tilt)
         if b_key not in bounds:
             bounds[b_key] = settling_bound_s(vehicle, scn.axis, scn.step, su.max_tilt)
         res.bound_s = bounds[b_key]
         _finish(res, acc_k[pos], int(why_k_[pos]), int(whyk_k[pos]), whyv_k[pos], dt,
-                n_settle, n_meas, n_ss, float(scn.step), scn.disturbed,
-                traj[slot_k[pos]] if slot_k[pos] >= 0 else None, axis,
+                chunk.n_settle, chunk.n_meas, chunk.n_ss, float(scn.step), scn.disturbed,
+                traj[slot_k[pos]] if slot_k[pos] >= 0 else None, chunk.axis,
                 float(scn.pre_step_value))
         results[j] = res
-    return results, refused
+    return results, chunk.refused
 
 
 def reason_text(code: int, v: np.ndarray) -> str:

@@ -36,7 +36,8 @@ nothing that counts references (the plant, the laws and :func:`disturbance` are 
 with ``_nrt=False``; they allocate nothing). numba's reference counts are atomic
 increments on the *parent* array, which two threads' vehicles share: views a tick cost
 about a fifth of the kernel's time before they went. A world without gusts, impulse or
-wind is its constant force, set once.
+wind is its constant force, set once. ``fly`` releases the GIL: the engine sets up the
+next chunk in Python while this one flies.
 """
 
 from __future__ import annotations
@@ -443,7 +444,7 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
             return
 
 
-@njit(cache=True, fastmath=False, parallel=True)
+@njit(cache=True, fastmath=False, parallel=True, nogil=True)
 def fly(coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step, tab_of,
         world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, ref_tab, n_settle, n_meas,
         axis, step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot):
