@@ -353,3 +353,27 @@ def test_controllers_cancel_the_plants_own_gyroscopic_and_coupling_terms() -> No
     model, c = plant_model_of(VEHICLE), Plant(VEHICLE).coeffs
     for name in ("a1", "a2", "a3", "a4", "a5", "b1", "b2", "b3"):
         assert getattr(model, name) == pytest.approx(getattr(c, name), rel=1e-15), name
+
+
+def test_stage_sines_by_angle_addition_are_the_library_s_to_the_last_bits() -> None:
+    """RK4's later stages take their sines and cosines from the step's starting ones
+    (dynamics.sin_cos_add): within 4e-16 of the C library's for increments up to
+    SMALL_ANGLE_RAD, the library's own beyond it, and NaN for a NaN increment."""
+    import random
+
+    from sim_plant.dynamics import SMALL_ANGLE_RAD, sin_cos_add
+
+    rng = random.Random(3)
+    worst = 0.0
+    for _ in range(20_000):
+        a0 = rng.uniform(-40.0, 40.0)
+        d = rng.uniform(-SMALL_ANGLE_RAD, SMALL_ANGLE_RAD)
+        angle = a0 + d
+        s, c = sin_cos_add(math.sin(a0), math.cos(a0), d, angle)
+        worst = max(worst, abs(s - math.sin(angle)), abs(c - math.cos(angle)))
+    assert worst < 4e-16
+    big = 2.5 * SMALL_ANGLE_RAD
+    assert sin_cos_add(math.sin(1.0), math.cos(1.0), big, 1.0 + big) == (
+        math.sin(1.0 + big), math.cos(1.0 + big))
+    s, c = sin_cos_add(0.0, 1.0, math.nan, math.nan)
+    assert math.isnan(s) and math.isnan(c)

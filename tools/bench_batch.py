@@ -4,7 +4,9 @@ the batch engine with perfect sensing, the kernel's cold compile and cache load 
 - ``vehicle_steps_per_s``: N vehicles (PID, tuned gains, the ``z`` step scenario: 3 s of
   settle + 7 s measured = 10 s at 400 Hz, 4,000 ticks each) for each N; wall time of the
   whole call (set-up in Python, kernel launches of ``chunk`` vehicles, results) and of
-  the kernel launches alone; CPU seconds per vehicle-step (this process, all threads).
+  the kernel launches alone (the set-up of the next chunk runs beside a launch, so the
+  launches' time includes the share of the cores the set-up takes); CPU seconds per
+  vehicle-step (this process, all threads).
 - ``cold_compile_s`` / ``cache_load_s``: a fresh process with an empty cache directory
   compiles the PID kernel; a second one loads it (``import_s``, the imports of the engine
   and of ``tools.step``, counted apart).
