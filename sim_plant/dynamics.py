@@ -39,7 +39,7 @@ costs nothing in accuracy.
 RK4's four stages share what does not depend on the stage state, computed once a step:
 the inputs U at each rotor-speed sample, the external accelerations F/m and τ/I, and the
 sines and cosines of the step's starting angles, from which each stage's own follow by the
-angle-addition formulas (:func:`sin_cos_add`: within 4e-16 of the C library's, and 9
+angle-addition formulas (:func:`sin_cos_add`: within 2.3e-16 of the C library's, and 9
 library calls a step fewer).
 
 One source for one vehicle and for many: the functions below are the plant, written once
@@ -196,9 +196,11 @@ def sin_cos_add(s0: float, c0: float, d: float, angle: float) -> tuple[float, fl
     cosine of ``angle``. Why: RK4's last three stages move the angles by h/2·rate or
     h·rate, under 0.02 rad below 8 rad/s at 400 Hz, and this costs a few multiplications
     where a library call costs a call and the spilling of every register around it (the
-    RK4 step 20 % faster compiled, measured side by side). The results are within 4e-16 of
-    the library's sine and cosine of the rounded ``angle`` (200,000 random cases), and the
-    plain and compiled paths compute the same bits."""
+    RK4 step 20 % faster compiled, measured side by side). The results are within 2.3e-16
+    of the library's sine and cosine of the unrounded a0 + ``d`` (``tests/test_plant.py``,
+    |a0| up to 40 rad); against those of the rounded ``angle``, the sum's own rounding (half
+    a unit in its last place) adds to that. The plain and compiled paths compute the same
+    bits."""
     if abs(d) <= SMALL_ANGLE_RAD:
         d2 = d * d
         sd = d * (1.0 - d2 * (1.0 / 6.0) * (1.0 - d2 * (1.0 / 20.0) * (1.0 - d2 * (1.0 / 42.0))))

@@ -357,8 +357,10 @@ def test_controllers_cancel_the_plants_own_gyroscopic_and_coupling_terms() -> No
 
 def test_stage_sines_by_angle_addition_are_the_library_s_to_the_last_bits() -> None:
     """RK4's later stages take their sines and cosines from the step's starting ones
-    (dynamics.sin_cos_add): within 4e-16 of the C library's for increments up to
-    SMALL_ANGLE_RAD, the library's own beyond it, and NaN for a NaN increment."""
+    (dynamics.sin_cos_add): within 2.3e-16 of the C library's at the unrounded angle
+    a0 + d for increments up to SMALL_ANGLE_RAD (the library's at the rounded angle,
+    corrected to first order by the sum's exact rounding error), the library's own
+    beyond it, and NaN for a NaN increment."""
     import random
 
     from sim_plant.dynamics import SMALL_ANGLE_RAD, sin_cos_add
@@ -369,9 +371,12 @@ def test_stage_sines_by_angle_addition_are_the_library_s_to_the_last_bits() -> N
         a0 = rng.uniform(-40.0, 40.0)
         d = rng.uniform(-SMALL_ANGLE_RAD, SMALL_ANGLE_RAD)
         angle = a0 + d
+        r = (angle - a0) - d  # angle = a0 + d + r exactly (|a0| >= |d|: Fast2Sum)
         s, c = sin_cos_add(math.sin(a0), math.cos(a0), d, angle)
-        worst = max(worst, abs(s - math.sin(angle)), abs(c - math.cos(angle)))
-    assert worst < 4e-16
+        s_exact = math.sin(angle) - r * math.cos(angle)
+        c_exact = math.cos(angle) + r * math.sin(angle)
+        worst = max(worst, abs(s - s_exact), abs(c - c_exact))
+    assert worst < 2.3e-16
     big = 2.5 * SMALL_ANGLE_RAD
     assert sin_cos_add(math.sin(1.0), math.cos(1.0), big, 1.0 + big) == (
         math.sin(1.0 + big), math.cos(1.0 + big))

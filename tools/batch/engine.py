@@ -20,7 +20,12 @@ saturation times (``saturation_kinds_s`` is left empty) and the rotor commands' 
 
 Memory is bounded by the chunk size, not by N: per vehicle about 1 kB of records, state
 and metrics, plus, where the vehicle has turbulence, its pre-drawn normals (2 floats a
-tick: 83 kB for 13 s at 400 Hz), plus 12 floats a tick for a kept trajectory.
+tick: 83 kB for 13 s at 400 Hz), plus 12 floats a tick for a kept trajectory; two chunks
+are alive at once (one flying, the next being set up).
+
+Per chunk: :func:`_prepare_chunk` (Python: the flights' arrays), :func:`_launch` (the
+kernel, which releases the GIL, in a thread of its own) and :func:`_finish_chunk` (the
+RunResults). :func:`run_flights` sets up chunk k + 1 while chunk k flies.
 """
 
 from __future__ import annotations
