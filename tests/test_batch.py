@@ -222,6 +222,22 @@ def test_a_vehicles_result_does_not_depend_on_n_chunk_or_threads(monkeypatch) ->
         assert a.metrics == b.metrics
 
 
+def test_threads_flying_at_once_get_the_results_of_one_after_the_other() -> None:
+    """The kernel releases the GIL: run_flights from several threads at once (a Dask
+    worker with several threads) must neither abort in numba's workqueue layer nor change
+    a result."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    fl = flights()
+    alone = run_flights(fl, chunk_size=2, **SHORT)
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        runs = list(pool.map(lambda _: run_flights(fl, chunk_size=2, **SHORT), range(3)))
+    for run in runs:
+        for a, b in zip(alone, run, strict=True):
+            assert a.metrics == b.metrics and a.diverged == b.diverged
+            assert a.chatter_rads == b.chatter_rads
+
+
 def test_divergence_is_caught_as_the_single_vehicle_catches_it() -> None:
     fl = [Flight("pid", "tuned", "z", 1, {}, perturbed(mass=3.5), NOMINAL),  # falls
           Flight("pid", "tuned", "roll", 0, {"PID_RLL_P": 1000.0, "PID_RLL_D": 0.0}),

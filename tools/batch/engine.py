@@ -34,6 +34,7 @@ import functools
 import math
 import random
 import sys
+import threading
 import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -403,21 +404,28 @@ class _Chunk:
     threads: int = 1
 
 
+_LAUNCH_LOCK = threading.Lock()
+"""One kernel launch at a time in a process: numba's workqueue threading layer aborts the
+process on two parallel launches at once (as when several threads of a Dask worker fly
+chunks), and the kernel releases the GIL that used to keep them apart."""
+
+
 def _launch(chunk: _Chunk) -> None:
     """The kernel launch of a prepared chunk (in any thread: the kernel holds no GIL)."""
     import numba
 
     from tools import batch
 
-    numba.set_num_threads(chunk.threads)  # (a setting of the calling thread, in numba)
-    # vehicles handed to the threads 8 at a time, not half each: a thread the set-up of the
-    # next chunk slows down then takes fewer, and none waits for the other at the end
-    old_chunksize = numba.set_parallel_chunksize(8)
-    t0 = time.perf_counter()
-    try:
-        chunk.kern.fly(*chunk.args)
-    finally:
-        numba.set_parallel_chunksize(old_chunksize)
+    with _LAUNCH_LOCK:
+        numba.set_num_threads(chunk.threads)  # (a setting of the calling thread, in numba)
+        # vehicles handed to the threads 8 at a time, not half each: a thread the set-up of
+        # the next chunk slows down then takes fewer, and none waits for the other at the end
+        old_chunksize = numba.set_parallel_chunksize(8)
+        t0 = time.perf_counter()
+        try:
+            chunk.kern.fly(*chunk.args)
+        finally:
+            numba.set_parallel_chunksize(old_chunksize)
     batch.LAST_LAUNCH["vehicles"] = len(chunk.ok)
     batch.LAST_LAUNCH["ticks"] = chunk.n_settle + chunk.n_meas
     batch.LAST_LAUNCH["kernel_s"] = time.perf_counter() - t0
