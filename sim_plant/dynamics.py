@@ -359,22 +359,16 @@ def rk4_step_arrays(c, s, omega, cmd, tau: float, h: float, eff, ext, accel_out)
     the end of the step: the kinematic acceleration NWU [m/s²], the body rates FLU
     [rad/s] and the specific force Cᵀ·(a − g_vec) FLU [m/s²]."""
     rk4_advance(c, s, omega, cmd, tau, h, eff, ext)
-    d = derivative(c, s, omega[0], omega[1], omega[2], omega[3], eff, ext)
+    trig = angle_trig(s)  # (once: the derivative and the body-frame outputs share it)
+    d = derivative_u(c, s, trig, rotor_inputs(c, omega[0], omega[1], omega[2], omega[3], eff),
+                     external_accels(c, ext))
     ax = d[1]
     ay = d[3]
     az = d[5]
     accel_out[0] = ax
     accel_out[1] = ay
     accel_out[2] = az
-    phi = s[6]
-    th = s[8]
-    psi = s[10]
-    cph = math.cos(phi)
-    sph = math.sin(phi)
-    cth = math.cos(th)
-    sth = math.sin(th)
-    cps = math.cos(psi)
-    sps = math.sin(psi)
+    sph, cph, sth, cth, sps, cps = trig
     p, q, r = body_rates(cph, sph, cth, sth, s[7], s[9], s[11])
     accel_out[3] = p
     accel_out[4] = q

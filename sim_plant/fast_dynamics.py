@@ -57,7 +57,7 @@ from sim_plant.dynamics import (
 
 __all__ = ["HAVE_NUMBA", "N_COEFFS", "SOURCES", "KERNELS", "pack_coefficients",
            "rk4_step_fast", "rk4_advance_fast", "rk4_advance_lag_fast",
-           "rotor_lag_factor_fast", "derivative_fast", "_deriv", "warm_up"]
+           "rotor_lag_factor_fast", "body_rates_fast", "derivative_fast", "_deriv", "warm_up"]
 
 # the coefficient layout under its former names
 _M, _G, _B, _D, _KX, _KY, _KZ, _KPHI, _KTH, _KPSI = (C_M, C_G, C_B, C_D, C_KX, C_KY, C_KZ,
@@ -98,6 +98,9 @@ rk4_advance_lag_fast = _compiled["rk4_advance_lag"]
 """``rk4_advance_lag_fast(c, s, omega, cmd, kh, h, eff, ext)``: the same given the rotor
 lag's factor (``dynamics.rk4_advance_lag``; what the batch engine's kernel calls)."""
 rotor_lag_factor_fast = _compiled["rotor_lag_factor"]
+"""``dynamics.rotor_lag_factor`` compiled: the rotor lag's half-step factor e^(−h/(2τ))."""
+body_rates_fast = _compiled["body_rates"]
+"""``dynamics.body_rates`` compiled: (p, q, r) FLU [rad/s] from the Euler rates."""
 derivative_fast = _compiled["derivative"]
 """``dynamics.derivative`` compiled: returns dX/dt as a 12-tuple."""
 _deriv = _compiled["derivative_into"]

@@ -53,6 +53,7 @@ from flightcore.laws.mixer import mix
 from flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ, N_R
 from sim_plant import feedback_noise as fbn
 from sim_plant.environment import WIND_TURB_TC_S as TURB_TC_S
+from sim_plant.fast_dynamics import body_rates_fast as plant_body_rates
 from sim_plant.fast_dynamics import rk4_advance_lag_fast, rotor_lag_factor_fast
 from tools.batch.layout import (
     A_CHAT_N,
@@ -108,11 +109,6 @@ from tools.batch.layout import (
 )
 
 common.make_jitable()
-
-# offsets into a vehicle's working block (float64 elements; 8 = one 64-byte cache line)
-WS_S, WS_W, WS_RATES, WS_X, WS_CMD, WS_EXT, WS_TURB, WS_R, WS_FB = (
-    0, 16, 24, 32, 48, 56, 64, 72, 96)
-WS_SIZE = WS_FB + 48 + 16  # (+ a margin of two lines before the next block)
 
 
 
@@ -178,16 +174,15 @@ def disturbance(cfg, world, gusts, n_gusts, gauss, turb, imp, t, ext, k_gauss):
 
 @njit(cache=True, fastmath=False, _nrt=False)
 def body_rates(s, rates):
-    """(p, q, r) FLU [rad/s] from the Euler rates: ``rk4_step_fast``'s ``accel_out[3:6]``."""
+    """(p, q, r) FLU [rad/s] from the Euler rates: ``rk4_step_fast``'s ``accel_out[3:6]``
+    (the plant's own ``dynamics.body_rates``)."""
     phi = s[6]
     th = s[8]
-    cph = math.cos(phi)
-    sph = math.sin(phi)
-    cth = math.cos(th)
-    sth = math.sin(th)
-    rates[0] = s[7] - sth * s[11]
-    rates[1] = cph * s[9] + sph * cth * s[11]
-    rates[2] = -sph * s[9] + cph * cth * s[11]
+    p, q, r = plant_body_rates(math.cos(phi), math.sin(phi), math.cos(th), math.sin(th),
+                               s[7], s[9], s[11])
+    rates[0] = p
+    rates[1] = q
+    rates[2] = r
 
 
 @njit(cache=True, fastmath=False)
@@ -202,21 +197,15 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     st = lstate[i]
     mdl = model[i]
     e = eff[i]
-    # the vehicle's working arrays, carved from one block of its own (lines of 64 bytes
-    # apart): arrays of two threads' vehicles that share a cache line cost each write
-    ws = np.zeros(WS_SIZE)
-    s = ws[WS_S:WS_S + 12]
-    s[:] = s0[i]
-    omega = ws[WS_W:WS_W + 4]
-    omega[:] = w0[i]
-    rates = ws[WS_RATES:WS_RATES + 3]
-    rates[:] = rates0[i]
-    x = ws[WS_X:WS_X + 12]
-    r = ws[WS_R:WS_R + N_R]  # this tick's reference (a copy: a view a tick costs atomics)
-    cmd = ws[WS_CMD:WS_CMD + 4]
-    ext = ws[WS_EXT:WS_EXT + 6]
+    s = s0[i].copy()
+    omega = w0[i].copy()
+    rates = rates0[i].copy()
+    x = np.empty(12)
+    r = np.empty(N_R)  # this tick's reference (a copy: a view a tick would cost atomics)
+    cmd = np.empty(4)
+    ext = np.zeros(6)
     imp = impulse[i]
-    turb = ws[WS_TURB:WS_TURB + 3]  # (the pre-roll's Environment.at(0) set its last t to 0)
+    turb = np.zeros(3)  # (the pre-roll's Environment.at(0) set its last time to 0)
     a = acc[i]
     gs = gusts[i]
     ng = n_gusts[i]
@@ -280,9 +269,9 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     fc = fb_coef[i]
     fa = fc[0]  # (the rows as views once: a view a tick would cost atomics)
     fb = fc[1]
-    fbias = ws[WS_FB:WS_FB + 12]
-    fn = ws[WS_FB + 16:WS_FB + 28]
-    fw = ws[WS_FB + 32:WS_FB + 44]
+    fbias = np.zeros(12)
+    fn = np.zeros(12)
+    fw = np.zeros(12)
     if noisy:  # FeedbackNoiseEstimator: built (reset), then the pre-roll's update
         fbn.start(fst, fc[2], fc[3], fbias, fn, fw)
         fbn.advance(fst, fa, fb, fn, fw)
