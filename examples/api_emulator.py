@@ -2,8 +2,8 @@
 
 from pymavlink import mavutil
 
-from tools.emulator import Emulator
-from tools.simulation import SimConfig
+from mavquad.emulator import Emulator
+from mavquad.simulation import SimConfig
 
 links = ["udpin:127.0.0.1:14660"]                     # where scripts connect (udpout:)
 with Emulator(SimConfig(controller="smc"), speedup=4.0, links=links) as emu:

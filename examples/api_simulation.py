@@ -1,6 +1,6 @@
 """The simulation from Python, without MAVLink: take off, fly a square corner, read the state."""
 
-from tools.simulation import SimConfig, Simulation
+from mavquad.simulation import SimConfig, Simulation
 
 sim = Simulation(SimConfig(controller="backstepping", sensors="noisy", seed=1))
 sim.run_until(lambda s: s.estimate().position_ok, timeout_s=10.0)   # estimator ready

@@ -2,8 +2,13 @@
 desired), the plant terms are cancelled, so ε̈ + kd·ε̇ + kp·ε = 0 on every axis.
 Fly it: mavquad run --plugin examples/pd_controller.py --controller pd --takeoff 5"""
 
-from flightcore.controllers.base import ModelInversionController, PDLaw, pd_param_defs, register
-from flightcore.params import ParamDef
+from mavquad.flightcore.controllers.base import (
+    ModelInversionController,
+    PDLaw,
+    pd_param_defs,
+    register,
+)
+from mavquad.flightcore.params import ParamDef
 
 # axis: (kp [1/s²], kd [1/s]); ω = √kp, ζ = kd/(2√kp): attitude ω 10 rad/s, ζ 1
 GAINS = {"ATT": (100.0, 20.0), "YAW": (13.0, 7.0), "Z": (1.7, 2.35), "POS": (2.2, 2.4)}

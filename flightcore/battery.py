@@ -1,8 +1,8 @@
 """The flight controller's battery monitor and ArduCopter's battery failsafe levels.
 
 The flight core never sees the plant's pack: it gets the power module's readings
-(:class:`~flightcore.types.BatterySample`, voltage and current, ~10 Hz) and counts the charge
-itself (coulomb counting, ``∫ I dt`` against ``BATT_CAPACITY``), as ArduPilot's analog
+(:class:`~mavquad.flightcore.types.BatterySample`, voltage and current, ~10 Hz) and counts
+the charge itself (coulomb counting, ``∫ I dt`` against ``BATT_CAPACITY``), as ArduPilot's analog
 monitor does. Failsafe levels as ArduPilot's ``AP_BattMonitor_Backend::update_failsafes``
 (libraries/AP_BattMonitor/AP_BattMonitor_Backend.cpp): the voltage (raw, under load:
 ArduPilot's ``BATT_FS_VOLTSRC`` = 0) below ``BATT_CRT_VOLT`` / ``BATT_LOW_VOLT`` continuously
@@ -13,8 +13,8 @@ for ``BATT_LOW_TIMER`` seconds, or the remaining capacity below ``BATT_CRT_MAH``
 
 from __future__ import annotations
 
-from flightcore.params import ParamDef
-from flightcore.types import BatterySample, BatteryStatus
+from mavquad.flightcore.params import ParamDef
+from mavquad.flightcore.types import BatterySample, BatteryStatus
 
 LOW = 1
 CRITICAL = 2
@@ -26,7 +26,7 @@ FS_ACTIONS = {0: "None", 1: "Land", 2: "RTL", 3: "SmartRTL or RTL", 4: "SmartRTL
 
 def battery_param_defs() -> list[ParamDef]:
     """ArduCopter 4.7's BATT_* names and units (AP_BattMonitor_Params.cpp), plus ArduPilot
-    SITL's SIM_BATT_VOLTAGE (read by the plant, see sim_plant.battery)."""
+    SITL's SIM_BATT_VOLTAGE (read by the plant, see mavquad.sim_plant.battery)."""
     acts = ", ".join(f"{k} {v}" for k, v in FS_ACTIONS.items())
     return [
         ParamDef("BATT_CAPACITY", 2200, 0, 1e6, "mAh",

@@ -339,7 +339,7 @@ class LogDirectory:
     def write_lastlog(self, log_num: int, discard: bool = False) -> None:
         """LASTLOG.TXT: ``N\\r\\n`` or ``ND\\r\\n`` (AP_Logger_File::write_lastlog_file),
         written atomically."""
-        from flightcore.storage import write_atomic
+        from mavquad.flightcore.storage import write_atomic
 
         write_atomic(self.path / LASTLOG, f"{int(log_num)}{'D' if discard else ''}\r\n")
 

@@ -25,11 +25,11 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from flightcore.params import ParamDef
-from flightcore.types import StateEstimate
+from mavquad.flightcore.params import ParamDef
+from mavquad.flightcore.types import StateEstimate
 
 if TYPE_CHECKING:
-    from flightcore.flight_controller import FlightController
+    from mavquad.flightcore.flight_controller import FlightController
 
 CHECK_PERIOD_S = 0.1
 """ArduCopter runs ekf_check at 10 Hz."""

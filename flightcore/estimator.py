@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from flightcore.types import SensorFrame, StateEstimate
+from mavquad.flightcore.types import SensorFrame, StateEstimate
 
 _TWO_PI = 2.0 * math.pi
 _EPS_S = 1e-6

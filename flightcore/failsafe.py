@@ -1,5 +1,5 @@
 """ArduCopter's failsafes that are not battery, fence or sensor faults, the crash check and
-the flight envelope, for :class:`~flightcore.flight_controller.FlightController`.
+the flight envelope, for :class:`~mavquad.flightcore.flight_controller.FlightController`.
 
 - Ground-station loss (FS_GCS_ENABLE, FS_GCS_TIMEOUT, MAV_GCS_SYSID; ArduCopter
   events.cpp ``failsafe_gcs_check``/``failsafe_gcs_on_event``): HEARTBEAT, MANUAL_CONTROL
@@ -38,11 +38,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from flightcore.params import ParamDef
-from flightcore.types import Vec3
+from mavquad.flightcore.params import ParamDef
+from mavquad.flightcore.types import Vec3
 
 if TYPE_CHECKING:
-    from flightcore.flight_controller import FlightController
+    from mavquad.flightcore.flight_controller import FlightController
 
 ENVELOPE_ALT_MAX_M = 1000.0
 """Highest target allowed, above home [m] (the take-off cap, for every way in)."""

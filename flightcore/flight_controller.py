@@ -15,10 +15,10 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from flightcore import controllers as _controllers  # noqa: F401  (registers controllers)
-from flightcore import fence as _fence
-from flightcore.battery import LOW, BatteryMonitor, battery_param_defs
-from flightcore.controllers.base import (
+from mavquad.flightcore import controllers as _controllers  # noqa: F401  (registers controllers)
+from mavquad.flightcore import fence as _fence
+from mavquad.flightcore.battery import LOW, BatteryMonitor, battery_param_defs
+from mavquad.flightcore.controllers.base import (
     REGISTRY,
     Controller,
     ControllerInputs,
@@ -26,10 +26,10 @@ from flightcore.controllers.base import (
     PluginError,
     reserve_param_names,
 )
-from flightcore.controllers.rate import RateLoop, rate_param_defs
-from flightcore.ekf_check import EkfCheck, ekf_param_defs
-from flightcore.estimator import Estimator
-from flightcore.failsafe import (
+from mavquad.flightcore.controllers.rate import RateLoop, rate_param_defs
+from mavquad.flightcore.ekf_check import EkfCheck, ekf_param_defs
+from mavquad.flightcore.estimator import Estimator
+from mavquad.flightcore.failsafe import (
     CHECK_RATE_HZ,
     SUP_RATE_FLOOR_RADS,
     SUP_TILT_MARGIN_RAD,
@@ -37,13 +37,13 @@ from flightcore.failsafe import (
     envelope_violation,
     failsafe_param_defs,
 )
-from flightcore.mission import MissionItem, validate_mission
-from flightcore.mixer import Mixer
-from flightcore.modes import MODE_BY_NUMBER, MODES, Mode, ScriptMode, Shaper
-from flightcore.params import ParamDef, ParamStore
-from flightcore.setup_params import setup_param_defs
-from flightcore.step_shaping import StepShaper, shaping_param_defs
-from flightcore.types import (
+from mavquad.flightcore.mission import MissionItem, validate_mission
+from mavquad.flightcore.mixer import Mixer
+from mavquad.flightcore.modes import MODE_BY_NUMBER, MODES, Mode, ScriptMode, Shaper
+from mavquad.flightcore.params import ParamDef, ParamStore
+from mavquad.flightcore.setup_params import setup_param_defs
+from mavquad.flightcore.step_shaping import StepShaper, shaping_param_defs
+from mavquad.flightcore.types import (
     BaroSample,
     BatterySample,
     ControlEffort,

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-from flightcore.types import Vec3
+from mavquad.flightcore.types import Vec3
 
 
 class MissionCmd(IntEnum):
@@ -54,7 +54,7 @@ class MissionItem:
 def envelope_field(it: MissionItem, home_nwu_m: Vec3 = (0.0, 0.0, 0.0)) -> str:
     """"" if the item's position lies inside the flight envelope around home
     (flightcore/failsafe.py), else which field is out: "xy" (horizontal) or "z"."""
-    from flightcore.failsafe import envelope_violation
+    from mavquad.flightcore.failsafe import envelope_violation
 
     if not envelope_violation(it.pos_nwu_m, home_nwu_m):
         return ""
@@ -67,7 +67,7 @@ def envelope_field(it: MissionItem, home_nwu_m: Vec3 = (0.0, 0.0, 0.0)) -> str:
 def validate_mission(items: list[MissionItem], home_nwu_m: Vec3 = (0.0, 0.0, 0.0)) -> str:
     """Return "" if the flight core can fly ``items``, else why not (every position
     inside the flight envelope around ``home_nwu_m``)."""
-    from flightcore.failsafe import envelope_violation
+    from mavquad.flightcore.failsafe import envelope_violation
 
     n = len(items)
     for i, it in enumerate(items):

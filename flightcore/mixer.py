@@ -13,16 +13,16 @@ mixer cannot, so the squared speeds are fitted into [Ω_min², Ω_max²] in this
 as real mixers do: roll/pitch first (scaled down only if their spread alone does not
 fit), then yaw (scaled into the room left), then collective thrust (shifted). Which
 limit was hit is reported, so controllers and telemetry can see it. The arithmetic is
-``flightcore.laws.mixer.mix``, a plain function the batch engine shares; :class:`Mixer`
+``mavquad.flightcore.laws.mixer.mix``, a plain function the batch engine shares; :class:`Mixer`
 keeps the vehicle's coefficients and turns its limit flags into a :class:`MixerOutput`.
 """
 
 from __future__ import annotations
 
-from flightcore.compiled import have_numba, kernels_or_none, use_compiled
-from flightcore.laws.mixer import LIMIT_LOWER, LIMIT_RP, LIMIT_UPPER, LIMIT_YAW
-from flightcore.laws.mixer import mix as _mix
-from flightcore.types import ControlEffort, MixerOutput
+from mavquad.flightcore.compiled import have_numba, kernels_or_none, use_compiled
+from mavquad.flightcore.laws.mixer import LIMIT_LOWER, LIMIT_RP, LIMIT_UPPER, LIMIT_YAW
+from mavquad.flightcore.laws.mixer import mix as _mix
+from mavquad.flightcore.types import ControlEffort, MixerOutput
 
 # (roll factor on U2/(2b), pitch factor on U3/(2b), yaw factor on U4/(4d)) for M1..M4
 MOTOR_TABLE: tuple[tuple[float, float, float], ...] = (
@@ -45,12 +45,13 @@ class Mixer:
         want = use_compiled() if compiled is None else compiled and have_numba()
         k = kernels_or_none() if want else None
         self.compiled = k is not None
-        """Call ``flightcore.compiled``'s njit of ``mix`` (else the plain function)."""
+        """Call ``mavquad.flightcore.compiled``'s njit of ``mix`` (else the plain function)."""
         self._mix = k.mix if k is not None else _mix
 
     def mix(self, u: ControlEffort) -> MixerOutput:
-        """The rotor speed commands for ``u`` and the limits hit (``flightcore.laws.mixer.mix``
-        does the arithmetic: the one mixer of the single vehicle and of the batch)."""
+        """The rotor speed commands for ``u`` and the limits hit
+        (``mavquad.flightcore.laws.mixer.mix`` does the arithmetic: the one mixer of
+        the single vehicle and of the batch)."""
         w1, w2, w3, w4, flags = self._mix(float(u.u1_n), float(u.u2_n), float(u.u3_n),
                                           float(u.u4_nm), self.b, self.d, self.w2_min,
                                           self.w2_max)

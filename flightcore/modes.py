@@ -14,11 +14,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar
 
-from flightcore.mission import MissionCmd, MissionItem
-from flightcore.types import Reference, StateEstimate, Vec3, XyMode, ZMode
+from mavquad.flightcore.mission import MissionCmd, MissionItem
+from mavquad.flightcore.types import Reference, StateEstimate, Vec3, XyMode, ZMode
 
 if TYPE_CHECKING:
-    from flightcore.flight_controller import FlightController
+    from mavquad.flightcore.flight_controller import FlightController
 
 
 # --------------------------------------------------------------------------- shaping

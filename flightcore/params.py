@@ -5,7 +5,7 @@ description; the MAVLink parameter list, the README table and validation all com
 the declarations. Names are at most 16 characters (MAVLink's ``param_id``) and built in
 levels (``PID_RLL_P``, ``SMC_Z_ZETA1``), as ArduPilot names them.
 
-Saving goes through :mod:`flightcore.storage` (temporary file + fsync + rename: a crash at
+Saving goes through :mod:`mavquad.flightcore.storage` (temporary file + fsync + rename: a crash at
 any moment leaves the old file or the new one; the file keeps its mode). Loading is
 lossless: a file that cannot be read, is empty, is not a JSON object or holds an entry
 outside its range (or ``true``/``false`` for a number) raises :class:`ParamFileError` (one
@@ -35,8 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from flightcore.renames import RENAMED, UNIT_CHANGED
-from flightcore.storage import StoredFileError, read_stored, write_atomic
+from mavquad.flightcore.renames import RENAMED, UNIT_CHANGED
+from mavquad.flightcore.storage import StoredFileError, read_stored, write_atomic
 
 __all__ = ["ParamDef", "ParamFileError", "ParamStore", "ParamValueError", "SetResult",
            "write_atomic"]
@@ -349,7 +349,7 @@ class ParamStore:
 
     def _migrate(self, path: Path, data: dict[str, Any]) -> dict[str, Any]:
         """A file of an earlier mavquad release: its renamed entries under their
-        ArduCopter 4.7 names, values converted once (:mod:`flightcore.renames`), one
+        ArduCopter 4.7 names, values converted once (:mod:`mavquad.flightcore.renames`), one
         line each in load_warnings. A converted value outside the new range is clamped
         into it (and the line says so); an entry of both names keeps the new one."""
         legacy = [n for n in data if n in RENAMED and n not in self._defs]

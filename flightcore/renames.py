@@ -5,7 +5,7 @@ range (4.7 renamed the centimetre parameters and gave them SI units; QGroundCont
 ArduCopterFirmwarePlugin.cc maps the 4.7 names to the older ones by the reported
 version). Earlier mavquad releases stored the same quantities under the pre-4.7 names,
 in SI units throughout (ANGLE_MAX in rad, PILOT_Y_RATE in rad/s). A parameter file
-written by them is still read: :meth:`flightcore.params.ParamStore.load` looks each
+written by them is still read: :meth:`mavquad.flightcore.params.ParamStore.load` looks each
 entry this build does not declare up in :data:`RENAMED`, converts its value once and
 takes it under the new name, with one line per renamed entry in ``load_warnings``, and
 rewrites the file once with the new names (as ArduPilot saves its parameter conversions;

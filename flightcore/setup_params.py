@@ -32,7 +32,7 @@ What they do here:
 
 from __future__ import annotations
 
-from flightcore.params import ParamDef
+from mavquad.flightcore.params import ParamDef
 
 __all__ = ["RC_CHANNELS", "setup_param_defs", "stick_from_pwm"]
 

@@ -4,7 +4,7 @@ A mode that holds a position or an attitude and then jumps to a new one (a scrip
 a SET_ATTITUDE_TARGET or stick jump in an attitude mode) asks the controller for a true
 step, which no vehicle can follow: the laws saturate, and how fast they settle is set by
 their gains alone. This stage sees the jump and replaces it by the time-optimal
-rest-to-rest trajectory of :mod:`flightcore.laws.shaping` within the ``SHP_*`` limits (a
+rest-to-rest trajectory of :mod:`mavquad.flightcore.laws.shaping` within the ``SHP_*`` limits (a
 fraction below the physical ones), with its velocity and acceleration (for attitude: rate
 and angular acceleration) as the laws' feed-forward. The laws then track a reachable
 trajectory and settle close to the time-optimal bound (``tools/bounds.py``).
@@ -36,10 +36,10 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
-from flightcore.laws.common import wrap_pi
-from flightcore.laws.shaping import lag_step, plan, sample, z_limits
-from flightcore.params import ParamDef, ParamStore
-from flightcore.types import Reference, XyMode, ZMode
+from mavquad.flightcore.laws.common import wrap_pi
+from mavquad.flightcore.laws.shaping import lag_step, plan, sample, z_limits
+from mavquad.flightcore.params import ParamDef, ParamStore
+from mavquad.flightcore.types import Reference, XyMode, ZMode
 
 POS_JUMP_M = 0.05
 """A position setpoint that jumps by more than this in one tick [m] is shaped."""

@@ -24,7 +24,7 @@ goes through this module:
   request and the same seed gives the same flight.
 
 For another stored file, switch ``write_atomic(path, text)`` (synchronous, from
-``flightcore.params`` or here) to ``bridge.store.submit(path, text, on_done)``.
+``mavquad.flightcore.params`` or here) to ``bridge.store.submit(path, text, on_done)``.
 """
 
 from __future__ import annotations

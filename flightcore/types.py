@@ -4,7 +4,7 @@ Frames (SPEC §2): the earth frame is NWU (x north, y west, z up) and the body f
 FLU (x forward, y left, z up), as in the thesis. Euler angles are roll φ, pitch ϑ, yaw ψ
 with C = Rz(ψ)·Ry(ϑ)·Rx(φ) (thesis eq. 2.4): positive ϑ tilts the thrust forward (nose
 down) and accelerates +x; positive φ rolls right side down and accelerates −y. MAVLink's
-NED/FRD appear only in ``mavlink_bridge.frames``.
+NED/FRD appear only in ``mavquad.mavlink_bridge.frames``.
 
 Every field carries its frame and unit in its name: ``_m`` metres, ``_ms`` m/s, ``_mss``
 m/s², ``_rad`` radians, ``_rads`` rad/s, ``_n`` newtons, ``_nm`` newton-metres, ``_s``
@@ -254,7 +254,7 @@ class Telemetry:
 
 @dataclass(slots=True)
 class BatteryStatus:
-    """What the flight controller's battery monitor knows (flightcore.battery)."""
+    """What the flight controller's battery monitor knows (mavquad.flightcore.battery)."""
 
     voltage_v: float
     current_a: float

@@ -8,6 +8,6 @@ TCP transports), ``frames`` (the one NED/FRD ↔ NWU/FLU and local ↔ global co
 protocol and file), ``setpoints`` (attitude/position/stick setpoints), ``tlog``.
 """
 
-from mavlink_bridge.bridge import Bridge
+from mavquad.mavlink_bridge.bridge import Bridge
 
 __all__ = ["Bridge"]

@@ -1,7 +1,7 @@
 """The MAVLink face of the emulator: links in, FlightController calls; telemetry out.
 
 The bridge translates, it does not decide: each incoming message becomes a call on the
-:class:`~flightcore.flight_controller.FlightController` (commands, setpoints, parameters,
+:class:`~mavquad.flightcore.flight_controller.FlightController` (commands, setpoints, parameters,
 missions) and every outgoing message is built from ``fc.telemetry()``. It runs in the
 emulator's one thread: the runner calls :meth:`Bridge.poll` (non-blocking reads of every
 link, messages handled at once) and :meth:`Bridge.send_due` (streams and queued
@@ -23,7 +23,7 @@ go to every peer of every link. Garbage on a link is parsed past, counted
 (SYS_STATUS.errors_comm), logged once per burst, and never raises.
 
 MAVFTP (FILE_TRANSFER_PROTOCOL, claimed in AUTOPILOT_VERSION) is served read-only by
-:class:`~mavlink_bridge.ftp.FtpServer`: ``@PARAM/param.pck`` (every parameter in
+:class:`~mavquad.mavlink_bridge.ftp.FtpServer`: ``@PARAM/param.pck`` (every parameter in
 ArduPilot's packed format, so QGroundControl and MAVProxy fetch them in one burst) and
 the log directory as ``/APM/LOGS``; bursts are paced per tick (mavlink_bridge/ftp.py).
 """
@@ -42,11 +42,11 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightcore.storage import StoreWriter
-from mavlink_bridge import frames
-from mavlink_bridge.commands import CommandHandler
-from mavlink_bridge.ftp import FtpServer
-from mavlink_bridge.links import (
+from mavquad.flightcore.storage import StoreWriter
+from mavquad.mavlink_bridge import frames
+from mavquad.mavlink_bridge.commands import CommandHandler
+from mavquad.mavlink_bridge.ftp import FtpServer
+from mavquad.mavlink_bridge.links import (
     Addr,
     Link,
     Source,
@@ -54,12 +54,12 @@ from mavlink_bridge.links import (
     is_loopback,
     open_link,
 )
-from mavlink_bridge.logs import LogService
-from mavlink_bridge.missions import MissionService
-from mavlink_bridge.params import ParamService
-from mavlink_bridge.setpoints import Setpoints
-from mavlink_bridge.signing import Signing
-from mavlink_bridge.telemetry import (
+from mavquad.mavlink_bridge.logs import LogService
+from mavquad.mavlink_bridge.missions import MissionService
+from mavquad.mavlink_bridge.params import ParamService
+from mavquad.mavlink_bridge.setpoints import Setpoints
+from mavquad.mavlink_bridge.signing import Signing
+from mavquad.mavlink_bridge.telemetry import (
     STREAM_BY_ID,
     STREAM_GROUPS,
     StreamSchedule,
@@ -67,7 +67,7 @@ from mavlink_bridge.telemetry import (
     build_home_position,
     build_servo_output_raw,
 )
-from mavlink_bridge.tlog import TlogWriter
+from mavquad.mavlink_bridge.tlog import TlogWriter
 
 M = mavlink
 
@@ -329,7 +329,7 @@ class Bridge:
         self.ctx = TelemetryContext(fc, self.origin, self.boot_epoch_us, now)
         self.tlog = TlogWriter(Path(tlog), self.boot_epoch_us) if tlog is not None else None
         self.store = StoreWriter()
-        """Writes the stored files off the flight loop (flightcore.storage); answers
+        """Writes the stored files off the flight loop (mavquad.flightcore.storage); answers
         that wait for a write are sent from the top of :meth:`poll`."""
         self.store_wait = False
         """Lockstep: :meth:`poll` first waits for the writes under way, so an answer
@@ -498,7 +498,7 @@ class Bridge:
         handled. Never blocks (but in lockstep waits for the store's writes under way);
         costs one epoll call when there is nothing to read."""
         store = self.store
-        if store.outstanding:  # answers for writes that finished (see flightcore.storage)
+        if store.outstanding:  # answers for writes that finished (see mavquad.flightcore.storage)
             if self.store_wait:
                 store.wait()
             if store.run_callbacks():
@@ -712,7 +712,7 @@ class Bridge:
         self.send(dest, M.MAVLink_statustext_message(int(severity), raw, 0, 0))
 
     def on_event(self, t_s: float, ev: Any) -> None:
-        """One flight event (a :class:`~flightcore.types.StatusEvent`) to every peer as
+        """One flight event (a :class:`~mavquad.flightcore.types.StatusEvent`) to every peer as
         STATUSTEXT: the bridge's subscription to its owner's event fan-out."""
         self.statustext(ev.severity, ev.text)
 
@@ -1012,7 +1012,7 @@ class Bridge:
         self.statustext(M.MAV_SEVERITY_INFO, banner_text(self.fc, self.seed), dest)
 
     def attach_onboard_log(self, onboard: Any) -> None:
-        """Serve ``onboard``'s logs (a :class:`tools.onboard_log.OnboardLog`) with the log
+        """Serve ``onboard``'s logs (a :class:`mavquad.onboard_log.OnboardLog`) with the log
         protocol, and its directory as MAVFTP's /APM/LOGS."""
         self.logs.onboard = onboard
         self.ftp.log_dir = onboard.directory.path

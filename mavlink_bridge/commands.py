@@ -56,17 +56,17 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge import frames
-from mavlink_bridge.links import Source
-from mavlink_bridge.telemetry import STREAM_BY_ID
-from mavlink_bridge.throttle import Throttle
+from mavquad.mavlink_bridge import frames
+from mavquad.mavlink_bridge.links import Source
+from mavquad.mavlink_bridge.telemetry import STREAM_BY_ID
+from mavquad.mavlink_bridge.throttle import Throttle
 
 REPORT_INTERVAL_S = 2.0
 """The same refused command is logged, and its STATUSTEXT sent, at most once per this
 time [s, wall clock] (a flood of commands must not flood the terminal or the GCS)."""
 
 if TYPE_CHECKING:
-    from mavlink_bridge.bridge import Bridge
+    from mavquad.mavlink_bridge.bridge import Bridge
 
 M = mavlink
 
@@ -114,7 +114,7 @@ def _key_float(v: float) -> bytes:
 
 
 class CommandHandler:
-    """Executes commands for a :class:`~mavlink_bridge.bridge.Bridge`."""
+    """Executes commands for a :class:`~mavquad.mavlink_bridge.bridge.Bridge`."""
 
     def __init__(self, bridge: Bridge) -> None:
         self.b = bridge
@@ -229,7 +229,7 @@ class CommandHandler:
         return _denied(f"param1 {p[0]:g} is neither 0 nor 1")
 
     def _mode(self, number: int) -> Result:
-        from flightcore.modes import MODE_BY_NUMBER
+        from mavquad.flightcore.modes import MODE_BY_NUMBER
 
         if number not in MODE_BY_NUMBER:
             return (M.MAV_RESULT_FAILED, f"unknown mode {number}")

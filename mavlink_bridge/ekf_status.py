@@ -26,11 +26,11 @@ UNINITIALIZED             the attitude has never been good since boot
 GPS_GLITCHING (bit 15)    ``position_ok`` but the last fix failed the innovation gate
 ========================  ====================================================================
 
-The variances are the :class:`~flightcore.estimator.ComplementaryEstimator`'s test ratios
+The variances are the :class:`~mavquad.flightcore.estimator.ComplementaryEstimator`'s test ratios
 (``vel_test_ratio``, ``pos_test_ratio``, ``hgt_test_ratio``, ``mag_test_ratio``: the last
 innovation over its gate, which is EKF3's √(test ratio) for a gate of k·σ); the
 FS_EKF_THRESH check (flightcore/ekf_check.py) reads the same position ratio. Under
-perfect sensing (:class:`~flightcore.estimator.TruthEstimator`) every ratio is 0 and the
+perfect sensing (:class:`~mavquad.flightcore.estimator.TruthEstimator`) every ratio is 0 and the
 flags are those of a healthy, GPS-aided EKF (0x33F = 831, what ArduCopter reports in
 flight); with the GPS off (SIM_GPS1_ENABLE 0, an injected GPS failure) the position flags
 drop once the estimator declares the position lost (``gps_timeout_s``, 1 s) and
@@ -45,8 +45,8 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 if TYPE_CHECKING:
-    from flightcore.types import StateEstimate, Telemetry
-    from mavlink_bridge.telemetry import TelemetryContext
+    from mavquad.flightcore.types import StateEstimate, Telemetry
+    from mavquad.mavlink_bridge.telemetry import TelemetryContext
 
 M = mavlink
 

@@ -14,7 +14,7 @@ vertex count param1 that does not match the vertices sent MAV_MISSION_INVALID_PA
 
 Files: beside the mission file, ``<name>.fence.json`` and ``<name>.rally.json`` (for
 ``mission.json``: ``fence.json`` and ``rally.json``), written atomically with
-:func:`flightcore.params.write_atomic` and loaded at start.
+:func:`mavquad.flightcore.params.write_atomic` and loaded at start.
 """
 
 from __future__ import annotations
@@ -26,14 +26,14 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightcore.fence import CircleZone, FenceGeometry, PolygonZone
-from flightcore.params import write_atomic
-from flightcore.types import Vec3
-from mavlink_bridge import frames
-from mavlink_bridge import missions as _missions  # (missions imports this module too)
+from mavquad.flightcore.fence import CircleZone, FenceGeometry, PolygonZone
+from mavquad.flightcore.params import write_atomic
+from mavquad.flightcore.types import Vec3
+from mavquad.mavlink_bridge import frames
+from mavquad.mavlink_bridge import missions as _missions  # (missions imports this module too)
 
 if TYPE_CHECKING:
-    from mavlink_bridge.missions import RawItem
+    from mavquad.mavlink_bridge.missions import RawItem
 
 M = mavlink
 

@@ -76,8 +76,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.links import Source, is_loopback
-from mavlink_bridge.throttle import Throttle
+from mavquad.mavlink_bridge.links import Source, is_loopback
+from mavquad.mavlink_bridge.throttle import Throttle
 
 M = mavlink
 

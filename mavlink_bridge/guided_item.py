@@ -30,9 +30,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightcore.mission import MissionCmd
-from mavlink_bridge import frames
-from mavlink_bridge.missions import AMSL_FRAMES, ItemError, RawItem, flight_item
+from mavquad.flightcore.mission import MissionCmd
+from mavquad.mavlink_bridge import frames
+from mavquad.mavlink_bridge.missions import AMSL_FRAMES, ItemError, RawItem, flight_item
 
 M = mavlink
 

@@ -171,7 +171,7 @@ class Link:
         """Peers that are never timed out (the udpout target)."""
         self.on_bounce: Callable[[Addr], None] | None = None
         """Called with each address whose packets bounce (a shared link's router tells
-        the vehicles that use the link, :mod:`mavlink_bridge.router`)."""
+        the vehicles that use the link, :mod:`mavquad.mavlink_bridge.router`)."""
 
     def fds(self) -> list[int]:
         """File descriptors to watch for input."""

@@ -34,7 +34,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.throttle import Throttle
+from mavquad.mavlink_bridge.throttle import Throttle
 
 M = mavlink
 
@@ -55,7 +55,7 @@ IDLE, LISTING, SENDING = 0, 1, 2
 
 class LogService:
     """LOG_* requests for one vehicle (module docstring). ``onboard`` is the vehicle's
-    :class:`tools.onboard_log.OnboardLog` (None: a vehicle without onboard logs, which
+    :class:`mavquad.onboard_log.OnboardLog` (None: a vehicle without onboard logs, which
     lists none)."""
 
     def __init__(self, send: Callable[[Any, Any], None],

@@ -35,22 +35,22 @@ The first MISSION_ITEM of an upload and the first MISSION_REQUEST of a download 
 boot are told in a STATUSTEXT (WARNING) with ArduPilot's words ("got MISSION_ITEM; GCS
 should send MISSION_ITEM_INT", "got MISSION_REQUEST; use MISSION_REQUEST_INT!").
 MISSION_ITEM / MISSION_ITEM_INT with current = 2 or 3 are guided requests, not upload
-items (:mod:`mavlink_bridge.guided_item`).
+items (:mod:`mavquad.mavlink_bridge.guided_item`).
 
 FENCE and RALLY (MAV_MISSION_TYPE_FENCE / _RALLY, no home item at seq 0): the same
 upload, download and clear, with the items and refusals of
-:mod:`mavlink_bridge.fence_rally`; a refused upload keeps the old list. One upload at a
+:mod:`mavquad.mavlink_bridge.fence_rally`; a refused upload keeps the old list. One upload at a
 time, of whichever type.
 
 The mission file (JSON) keeps the items as uploaded, written crash-safely
-(:mod:`flightcore.storage`: the old or the new file survives a kill) by the bridge's
-:class:`~flightcore.storage.StoreWriter`, off the flight loop, and loaded at start. An
+(:mod:`mavquad.flightcore.storage`: the old or the new file survives a kill) by the bridge's
+:class:`~mavquad.flightcore.storage.StoreWriter`, off the flight loop, and loaded at start. An
 upload (or a clear) takes effect and is ACKed MAV_MISSION_ACCEPTED only once the file
 holding it is durable; one that cannot be stored is answered MAV_MISSION_ERROR with a
 STATUSTEXT, and the old mission stays in force. A mission file that cannot be read, is not
 a mission or holds items the vehicle refuses stops the start (:class:`MissionFileError`,
 one line naming the file); it is never written over.
-The fence and rally files lie beside it (:func:`mavlink_bridge.fence_rally.store_path`).
+The fence and rally files lie beside it (:func:`mavquad.mavlink_bridge.fence_rally.store_path`).
 """
 
 from __future__ import annotations
@@ -64,11 +64,11 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightcore.failsafe import envelope_violation
-from flightcore.mission import MissionCmd, MissionItem, envelope_field, validate_mission
-from flightcore.storage import StoredFileError, read_stored, write_atomic
-from mavlink_bridge import fence_rally, frames
-from mavlink_bridge.links import Source
+from mavquad.flightcore.failsafe import envelope_violation
+from mavquad.flightcore.mission import MissionCmd, MissionItem, envelope_field, validate_mission
+from mavquad.flightcore.storage import StoredFileError, read_stored, write_atomic
+from mavquad.mavlink_bridge import fence_rally, frames
+from mavquad.mavlink_bridge.links import Source
 
 M = mavlink
 
@@ -590,7 +590,7 @@ class MissionService:
 
     def on_item(self, m: Any, src: Source, now_s: float) -> None:
         """MISSION_ITEM_INT or MISSION_ITEM during an upload (or, with current = 2 / 3, a
-        guided request: :mod:`mavlink_bridge.guided_item`)."""
+        guided request: :mod:`mavquad.mavlink_bridge.guided_item`)."""
         mtype = int(getattr(m, "mission_type", 0))
         if mtype == M.MAV_MISSION_TYPE_MISSION and int(m.current) in (2, 3):
             self._guided_request(m, src)  # before any upload check, as ArduPilot
@@ -667,7 +667,7 @@ class MissionService:
 
     def _guided_request(self, m: Any, src: Source) -> None:
         """current = 2 (fly there in GUIDED) or 3 (change altitude): one MISSION_ACK."""
-        from mavlink_bridge.guided_item import CHANGE_ALTITUDE, guided_request
+        from mavquad.mavlink_bridge.guided_item import CHANGE_ALTITUDE, guided_request
 
         result, reason = guided_request(self.fc, self.origin, m)
         self._ack(src, result)
@@ -773,7 +773,7 @@ class MissionService:
             self._statustext(4, f"Set mission current: {reason}")
 
     def mission_current_message(self) -> Any:
-        from mavlink_bridge.telemetry import TelemetryContext, build_mission_current
+        from mavquad.mavlink_bridge.telemetry import TelemetryContext, build_mission_current
 
         ctx = TelemetryContext(self.fc, self.origin, 0, mission_count=len(self.items))
         return build_mission_current(ctx, self.fc.telemetry())

@@ -14,7 +14,7 @@
   Changes made any other way (a preset writing all gains) are broadcast too.
 - Storing: with a parameter file, the new value is in force at once but echoed only once
   the file holding it is durable (written by the bridge's
-  :class:`~flightcore.storage.StoreWriter` off the flight loop; a burst of sets is one
+  :class:`~mavquad.flightcore.storage.StoreWriter` off the flight loop; a burst of sets is one
   write). A value that cannot be stored is set back (with whatever a preset changed with
   it) and refused: the old value is echoed with a STATUSTEXT "Param NAME: not saved
   (reason)".
@@ -36,7 +36,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.links import Source
+from mavquad.mavlink_bridge.links import Source
 
 M = mavlink
 

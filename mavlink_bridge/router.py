@@ -3,7 +3,7 @@
 ``mavquad run --count N`` puts every vehicle on the default links (14550, 14540 out,
 14560 in), so that one QGroundControl or one MAVProxy sees all N at once, told apart by
 their system ids. A socket can be read by one owner only, so a :class:`Router` owns each
-shared link and gives every vehicle's :class:`~mavlink_bridge.bridge.Bridge` a
+shared link and gives every vehicle's :class:`~mavquad.mavlink_bridge.bridge.Bridge` a
 :class:`RoutedLink`, a view of the link that behaves as a link of its own:
 
 - input: the router reads the socket, parses each packet (pymavlink) and hands its bytes
@@ -24,7 +24,7 @@ tick stays the whole cost of a quiet tick; elsewhere it has no descriptor and th
 reads it every tick.
 
 With worker processes (``--workers K``) the router stays in the main process, the one
-place that routes; see :mod:`tools.swarm`.
+place that routes; see :mod:`mavquad.swarm`.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.links import MAX_DATAGRAMS_PER_RECV, Addr, Link, LinkError, open_link
+from mavquad.mavlink_bridge.links import MAX_DATAGRAMS_PER_RECV, Addr, Link, LinkError, open_link
 
 M = mavlink
 

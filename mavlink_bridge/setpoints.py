@@ -42,8 +42,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightcore.setup_params import stick_from_pwm
-from mavlink_bridge import frames
+from mavquad.flightcore.setup_params import stick_from_pwm
+from mavquad.mavlink_bridge import frames
 
 M = mavlink
 

@@ -16,7 +16,7 @@ the vehicle keeps around it:
   the speed-up (pymavlink and the MAVLink C library refuse a new stream more than a minute
   behind their own clock); it is raised to the wall clock on every :meth:`Signing.tick`;
 - the state file (key and last timestamp, JSON, written with
-  :func:`flightcore.params.write_atomic`): saved every ``SAVE_INTERVAL_S`` of wall time (off
+  :func:`mavquad.flightcore.params.write_atomic`): saved every ``SAVE_INTERVAL_S`` of wall time (off
   the flight loop's thread) and on close; at start the stored timestamp plus one minute is
   used (ArduPilot's ``load_signing_key``), so packets recorded before a restart are refused
   after it.
@@ -204,7 +204,7 @@ class Signing:
         """Store key and timestamp now (crash-safe: the old or the new file)."""
         if self.state_file is None:
             return
-        from flightcore.params import write_atomic
+        from mavquad.flightcore.params import write_atomic
 
         with self._lock:
             write_atomic(self.state_file, self._state_text())

@@ -1,7 +1,7 @@
 """Outgoing telemetry: one small builder per MAVLink message, in a registry with its
 default rate and its legacy stream group (like PX4's streams / ArduPilot's SRx groups).
 
-Each builder turns one :class:`~flightcore.types.Telemetry` snapshot (plus the bridge's
+Each builder turns one :class:`~mavquad.flightcore.types.Telemetry` snapshot (plus the bridge's
 :class:`TelemetryContext`: the clock, the geodetic origin, the last sensor samples) into
 one message object; it does no I/O. :class:`StreamSchedule` keeps, per link, each
 stream's interval and next due time (``next_due += interval``, so rates hold on average
@@ -34,11 +34,11 @@ VFR_HUD                    4       EXTRA2
 SYSTEM_TIME                1       EXTRA3
 EXTENDED_SYS_STATE         1       EXTRA3
 BATTERY_STATUS             1       EXTRA3
-EKF_STATUS_REPORT          1       EXTRA3 (as ArduCopter; mavlink_bridge.ekf_status)
+EKF_STATUS_REPORT          1       EXTRA3 (as ArduCopter; mavquad.mavlink_bridge.ekf_status)
 HOME_POSITION              0 (off) (sent when home changes and on request)
 =========================  ======  =======================
 
-Units and conventions on the wire (SPEC §2, converted in :mod:`mavlink_bridge.frames`):
+Units and conventions on the wire (SPEC §2, converted in :mod:`mavquad.mavlink_bridge.frames`):
 NED/FRD, angles in rad (ATTITUDE) or cdeg (GLOBAL_POSITION_INT.hdg, 0..35999), headings
 clockwise from north; GLOBAL_POSITION_INT altitudes in mm (``alt`` above mean sea level,
 ``relative_alt`` above home) and velocities in cm/s; SCALED_IMU in mG, mrad/s, mgauss.
@@ -47,7 +47,7 @@ SERVO_OUTPUT_RAW: servo1..4 are the motors M1 front, M2 right, M3 rear, M4 left 
 thesis's '+' frame, M1/M3 spinning one way and M2/M4 the other), as PWM
 1000 + 1000·Ω_cmd/Ω_max [µs]; servo5..8 are 0 (unused).
 
-Battery (the flight controller's monitor, flightcore.battery): SYS_STATUS carries
+Battery (the flight controller's monitor, mavquad.flightcore.battery): SYS_STATUS carries
 voltage_battery [mV], current_battery [cA], battery_remaining [%] and the
 MAV_SYS_STATUS_SENSOR_BATTERY bit (present and enabled; healthy while a reading has come and
 no battery failsafe has triggered, as ArduPilot). BATTERY_STATUS goes in the EXTRA3 group, as
@@ -69,13 +69,13 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightcore.fence import TYPE_ALT_MAX, TYPE_CIRCLE, TYPE_POLYGON
-from flightcore.types import XyMode
-from mavlink_bridge import frames
-from mavlink_bridge.ekf_status import build_ekf_status_report
+from mavquad.flightcore.fence import TYPE_ALT_MAX, TYPE_CIRCLE, TYPE_POLYGON
+from mavquad.flightcore.types import XyMode
+from mavquad.mavlink_bridge import frames
+from mavquad.mavlink_bridge.ekf_status import build_ekf_status_report
 
 if TYPE_CHECKING:
-    from flightcore.types import Telemetry
+    from mavquad.flightcore.types import Telemetry
 
 Message = Any
 """A pymavlink message object (``mavlink.MAVLink_*_message``)."""
@@ -455,7 +455,7 @@ def build_attitude_target(ctx: TelemetryContext, tel: Telemetry) -> Message:
 
 
 def build_position_target_local_ned(ctx: TelemetryContext, tel: Telemetry) -> Message:
-    from flightcore.types import XyMode, ZMode
+    from mavquad.flightcore.types import XyMode, ZMode
 
     r = tel.reference
     x, y, z = frames.ned_from_nwu(r.pos_nwu_m)

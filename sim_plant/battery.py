@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from sim_plant.vehicle import BatterySpec
+from mavquad.sim_plant.vehicle import BatterySpec
 
 LIPO_OCV_TABLE: tuple[float, ...] = (
     3.27, 3.61, 3.69, 3.71, 3.73, 3.75, 3.77, 3.79, 3.80, 3.82, 3.84,
@@ -143,7 +143,7 @@ class Battery:
         self.voltage_v = self.ocv_v - self.r_ohm * self.current_a
 
     def follow_params(self, params: Any) -> None:
-        """Apply ``SIM_BATT_VOLTAGE`` from a :class:`~flightcore.params.ParamStore` now (if
+        """Apply ``SIM_BATT_VOLTAGE`` from a :class:`~mavquad.flightcore.params.ParamStore` now (if
         > 0) and whenever it is set."""
         if "SIM_BATT_VOLTAGE" not in params:
             return

@@ -46,7 +46,7 @@ One source for one vehicle and for many: the functions below are the plant, writ
 as plain Python over floats (``math`` only; no numpy calls, classes, closures or globals
 but module constants). They read their arguments by index, so the same function takes
 Python lists or tuples (the plain path) or numpy float64 arrays (the compiled path), and
-``sim_plant.fast_dynamics`` compiles these very functions with ``numba.njit`` (no second
+``mavquad.sim_plant.fast_dynamics`` compiles these very functions with ``numba.njit`` (no second
 copy; ``tests/test_plant.py`` checks plain = compiled bit for bit). Intermediate stage
 states and derivatives are tuples, not arrays: numba keeps them in registers, Python builds
 them cheaply. Scalar Python rather than numpy for the plain path: on 12-element vectors
@@ -61,7 +61,7 @@ Arguments of the kernels (all indexable, float):
 - ``tau``: the rotor time constant [s] (0 = no lag), ``h``: the step [s].
 
 Any edit to this file recompiles the kernel at the next start (several seconds, once): its disk
-cache is keyed on a hash of this file's contents (see ``sim_plant.fast_dynamics``).
+cache is keyed on a hash of this file's contents (see ``mavquad.sim_plant.fast_dynamics``).
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_plant.vehicle import Airframe
+from mavquad.sim_plant.vehicle import Airframe
 
 N_STATES = 12
 IX, IXD, IY, IYD, IZ, IZD, IPHI, IPHID, ITH, ITHD, IPSI, IPSID = range(N_STATES)
@@ -147,7 +147,7 @@ def pack_coefficients(c: ModelCoefficients) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- kernels
-# Plain Python over floats, compiled unchanged by sim_plant.fast_dynamics: keep to math,
+# Plain Python over floats, compiled unchanged by mavquad.sim_plant.fast_dynamics: keep to math,
 # indexing, tuples and module constants (see the module docstring).
 
 

@@ -13,7 +13,7 @@ import math
 import random
 from dataclasses import dataclass, field
 
-from flightcore.types import Vec3, Vec4
+from mavquad.flightcore.types import Vec3, Vec4
 
 
 @dataclass(frozen=True, slots=True)

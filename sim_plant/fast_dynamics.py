@@ -1,9 +1,9 @@
-"""The plant's hot path: ``numba.njit`` of ``sim_plant.dynamics``'s own functions.
+"""The plant's hot path: ``numba.njit`` of ``mavquad.sim_plant.dynamics``'s own functions.
 
 There is no second copy of the equations here: ``rk4_step_fast`` is
 ``njit(dynamics.rk4_step_arrays)`` and ``_deriv`` is ``njit(dynamics.derivative_into)``
 (``.py_func`` runs the original code object), compiled together with the functions they
-call (``derivative``, ``rotor_inputs``, ...) by :func:`flightcore.jitcache.njit_functions`.
+call (``derivative``, ``rotor_inputs``, ...) by :func:`mavquad.flightcore.jitcache.njit_functions`.
 The plain functions are the tested reference: ``tests/test_plant.py`` checks plain =
 compiled bit for bit (``fastmath`` stays off) and both against scipy's ``solve_ivp``.
 
@@ -16,7 +16,7 @@ Cache: compiled code is cached on disk, so a warm start costs only the load (~0.
 :func:`warm_up` before the first HEARTBEAT). numba would key the cache on
 ``dynamics.py``'s mtime alone (the file that defines the functions), missing edits to this
 file's jit options; the index is stamped instead with a SHA-256 of the contents of
-``dynamics.py``, this file and the options (``flightcore.jitcache``), so editing either
+``dynamics.py``, this file and the options (``mavquad.flightcore.jitcache``), so editing either
 recompiles on the next start. A compiled kernel in another file that calls these (the
 batch engine) is cached under *its* file's key: it should list ``SOURCES`` in its own
 ``deps``, or it keeps the old plant after an edit. Without numba the plant falls back to
@@ -27,9 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from flightcore.jitcache import HAVE_NUMBA, njit_functions
-from sim_plant import dynamics
-from sim_plant.dynamics import (
+from mavquad.flightcore.jitcache import HAVE_NUMBA, njit_functions
+from mavquad.sim_plant import dynamics
+from mavquad.sim_plant.dynamics import (
     C_A1,
     C_A2,
     C_A3,

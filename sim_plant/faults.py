@@ -12,7 +12,7 @@ only sees what the faulty sensors and motors give it. Two ways in, one state:
   SYS_FAILURE_EN is 1 (PX4's name: the parameter MAVSDK's examples set).
 
 :class:`SimFaults` listens to the parameter store (``ParamStore.subscribe``): a change
-sets plain attributes on the :class:`~sim_plant.environment.Environment` and on itself,
+sets plain attributes on the :class:`~mavquad.sim_plant.environment.Environment` and on itself,
 read by the plant at its next step and by the sensors at their next sample; nothing is
 done per tick while no fault is active (``SensorSuite.sample`` tests one boolean).
 
@@ -43,9 +43,9 @@ import math
 import random
 from collections import deque
 
-from flightcore.params import ParamDef
-from flightcore.types import BaroSample, BatterySample, GpsSample, ImuSample, MagSample
-from sim_plant.environment import Environment
+from mavquad.flightcore.params import ParamDef
+from mavquad.flightcore.types import BaroSample, BatterySample, GpsSample, ImuSample, MagSample
+from mavquad.sim_plant.environment import Environment
 
 # MAVLink FAILURE_UNIT / FAILURE_TYPE (common.xml)
 UNIT_GYRO, UNIT_ACCEL, UNIT_MAG, UNIT_BARO, UNIT_GPS = 0, 1, 2, 3, 4

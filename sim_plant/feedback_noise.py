@@ -47,10 +47,10 @@ from typing import Any
 
 import numpy as np
 
-from flightcore.estimator import TruthEstimator
-from flightcore.laws.common import jitable, wrap_pi
-from flightcore.types import SensorFrame, StateEstimate
-from sim_plant.vehicle import SensorSpec
+from mavquad.flightcore.estimator import TruthEstimator
+from mavquad.flightcore.laws.common import jitable, wrap_pi
+from mavquad.flightcore.types import SensorFrame, StateEstimate
+from mavquad.sim_plant.vehicle import SensorSpec
 
 N_CH = 12
 """Noise channels: the 12 states of X (x, ẋ, y, ẏ, z, ż, φ, φ̇, ϑ, ϑ̇, ψ, ψ̇)."""

@@ -1,10 +1,10 @@
 """The simulated quadcopter: rigid body + rotors + ground, stepped at its own fixed rate.
 
 The flight controller never sees this object; the sensor models read it, and the
-wiring in ``tools.simulation`` hands the sensors' samples to the flight controller.
+wiring in ``mavquad.simulation`` hands the sensors' samples to the flight controller.
 
-The equations are ``sim_plant.dynamics``'s, one source: by default their numba compilation
-(``sim_plant.fast_dynamics``) runs on the plant's numpy arrays; with ``compiled=False`` the
+The equations are ``mavquad.sim_plant.dynamics``'s, one source: by default their numba compilation
+(``mavquad.sim_plant.fast_dynamics``) runs on the plant's numpy arrays; with ``compiled=False`` the
 very same plain-Python functions run on Python lists (the reference, bit-identical).
 """
 
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightcore.types import TruthSample, Vec3, Vec4
-from sim_plant.battery import Battery
-from sim_plant.dynamics import (
+from mavquad.flightcore.types import TruthSample, Vec3, Vec4
+from mavquad.sim_plant.battery import Battery
+from mavquad.sim_plant.dynamics import (
     IPHI,
     IPHID,
     IPSI,
@@ -39,9 +39,9 @@ from sim_plant.dynamics import (
     pack_coefficients,
     rk4_step_arrays,
 )
-from sim_plant.environment import NO_DISTURBANCE, Disturbance, Environment
-from sim_plant.fast_dynamics import HAVE_NUMBA, rk4_step_fast, warm_up
-from sim_plant.vehicle import Vehicle
+from mavquad.sim_plant.environment import NO_DISTURBANCE, Disturbance, Environment
+from mavquad.sim_plant.fast_dynamics import HAVE_NUMBA, rk4_step_fast, warm_up
+from mavquad.sim_plant.vehicle import Vehicle
 
 
 @dataclass(slots=True)

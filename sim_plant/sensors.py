@@ -1,8 +1,8 @@
 """Sensor models: IMU (gyro + accelerometer), barometer, magnetometer and GPS (SPEC §3).
 
-The flight controller never reads the plant; it gets a :class:`~flightcore.types.SensorFrame`
-per flight-loop tick from one of the two sensor models here, chosen where the parts are wired
-together:
+The flight controller never reads the plant; it gets a
+:class:`~mavquad.flightcore.types.SensorFrame` per flight-loop tick from one of the two sensor
+models here, chosen where the parts are wired together:
 
 - :class:`SensorSuite`: each sensor at its own rate, with white noise, biases, bias random
   walk and GPS latency, all drawn from one seed (same seed and same ticks ⇒ bit-identical
@@ -11,9 +11,9 @@ together:
   state (``frame.truth``), for reproducing the thesis's runs, which feed the controllers the
   true state.
 
-Frames and units follow ``flightcore.types``: body FLU, earth NWU, SI units, gauss for the
+Frames and units follow ``mavquad.flightcore.types``: body FLU, earth NWU, SI units, gauss for the
 magnetic field. The noise figures come from the vehicle file's ``[sensors]`` table
-(:class:`~sim_plant.vehicle.SensorSpec`):
+(:class:`~mavquad.sim_plant.vehicle.SensorSpec`):
 
 - gyro: ``ω_meas = ω_true + b_g + n``; ``b_g(0) ~ N(0, gyro_bias_rads²)`` per axis, then a
   random walk ``b_g(t+T) = b_g(t) + gyro_bias_walk_rads·√T·N(0, 1)`` per sample interval T;
@@ -30,7 +30,8 @@ magnetic field. The noise figures come from the vehicle file's ``[sensors]`` tab
   satellite count; a fix measured at time t is delivered ``gps_latency_s`` later, stamped
   with its measurement time t.
 - battery (power module, :class:`BatterySensor`): the pack's terminal voltage and current
-  (``sim_plant.battery``) at the vehicle file's ``[battery] sensor_rate_hz`` with white noise;
+  (``mavquad.sim_plant.battery``) at the vehicle file's ``[battery] sensor_rate_hz`` with white
+  noise;
   :class:`PerfectSensing` gives the exact values on every tick.
 
 Scheduling: each sensor samples on the first tick at or after its due time; due times are
@@ -53,7 +54,7 @@ from typing import Any
 
 import numpy as np
 
-from flightcore.types import (
+from mavquad.flightcore.types import (
     BaroSample,
     BatterySample,
     GpsSample,
@@ -63,8 +64,8 @@ from flightcore.types import (
     TruthSample,
     Vec3,
 )
-from sim_plant.plant import Plant, earth_to_body
-from sim_plant.vehicle import BatterySpec, SensorSpec
+from mavquad.sim_plant.plant import Plant, earth_to_body
+from mavquad.sim_plant.vehicle import BatterySpec, SensorSpec
 
 _BLOCK = 4096
 """Samples of noise generated per numpy call (per sensor)."""
@@ -197,7 +198,7 @@ class SensorSuite:
         self._gps_epv_m = max(float(spec.gps_noise_vert_m), 0.01)
         self._mag_nwu = mag_field_nwu_gauss(spec.mag_field_ned_gauss)
         self.faults: Any = None
-        """A :class:`sim_plant.faults.SimFaults` (or None): while its ``active`` is true,
+        """A :class:`mavquad.sim_plant.faults.SimFaults` (or None): while its ``active`` is true,
         every tick's samples pass through its ``apply`` (sensor faults, GPS disable and
         glitch, baro drift); otherwise this costs one test per tick."""
         self._imu_white_sigma = np.array(

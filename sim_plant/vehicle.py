@@ -127,7 +127,8 @@ class SensorSpec:
 
 @dataclass(frozen=True, slots=True)
 class BatterySpec:
-    """The flight battery and its voltage/current sensor (``[battery]``, see sim_plant.battery)."""
+    """The flight battery and its voltage/current sensor (``[battery]``, see
+    mavquad.sim_plant.battery)."""
 
     model: str
     """"lipo": the pack drains; "ideal": a pack that cannot run out."""
@@ -321,7 +322,7 @@ def load_vehicle(path: Path | None = None) -> Vehicle:
 def _faults(table: dict[str, Any], where: str = "") -> dict[str, float]:
     """The ``[faults]`` table: known simulator parameter names with numeric values (their
     ranges are checked when the parameter store takes them)."""
-    from sim_plant.faults import SIM_PARAM_NAMES
+    from mavquad.sim_plant.faults import SIM_PARAM_NAMES
 
     out: dict[str, float] = {}
     for name, value in table.items():

@@ -24,15 +24,15 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported anywhere
 def _autoloaded() -> bool:
     if os.environ.get("PYTEST_DISABLE_PLUGIN_AUTOLOAD"):
         return False
-    return any(ep.value == "tools.pytest_plugin"
+    return any(ep.value == "mavquad.pytest_plugin"
                for ep in metadata.entry_points(group="pytest11"))
 
 
-pytest_plugins = [] if _autoloaded() else ["tools.pytest_plugin"]
+pytest_plugins = [] if _autoloaded() else ["mavquad.pytest_plugin"]
 
 
 def pytest_sessionstart(session: object) -> None:
-    from flightcore import compiled
+    from mavquad.flightcore import compiled
 
     if compiled.use_compiled():
         compiled.kernels_or_none()

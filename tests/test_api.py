@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from tools.emulator import Emulator
-from tools.simulation import SimConfig, Simulation
+from mavquad.emulator import Emulator
+from mavquad.simulation import SimConfig, Simulation
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ("api_simulation.py", "api_emulator.py")
@@ -83,7 +83,7 @@ def test_a_refused_command_repeated_after_the_cause_is_fixed_is_judged_afresh() 
     emulator runs at a tenth of real time so both commands fall inside the 1 s window."""
     from pymavlink import mavutil
 
-    from tools.pytest_plugin import free_udp_port
+    from mavquad.pytest_plugin import free_udp_port
 
     port = free_udp_port()
     emu = Emulator(SimConfig(sensors="perfect"), speedup=0.1, links=[f"udpin:127.0.0.1:{port}"])

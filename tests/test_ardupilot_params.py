@@ -9,13 +9,13 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from flightcore.flight_controller import all_param_defs
-from flightcore.params import ParamFileError, ParamStore
-from flightcore.renames import RENAMED, skipchk_from_arming_check
-from flightcore.setup_params import stick_from_pwm
-from mavlink_bridge.frames import GeoOrigin
-from mavlink_bridge.setpoints import Setpoints
-from tools.simulation import SimConfig, Simulation
+from mavquad.flightcore.flight_controller import all_param_defs
+from mavquad.flightcore.params import ParamFileError, ParamStore
+from mavquad.flightcore.renames import RENAMED, skipchk_from_arming_check
+from mavquad.flightcore.setup_params import stick_from_pwm
+from mavquad.mavlink_bridge.frames import GeoOrigin
+from mavquad.mavlink_bridge.setpoints import Setpoints
+from mavquad.simulation import SimConfig, Simulation
 
 
 def test_arducopter_names_and_units() -> None:
@@ -124,7 +124,7 @@ def test_stick_from_pwm_clamps_and_handles_degenerate_calibration() -> None:
 def test_fs_thr_enable_values_mean_what_arducopter_says(fs_thr: int, mode: str) -> None:
     """FS_THR_ENABLE 3 is "always Land" and 4 "SmartRTL or RTL" (no SmartRTL: RTL), not
     FS_GCS_ENABLE's 3 and 4 (ArduCopter/Parameters.cpp, events.cpp)."""
-    from tools.cli import AutoTakeoff
+    from mavquad.cli import AutoTakeoff
 
     sim = Simulation(SimConfig(sensors="perfect"))
     assert sim.params.set("FS_THR_ENABLE", fs_thr).ok

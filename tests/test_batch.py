@@ -1,5 +1,5 @@
 """The batch engine (tools/batch): its plant step and world equal the plant's and the
-environment's, a batch flight equals the single vehicle's (``tools.step.run_scenario``,
+environment's, a batch flight equals the single vehicle's (``mavquad.step.run_scenario``,
 perfect sensing: trajectories bit for bit, metrics within 1e-12), a vehicle's result does
 not depend on N, the chunk or the threads, divergences are caught as the single vehicle
 catches them, a plug-in flies its plain path, the kernel cache is keyed on the sources,
@@ -19,14 +19,14 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from sim_plant import dynamics
-from sim_plant.environment import Environment, Impulse, MotorFault
-from sim_plant.fast_dynamics import rk4_advance_fast, rk4_advance_lag_fast, rk4_step_fast
-from sim_plant.vehicle import load_vehicle
-from tools.batch import compiled
-from tools.batch.engine import Flight, _world, run_flights
-from tools.step import run_scenario
-from tools.sweep import make_chunks, parse_spec, perturbed_vehicle, run_chunk, run_sweep
+from mavquad.batch import compiled
+from mavquad.batch.engine import Flight, _world, run_flights
+from mavquad.sim_plant import dynamics
+from mavquad.sim_plant.environment import Environment, Impulse, MotorFault
+from mavquad.sim_plant.fast_dynamics import rk4_advance_fast, rk4_advance_lag_fast, rk4_step_fast
+from mavquad.sim_plant.vehicle import load_vehicle
+from mavquad.step import run_scenario
+from mavquad.sweep import make_chunks, parse_spec, perturbed_vehicle, run_chunk, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 NOMINAL = load_vehicle()
@@ -123,7 +123,7 @@ def test_the_kernels_plant_step_is_the_plants() -> None:
 
 def test_world_equals_environment_at() -> None:
     """The kernel's disturbance() against Environment.at over a flight's times."""
-    from tools.batch import layout as L
+    from mavquad.batch import layout as L
 
     kern = compiled.kernel("pid")
     h, n = 0.0025, 2400
@@ -183,7 +183,7 @@ def test_feedback_noise_flies_in_the_kernel_as_in_the_single_vehicle() -> None:
     """sensors="feedback-noise" (sim_plant/feedback_noise.py) is flown by the kernel, not
     the plain path, bit for bit as the single vehicle flies it; the noise is there (the
     flight is not the perfect-sensing one) and is the vehicle's own (seeds differ)."""
-    from tools import batch
+    from mavquad import batch
 
     wind = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 200.0, "SIM_WIND_TURB": 0.5}
     fl = [Flight("pid", "tuned", "x", 3, dict(wind), perturbed(), NOMINAL,
@@ -256,7 +256,7 @@ def test_divergence_is_caught_as_the_single_vehicle_catches_it() -> None:
 
 
 def test_a_plugin_controller_flies_its_plain_path() -> None:
-    from flightcore.controllers import plugins
+    from mavquad.flightcore.controllers import plugins
 
     plugins.load_plugin(str(ROOT / "examples" / "pd_controller.py"))
     f = Flight("pd", "tuned", "z")
@@ -286,7 +286,7 @@ def test_the_kernel_directory_follows_the_sources(tmp_path: Path, monkeypatch) -
     assert second is not first
     assert Path(second.__file__).parent != Path(first.__file__).parent
     assert not list(Path(second.__file__).parent.rglob("*.nbi"))  # no numba cache there yet
-    assert "from flightcore.laws import pid as law" in Path(second.__file__).read_text()
+    assert "from mavquad.flightcore.laws import pid as law" in Path(second.__file__).read_text()
     assert "import smc as law" in Path(compiled.kernel("smc").__file__).read_text()
     for src in compiled.sources():
         assert src.exists(), src
@@ -348,16 +348,16 @@ def test_seeds_make_streams_per_vehicle() -> None:
 
 
 def test_batch_is_the_sweeps_default_engine() -> None:
-    from tools.sweep import RUNNERS
+    from mavquad.sweep import RUNNERS
 
     spec = parse_spec('controllers = ["pid"]\nscenarios = ["z"]\n', "s.toml")
-    assert spec.engine == "batch" and RUNNERS["batch"] == "tools.batch.sweep:run_chunk_batch"
+    assert spec.engine == "batch" and RUNNERS["batch"] == "mavquad.batch.sweep:run_chunk_batch"
 
 
 def test_bench_throughput_figures() -> None:
     """``mavquad bench``'s batch phase, small: its per-N figures are measured and
     consistent (the cold-compile figure is left out: a minute of compiling)."""
-    from tools.bench_batch import throughput
+    from mavquad.bench_batch import throughput
 
     fig = throughput((1, 4), seconds=0.5, settle_s=0.5)
     for n in ("1", "4"):

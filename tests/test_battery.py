@@ -7,12 +7,20 @@ import math
 
 import pytest
 
-from flightcore.battery import CRITICAL, LOW
-from sim_plant.battery import LIPO_OCV_TABLE, Battery, cell_ocv_v, soc_of_cell_ocv
-from sim_plant.vehicle import load_vehicle
-from tools.cli import AutoTakeoff
-from tools.pytest_plugin import M, Vehicle, arm_and_takeoff, command, drain, wait_armable, wait_for
-from tools.simulation import SimConfig, Simulation
+from mavquad.cli import AutoTakeoff
+from mavquad.flightcore.battery import CRITICAL, LOW
+from mavquad.pytest_plugin import (
+    M,
+    Vehicle,
+    arm_and_takeoff,
+    command,
+    drain,
+    wait_armable,
+    wait_for,
+)
+from mavquad.sim_plant.battery import LIPO_OCV_TABLE, Battery, cell_ocv_v, soc_of_cell_ocv
+from mavquad.sim_plant.vehicle import load_vehicle
+from mavquad.simulation import SimConfig, Simulation
 
 
 def _spec(**kw):

@@ -8,10 +8,10 @@ from __future__ import annotations
 import math
 import random
 
-from sim_plant.environment import WIND_TURB_TC_S, Environment
-from sim_plant.plant import Plant
-from sim_plant.vehicle import load_vehicle
-from tools.bench_speed import PATHS, format_speed, stage_table, telemetry_speed
+from mavquad.bench_speed import PATHS, format_speed, stage_table, telemetry_speed
+from mavquad.sim_plant.environment import WIND_TURB_TC_S, Environment
+from mavquad.sim_plant.plant import Plant
+from mavquad.sim_plant.vehicle import load_vehicle
 
 DT = 0.0025
 
@@ -95,7 +95,7 @@ def test_telemetry_speed_flies_both_paths_alike_and_formats() -> None:
 
 def test_motor_faults_reach_the_plant_when_they_start_and_a_failed_motor_stays_at_zero(
 ) -> None:
-    from sim_plant.environment import MotorFault
+    from mavquad.sim_plant.environment import MotorFault
 
     v = load_vehicle(None)
     env = Environment(motor_faults=[MotorFault(0.05, 2, 0.7), MotorFault(0.1, 4, 0.0)])

@@ -1,4 +1,4 @@
-"""The time-optimal lower bounds printed beside each step (``tools.bounds``): the figures
+"""The time-optimal lower bounds printed beside each step (``mavquad.bounds``): the figures
 of the default vehicle, the bang-bang formula against an integrated double integrator,
 and no flown step settling faster than its bound."""
 
@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from sim_plant.vehicle import load_vehicle
-from tools.bounds import AxisLimits, axis_limits, bang_bang_time_s, settling_bound_s
-from tools.step import SCENARIOS, run_scenario
+from mavquad.bounds import AxisLimits, axis_limits, bang_bang_time_s, settling_bound_s
+from mavquad.sim_plant.vehicle import load_vehicle
+from mavquad.step import SCENARIOS, run_scenario
 
 VEHICLE = load_vehicle()
 

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from tools.pytest_plugin import M, Vehicle, command, drain, set_mode, wait_for
+from mavquad.pytest_plugin import M, Vehicle, command, drain, set_mode, wait_for
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from mavlink_bridge import frames
-from tools.pytest_plugin import M, Vehicle, arm_and_takeoff, command, drain, set_mode, wait_for
+from mavquad.mavlink_bridge import frames
+from mavquad.pytest_plugin import M, Vehicle, arm_and_takeoff, command, drain, set_mode, wait_for
 
 SPEEDUP = "4"
 

@@ -10,10 +10,10 @@ import random
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from flightcore.mission import MissionCmd
-from mavlink_bridge import frames
-from mavlink_bridge.missions import ItemError, RawItem, flight_item
-from mavlink_bridge.telemetry import StreamSchedule
+from mavquad.flightcore.mission import MissionCmd
+from mavquad.mavlink_bridge import frames
+from mavquad.mavlink_bridge.missions import ItemError, RawItem, flight_item
+from mavquad.mavlink_bridge.telemetry import StreamSchedule
 
 T = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
 

@@ -13,7 +13,7 @@ import time
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from tools.pytest_plugin import REPO, M, Vehicle, command, wait_for
+from mavquad.pytest_plugin import REPO, M, Vehicle, command, wait_for
 
 
 def _free_tcp_port() -> int:
@@ -103,7 +103,7 @@ def test_serial_tcp_and_tlog(tmp_path):
 
     # and `mavquad plot` draws it
     png = tmp_path / "flight.png"
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "plot", str(tlog), "--out", str(png)],
+    r = subprocess.run([sys.executable, "-m", "mavquad.cli", "plot", str(tlog), "--out", str(png)],
                        capture_output=True, text=True, cwd=REPO, timeout=120)
     assert r.returncode == 0, r.stderr
     assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from tools.pytest_plugin import M, Vehicle, command, drain, set_mode, wait_armable, wait_for
+from mavquad.pytest_plugin import M, Vehicle, command, drain, set_mode, wait_armable, wait_for
 
 HOME = (47.397742, 8.545594, 488.0)
 M_PER_DEG_LAT = 111319.49

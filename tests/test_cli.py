@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def _mavquad(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "mavquad.cli", *args], capture_output=True,
                           text=True, timeout=timeout, env=env, cwd=ROOT)
 
 

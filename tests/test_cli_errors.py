@@ -2,10 +2,10 @@
 exit (2 for a bad option or input file), never a traceback; Ctrl-C stops every command
 cleanly; --controller/--gains/--param are per-run overrides the parameter file never sees.
 
-Most cases call ``tools.cli.main([...])`` in this process (stdout and stderr captured,
+Most cases call ``mavquad.cli.main([...])`` in this process (stdout and stderr captured,
 argparse's SystemExit taken as the exit status): the same code path as the console script,
 without a Python start-up per case. The cases that are about the process itself run
-``python -m tools.cli`` as a user would: exit statuses, Ctrl-C, links and busy ports, the
+``python -m mavquad.cli`` as a user would: exit statuses, Ctrl-C, links and busy ports, the
 version, a real flight's tlog."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.pytest_plugin import M, Vehicle, free_udp_port, wait_for
+from mavquad.pytest_plugin import M, Vehicle, free_udp_port, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,15 +33,15 @@ def _env() -> dict[str, str]:
 
 
 def _mavquad(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "mavquad.cli", *args], capture_output=True,
                           text=True, timeout=timeout, env=_env(), cwd=ROOT,
                           stdin=subprocess.DEVNULL)
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    """``tools.cli.main(args)`` in this process, as a CompletedProcess (exit status,
+    """``mavquad.cli.main(args)`` in this process, as a CompletedProcess (exit status,
     stdout, stderr). The signal handlers ``run`` installs are put back afterwards."""
-    from tools.cli import main
+    from mavquad.cli import main
 
     out, err = io.StringIO(), io.StringIO()
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -147,7 +147,7 @@ def test_a_bad_option_is_one_line_and_exit_2(args, fragments) -> None:
       str(ROOT / "pyproject.toml")), "pyproject.toml", 2),
 ])
 def test_the_exit_status_of_a_real_process(args, fragment, code) -> None:
-    """The in-process cases above, checked once through a real ``python -m tools.cli``."""
+    """The in-process cases above, checked once through a real ``python -m mavquad.cli``."""
     _refused(_mavquad(*args, timeout=60), fragment, code=code)
 
 
@@ -318,7 +318,7 @@ def test_overrides_are_not_saved_but_a_ground_station_set_is(tmp_path) -> None:
     assert abs(saved["LAND_SPD_MS"] - 0.7) < 1e-6  # the ground station's value is stored
     assert saved["CTRL_TYPE"] == 1 and saved["WP_SPD"] == 4.0  # overrides are not
     assert saved["CTRL_PRESET"] == 0  # nor the preset...
-    from flightcore.controllers.base import REGISTRY
+    from mavquad.flightcore.controllers.base import REGISTRY
 
     for cls in REGISTRY.values():  # ...nor the gains it wrote
         for name, thesis in cls.PRESETS["thesis"].items():
@@ -329,9 +329,9 @@ def test_overrides_are_not_saved_but_a_ground_station_set_is(tmp_path) -> None:
 # --------------------------------------------------------------------------- Ctrl-C
 
 
-READY = "import sys, tools.cli; print('ready', file=sys.stderr, flush=True); " \
-        "sys.exit(tools.cli.main(sys.argv[1:]))"
-"""``python -m tools.cli`` that says when its imports are done: the Ctrl-C tests count
+READY = "import sys, mavquad.cli; print('ready', file=sys.stderr, flush=True); " \
+        "sys.exit(mavquad.cli.main(sys.argv[1:]))"
+"""``python -m mavquad.cli`` that says when its imports are done: the Ctrl-C tests count
 their delay from there, so a loaded machine's slow start does not move the interrupt
 into the interpreter's imports."""
 
@@ -398,7 +398,7 @@ def _refused_interrupt(r: subprocess.CompletedProcess) -> None:
 def test_version_and_help_for_every_option() -> None:
     r = _mavquad("--version")
     assert r.returncode == 0 and r.stdout.startswith("mavquad 0."), r.stdout
-    from tools.cli import build_parser
+    from mavquad.cli import build_parser
 
     ap = build_parser()
     subs = next(a for a in ap._actions if a.dest == "cmd").choices

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from flightcore.controllers.base import REGISTRY
-from tools.simulation import SimConfig, Simulation
+from mavquad.flightcore.controllers.base import REGISTRY
+from mavquad.simulation import SimConfig, Simulation
 
 ALT_M = 10.0
 HOLD_S = 60.0
@@ -20,7 +20,7 @@ TARGET = (10.0, -5.0, 12.0)
 
 
 def _takeoff(sim: Simulation) -> None:
-    """GUIDED → arm → take off, as ``mavquad run --takeoff`` does (tools.cli.AutoTakeoff):
+    """GUIDED → arm → take off, as ``mavquad run --takeoff`` does (mavquad.cli.AutoTakeoff):
     first wait until the estimator has a position and the pre-arm checks pass."""
     fc = sim.fc
     assert sim.run_until(lambda s: s.fc.est.position_ok and not s.fc.prearm_failure(), 10.0)

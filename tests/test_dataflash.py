@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 from pymavlink import DFReader
 
-from flightcore.dataflash import LogDirectory
-from tools.onboard_log import FORMATS, onboard_log_dir
-from tools.simulation import SimConfig, Simulation
+from mavquad.flightcore.dataflash import LogDirectory
+from mavquad.onboard_log import FORMATS, onboard_log_dir
+from mavquad.simulation import SimConfig, Simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -199,7 +199,7 @@ def test_kill_9_mid_flight_leaves_a_readable_log(tmp_path) -> None:
     with DFReader up to the last block handed to the writer thread."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "run", "--no-mavlink", "--quiet",
+        [sys.executable, "-m", "mavquad.cli", "run", "--no-mavlink", "--quiet",
          "--log-dir", str(tmp_path), "--takeoff", "5", "--speedup", "4",
          "--sensors", "perfect"], cwd=ROOT, env=env,
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -11,21 +11,21 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
 
-from flightcore.types import StateEstimate  # noqa: E402
-from mavlink_bridge import frames  # noqa: E402
-from mavlink_bridge.ekf_status import (  # noqa: E402
+from mavquad.flightcore.types import StateEstimate  # noqa: E402
+from mavquad.mavlink_bridge import frames  # noqa: E402
+from mavquad.mavlink_bridge.ekf_status import (  # noqa: E402
     GPS_GLITCHING,
     HEALTHY_GPS_FLAGS,
     build_ekf_status_report,
     ekf_flags,
 )
-from mavlink_bridge.telemetry import (  # noqa: E402
+from mavquad.mavlink_bridge.telemetry import (  # noqa: E402
     STREAM_BY_ID,
     STREAM_GROUPS,
     StreamSchedule,
     TelemetryContext,
 )
-from tools.simulation import SimConfig, Simulation  # noqa: E402
+from mavquad.simulation import SimConfig, Simulation  # noqa: E402
 
 NO_GPS_FLAGS = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT
                 | M.EKF_POS_VERT_ABS | M.EKF_CONST_POS_MODE)
@@ -117,8 +117,8 @@ def test_gps_glitch_raises_the_position_variance() -> None:
 def test_requestable_on_the_wire() -> None:
     """SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM (EXTRA3) set its rate, as for any
     stream; a real UDP loopback client on an in-process vehicle in lockstep."""
-    from mavlink_bridge.bridge import Bridge
-    from tools.fuzz_mavlink import LoopbackClient, free_udp_port
+    from mavquad.fuzz_mavlink import LoopbackClient, free_udp_port
+    from mavquad.mavlink_bridge.bridge import Bridge
 
     sim = Simulation(SimConfig(sensors="perfect"))
     port = free_udp_port()

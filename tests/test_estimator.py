@@ -1,4 +1,4 @@
-"""Estimators (flightcore.estimator) against the real plant and sensor models, open loop."""
+"""Estimators (mavquad.flightcore.estimator) against the real plant and sensor models, open loop."""
 
 from __future__ import annotations
 
@@ -7,16 +7,16 @@ from dataclasses import replace
 
 import pytest
 
-from flightcore.estimator import (
+from mavquad.flightcore.estimator import (
     ComplementaryEstimator,
     Estimator,
     EstimatorGains,
     TruthEstimator,
 )
-from flightcore.types import SensorFrame
-from sim_plant.plant import Plant
-from sim_plant.sensors import PerfectSensing, SensorSuite
-from sim_plant.vehicle import load_vehicle
+from mavquad.flightcore.types import SensorFrame
+from mavquad.sim_plant.plant import Plant
+from mavquad.sim_plant.sensors import PerfectSensing, SensorSuite
+from mavquad.sim_plant.vehicle import load_vehicle
 
 DT = 0.0025
 

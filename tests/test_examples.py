@@ -20,7 +20,7 @@ from typing import Any
 
 import pytest
 
-from tools.pytest_plugin import (
+from mavquad.pytest_plugin import (
     EXAMPLES,
     Emulator,
     M,

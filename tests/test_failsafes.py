@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from tools.pytest_plugin import M, Vehicle, arm_and_takeoff, command, set_mode, wait_for
-from tools.simulation import SimConfig, Simulation
+from mavquad.pytest_plugin import M, Vehicle, arm_and_takeoff, command, set_mode, wait_for
+from mavquad.simulation import SimConfig, Simulation
 
 LAND, RTL, GUIDED = 9, 6, 4
 

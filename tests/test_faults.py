@@ -21,8 +21,8 @@ from typing import Any
 
 import pytest
 
-from tools.pytest_plugin import M, Vehicle, command, set_mode, wait_for
-from tools.simulation import SimConfig, Simulation
+from mavquad.pytest_plugin import M, Vehicle, command, set_mode, wait_for
+from mavquad.simulation import SimConfig, Simulation
 
 SPEEDUP = "2"
 INJECT = M.MAV_CMD_INJECT_FAILURE
@@ -195,7 +195,7 @@ def test_mavsdk_failure_plugin_gps_off_lands() -> None:
     from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit
     from mavsdk.asyncio.plugins.param import ParamAsync
 
-    from tools.pytest_plugin import Emulator, Monitor
+    from mavquad.pytest_plugin import Emulator, Monitor
 
     emu = Emulator(speedup=SPEEDUP, n_out=2)
     emu.start()
@@ -246,7 +246,7 @@ def test_mavsdk_failure_plugin_gps_off_lands() -> None:
 def test_mavproxy_sets_sim_parameters() -> None:
     import tempfile
 
-    from tools.pytest_plugin import Emulator, LineProcess, Monitor, child_env, which
+    from mavquad.pytest_plugin import Emulator, LineProcess, Monitor, child_env, which
 
     mavproxy = which("mavproxy.py")
     if mavproxy is None:
@@ -335,7 +335,7 @@ def test_vehicle_file_faults_table_sets_sim_parameters(tmp_path: Path) -> None:
 def test_battery_sensor_fault_reads_low_and_trips_the_failsafe() -> None:
     """INJECT_FAILURE battery wrong: the power module reads 2.5 V low (the pack is full), the
     flight controller believes it and refuses to arm; ok restores the reading."""
-    from tools.simulation import SimConfig, Simulation
+    from mavquad.simulation import SimConfig, Simulation
 
     sim = Simulation(SimConfig(sensors="noisy", seed=2))
     sim.params.set("SYS_FAILURE_EN", 1)

@@ -10,10 +10,10 @@ import math
 
 import numpy as np
 
-from flightcore.laws.common import wrap_pi
-from sim_plant.feedback_noise import _M1, seed_state, uniform
-from sim_plant.vehicle import load_vehicle
-from tools.simulation import SimConfig, Simulation
+from mavquad.flightcore.laws.common import wrap_pi
+from mavquad.sim_plant.feedback_noise import _M1, seed_state, uniform
+from mavquad.sim_plant.vehicle import load_vehicle
+from mavquad.simulation import SimConfig, Simulation
 
 SPEC = load_vehicle().sensors
 

@@ -8,8 +8,8 @@ import math
 
 import pytest
 
-from flightcore import fence as F
-from tools.pytest_plugin import (
+from mavquad.flightcore import fence as F
+from mavquad.pytest_plugin import (
     M,
     Vehicle,
     arm_and_takeoff,

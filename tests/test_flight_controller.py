@@ -6,11 +6,11 @@ import math
 
 import pytest
 
-from flightcore.mission import MissionCmd, MissionItem
-from flightcore.types import Reference, XyMode, ZMode
-from sim_plant.environment import Environment, MotorFault
-from tools.cli import AutoTakeoff
-from tools.simulation import Runner, SimConfig, Simulation
+from mavquad.cli import AutoTakeoff
+from mavquad.flightcore.mission import MissionCmd, MissionItem
+from mavquad.flightcore.types import Reference, XyMode, ZMode
+from mavquad.sim_plant.environment import Environment, MotorFault
+from mavquad.simulation import Runner, SimConfig, Simulation
 
 
 def _airborne(alt: float = 10.0, **cfg) -> Simulation:

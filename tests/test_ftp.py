@@ -15,10 +15,10 @@ from typing import Any
 
 import pytest
 
-from mavlink_bridge import ftp as F
-from mavlink_bridge.bridge import Bridge
-from tools.fuzz_mavlink import LoopbackClient, M, free_udp_port
-from tools.simulation import SimConfig, Simulation
+from mavquad.fuzz_mavlink import LoopbackClient, M, free_udp_port
+from mavquad.mavlink_bridge import ftp as F
+from mavquad.mavlink_bridge.bridge import Bridge
+from mavquad.simulation import SimConfig, Simulation
 
 LOG1 = bytes((i * 7 + 3) & 0xFF for i in range(5000))
 LOG2 = bytes(range(256)) * 2 + bytes(F.DATA_MAX * 3 - 512)  # exactly three packets
@@ -518,7 +518,7 @@ def test_pack_format_details() -> None:
 
 
 def test_pack_compresses_shared_prefixes() -> None:
-    from flightcore.params import ParamDef, ParamStore
+    from mavquad.flightcore.params import ParamDef, ParamStore
 
     store = ParamStore([ParamDef("PID_Z_IMAX", 1.0, 0, 5, "", "a"),
                         ParamDef("PID_Z", 2.0, 0, 5, "", "b"),  # a prefix of the last
@@ -539,11 +539,11 @@ def test_pack_compresses_shared_prefixes() -> None:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    """A vehicle flown in real time in a thread of this process (tools.emulator), its log
+    """A vehicle flown in real time in a thread of this process (mavquad.emulator), its log
     directory served, sending to three ground-station ports (MAVProxy's, MAVSDK's and
     pymavlink's)."""
-    from tools.emulator import Emulator
-    from tools.pytest_plugin import free_udp_ports
+    from mavquad.emulator import Emulator
+    from mavquad.pytest_plugin import free_udp_ports
 
     tmp = tmp_path_factory.mktemp("ftp-live")
     logs = tmp / "logs"
@@ -563,7 +563,7 @@ def live(tmp_path_factory):
 
 @pytest.mark.slow
 def test_mavproxy_ftp_list_get_crc_and_param_ftp(live) -> None:
-    from tools.pytest_plugin import LineProcess, child_env, which
+    from mavquad.pytest_plugin import LineProcess, child_env, which
 
     mavproxy = which("mavproxy.py")
     if mavproxy is None:

@@ -10,9 +10,9 @@ import math
 
 import pytest
 
-from mavlink_bridge.bridge import Bridge
-from tools.fuzz_mavlink import LoopbackClient, M, free_udp_port, run_fuzz
-from tools.simulation import SimConfig, Simulation
+from mavquad.fuzz_mavlink import LoopbackClient, M, free_udp_port, run_fuzz
+from mavquad.mavlink_bridge.bridge import Bridge
+from mavquad.simulation import SimConfig, Simulation
 
 MAX_TICK_S = 2.0
 """The slowest tick allowed under fuzzing [s of wall time] (one tick normally costs well

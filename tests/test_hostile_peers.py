@@ -12,9 +12,9 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge import links
-from mavlink_bridge.links import open_link
-from tools.pytest_plugin import M, Vehicle, wait_for
+from mavquad.mavlink_bridge import links
+from mavquad.mavlink_bridge.links import open_link
+from mavquad.pytest_plugin import M, Vehicle, wait_for
 
 
 def _client(v: Vehicle, sysid: int, timeout: float = 90.0) -> Any:

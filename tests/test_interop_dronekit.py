@@ -2,7 +2,7 @@
 # except, an unused loop variable, a semicolon): the project's style rules are not applied to it.
 # ruff: noqa: UP031, E501, E722, B007, E703
 """DroneKit-Python 2.9.2 flies its own documented examples against the emulator (another
-process, ``python -m tools.cli run`` at a speed-up, home at ArduPilot SITL's default
+process, ``python -m mavquad.cli run`` at a speed-up, home at ArduPilot SITL's default
 CMAC field, where the examples' coordinates lie): ``vehicle_state``, ``simple_goto`` and
 ``mission_basic`` from dronekit-python's examples/ (tag v2.9.2), their code kept as
 written. What differs, each marked ``# CHANGED`` in the code:
@@ -33,7 +33,7 @@ from typing import Any
 
 import pytest
 
-from tools.pytest_plugin import Emulator, Monitor
+from mavquad.pytest_plugin import Emulator, Monitor
 
 if not hasattr(collections, "MutableMapping"):  # DroneKit 2.9.2 on Python >= 3.10
     collections.MutableMapping = collections.abc.MutableMapping  # type: ignore[attr-defined]

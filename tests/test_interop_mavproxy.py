@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.pytest_plugin import (
+from mavquad.pytest_plugin import (
     Emulator,
     LineProcess,
     M,

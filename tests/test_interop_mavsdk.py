@@ -30,7 +30,7 @@ from typing import Any
 
 import pytest
 
-from tools.pytest_plugin import Emulator, M, Monitor
+from mavquad.pytest_plugin import Emulator, M, Monitor
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
 

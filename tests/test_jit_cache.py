@@ -1,4 +1,4 @@
-"""flightcore.jitcache: njit of the same functions, with a disk cache that sees edits.
+"""mavquad.flightcore.jitcache: njit of the same functions, with a disk cache that sees edits.
 
 Each step runs a fresh interpreter (a cache is only read at start-up) over a small
 package in a temporary directory: plain functions in ``common.py`` and ``laws.py`` (which
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from flightcore.jitcache import source_key
+from mavquad.flightcore.jitcache import source_key
 
 pytest.importorskip("numba")
 
@@ -44,7 +44,7 @@ def law(x):
 FAST = """\
 import common
 import laws
-from flightcore.jitcache import njit_functions
+from mavquad.flightcore.jitcache import njit_functions
 
 _c = njit_functions([common.gain, laws.law], deps=[__file__], fastmath=False)
 law_fast = _c["law"]
@@ -52,7 +52,7 @@ law_fast = _c["law"]
 
 KERNEL = """\
 import fast
-from flightcore.jitcache import njit_functions
+from mavquad.flightcore.jitcache import njit_functions
 from fast import law_fast
 
 

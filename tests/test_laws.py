@@ -1,7 +1,7 @@
 """flightcore/laws: each plain law equals today's controller class bit for bit (random
 states, references, gains, both presets, hold on and off, both z and x/y modes), the
 mixer equals ``Mixer.mix``, ``numba.njit`` of the same function equals the plain one, and
-the layouts match ``sim_plant.dynamics``'s."""
+the layouts match ``mavquad.sim_plant.dynamics``'s."""
 
 from __future__ import annotations
 
@@ -11,10 +11,10 @@ import random
 import numpy as np
 import pytest
 
-from flightcore.controllers.base import REGISTRY, ControllerInputs
-from flightcore.flight_controller import all_param_defs
-from flightcore.laws import backstepping, common, mixer, pid, records, smc
-from flightcore.laws.records import (
+from mavquad.flightcore.controllers.base import REGISTRY, ControllerInputs
+from mavquad.flightcore.flight_controller import all_param_defs
+from mavquad.flightcore.laws import backstepping, common, mixer, pid, records, smc
+from mavquad.flightcore.laws.records import (
     IPHI,
     IPHID,
     IPSI,
@@ -50,12 +50,12 @@ from flightcore.laws.records import (
     R_Z,
     R_ZPOS,
 )
-from flightcore.mixer import Mixer
-from flightcore.params import ParamStore
-from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
-from sim_plant import dynamics
-from sim_plant.vehicle import load_vehicle
-from tools.simulation import plant_model_of
+from mavquad.flightcore.mixer import Mixer
+from mavquad.flightcore.params import ParamStore
+from mavquad.flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
+from mavquad.sim_plant import dynamics
+from mavquad.sim_plant.vehicle import load_vehicle
+from mavquad.simulation import plant_model_of
 
 VEHICLE = load_vehicle()
 MODEL = plant_model_of(VEHICLE)
@@ -265,7 +265,7 @@ def test_layouts_equal_the_plants() -> None:
 
 def test_wrap_pi_equals_todays_bit_for_bit() -> None:
     """common.wrap_pi skips fmod where fmod would return its argument unchanged."""
-    from flightcore.controllers.base import wrap_pi as today
+    from mavquad.flightcore.controllers.base import wrap_pi as today
 
     rng = random.Random(3)
     values = [rng.uniform(-30.0, 30.0) for _ in range(20000)]

@@ -10,19 +10,19 @@ import random
 import numpy as np
 import pytest
 
-from flightcore.controllers.base import (
+from mavquad.flightcore.controllers.base import (
     REGISTRY,
     ControllerInputs,
     LawController,
     ModelInversionController,
     hover_thrust,
 )
-from flightcore.flight_controller import all_param_defs
-from flightcore.laws import backstepping, common, mixer, pid, records, smc
-from flightcore.params import ParamStore
-from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
-from sim_plant.vehicle import load_vehicle
-from tools.simulation import SimConfig, Simulation, plant_model_of
+from mavquad.flightcore.flight_controller import all_param_defs
+from mavquad.flightcore.laws import backstepping, common, mixer, pid, records, smc
+from mavquad.flightcore.params import ParamStore
+from mavquad.flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
+from mavquad.sim_plant.vehicle import load_vehicle
+from mavquad.simulation import SimConfig, Simulation, plant_model_of
 
 MODEL = plant_model_of(load_vehicle())
 LAWS = {"pid": pid, "backstepping": backstepping, "smc": smc}
@@ -215,7 +215,7 @@ def test_plugin_api_equals_the_built_in_law(name: str) -> None:
 def test_helpers_are_defined_once() -> None:
     """base re-exports laws.common's helpers (the same objects); a PlantModel reads by field
     name as the laws' ``mdl`` does."""
-    from flightcore.controllers import base
+    from mavquad.flightcore.controllers import base
 
     for n in ("clamp", "sat", "wrap_pi", "tilt_from_virtual", "virtual_from_accel",
               "hover_thrust"):
@@ -226,7 +226,7 @@ def test_helpers_are_defined_once() -> None:
 
 
 def test_mixer_class_is_the_plain_mix() -> None:
-    from flightcore.mixer import Mixer
+    from mavquad.flightcore.mixer import Mixer
 
     v = load_vehicle()
     mix = Mixer(MODEL.b, MODEL.d, v.motors.omega_min_rads, v.motors.omega_max_rads)
@@ -249,11 +249,11 @@ def test_mixer_class_is_the_plain_mix() -> None:
 
 @pytest.mark.parametrize("name", list(LAWS))
 def test_compiled_switch_flies_the_same_numbers(name: str) -> None:
-    """``compiled=True`` (flightcore.compiled: njit of the same law, records for gains and
+    """``compiled=True`` (mavquad.flightcore.compiled: njit of the same law, records for gains and
     state) gives the plain path's effort and law-state bit for bit, gain changes included;
     the compiled Mixer gives the plain Mixer's output."""
     pytest.importorskip("numba")
-    from flightcore.mixer import Mixer
+    from mavquad.flightcore.mixer import Mixer
 
     rng = random.Random(f"switch-{name}")
     params = ParamStore(all_param_defs())
@@ -292,7 +292,7 @@ def test_compiled_calls_take_any_number_type() -> None:
     """Whole numbers and numpy scalars where floats are expected reach the compiled law
     and mixer as the floats and bool of the one cached signature (no compile in flight)."""
     pytest.importorskip("numba")
-    from flightcore.mixer import Mixer
+    from mavquad.flightcore.mixer import Mixer
 
     ctl = REGISTRY["pid"](MODEL, ParamStore(all_param_defs()), compiled=True)
     ref = Reference(xy_mode=XyMode.POSITION, z_mode=ZMode.POSITION, pos_nwu_m=(0, 0, 10))

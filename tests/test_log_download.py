@@ -16,10 +16,10 @@ from typing import Any
 import pytest
 from pymavlink import DFReader, mavutil
 
-from tools.emulator import Emulator
-from tools.pytest_plugin import Emulator as EmulatorProcess
-from tools.pytest_plugin import LineProcess, child_env, free_udp_port, which
-from tools.simulation import SimConfig, Simulation
+from mavquad.emulator import Emulator
+from mavquad.pytest_plugin import Emulator as EmulatorProcess
+from mavquad.pytest_plugin import LineProcess, child_env, free_udp_port, which
+from mavquad.simulation import SimConfig, Simulation
 
 M = mavutil.mavlink
 
@@ -304,7 +304,7 @@ def test_mavsdk_log_files(tmp_path) -> None:
 def test_mavftp_serves_the_same_logs_as_apm_logs(tmp_path) -> None:
     """The onboard logs a vehicle writes are what MAVFTP lists under /APM/LOGS (the
     Simulation hands its log directory to the bridge's FTP server)."""
-    from mavlink_bridge import ftp as F
+    from mavquad.mavlink_bridge import ftp as F
 
     files = make_logs(tmp_path, flights=1)
     port = free_udp_port()

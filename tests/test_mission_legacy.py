@@ -14,9 +14,9 @@ from typing import Any
 
 import pytest
 
-from mavlink_bridge.bridge import Bridge
-from tools.fuzz_mavlink import LoopbackClient, M, free_udp_port
-from tools.simulation import SimConfig, Simulation
+from mavquad.fuzz_mavlink import LoopbackClient, M, free_udp_port
+from mavquad.mavlink_bridge.bridge import Bridge
+from mavquad.simulation import SimConfig, Simulation
 
 HOME = (47.397742, 8.545594)
 DEG_PER_M = 1.0 / 111_319.49

@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from flightcore.mixer import Mixer
-from flightcore.types import ControlEffort
-from sim_plant.vehicle import load_vehicle
+from mavquad.flightcore.mixer import Mixer
+from mavquad.flightcore.types import ControlEffort
+from mavquad.sim_plant.vehicle import load_vehicle
 
 A = load_vehicle().airframe
 MIX = Mixer(A.thrust_coeff_b, A.drag_coeff_d, 0.0, 320.0)

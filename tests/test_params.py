@@ -11,8 +11,8 @@ import textwrap
 
 import pytest
 
-from flightcore.flight_controller import all_param_defs
-from flightcore.params import ParamDef, ParamFileError, ParamStore, write_atomic
+from mavquad.flightcore.flight_controller import all_param_defs
+from mavquad.flightcore.params import ParamDef, ParamFileError, ParamStore, write_atomic
 
 
 def test_every_parameter_is_declared_well() -> None:
@@ -76,7 +76,7 @@ def test_a_crash_while_saving_leaves_the_old_or_the_new_file(tmp_path) -> None:
     script = textwrap.dedent(f"""
         import json, sys
         sys.path.insert(0, {os.getcwd()!r})
-        from flightcore.params import write_atomic
+        from mavquad.flightcore.params import write_atomic
         i = 0
         while True:
             i += 1
@@ -95,7 +95,7 @@ def test_a_crash_while_saving_leaves_the_old_or_the_new_file(tmp_path) -> None:
 
 
 def test_preset_switch_writes_gains() -> None:
-    from tools.simulation import SimConfig, Simulation
+    from mavquad.simulation import SimConfig, Simulation
 
     sim = Simulation(SimConfig(sensors="perfect"))
     assert sim.params["PID_RLL_P"] != 52.0
@@ -103,20 +103,20 @@ def test_preset_switch_writes_gains() -> None:
     assert sim.params["PID_RLL_P"] == 52.0 and sim.params["BS_X_K1"] == 11.235
     assert sim.fc.controller.g["rp"] == 52.0  # the live controller took the change
     assert sim.params.set("CTRL_PRESET", 0).ok
-    from flightcore.controllers.pid import PidController
+    from mavquad.flightcore.controllers.pid import PidController
 
     assert sim.params["PID_RLL_P"] == PidController.PRESETS["tuned"]["PID_RLL_P"]
 
 
 def test_parameter_doc_is_generated_from_the_declarations() -> None:
-    from tools import paramdoc
+    from mavquad import paramdoc
 
     # rendered in a fresh interpreter: a plug-in an earlier test registered in this one
     # (its CTRL_TYPE number, its gains) is not part of the project's document
-    fresh = subprocess.run([sys.executable, "-c", "import sys; from tools import paramdoc; "
+    fresh = subprocess.run([sys.executable, "-c", "import sys; from mavquad import paramdoc; "
                             "sys.stdout.write(paramdoc.render())"], capture_output=True,
                            text=True, check=True, cwd=paramdoc.DOC.parent.parent)
-    assert paramdoc.DOC.read_text() == fresh.stdout, "run python -m tools.paramdoc"
+    assert paramdoc.DOC.read_text() == fresh.stdout, "run python -m mavquad.paramdoc"
 
 
 def test_overrides_are_in_force_but_not_saved_until_a_real_set(tmp_path) -> None:

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from sim_plant.dynamics import continuous_rhs
-from sim_plant.environment import Environment, Impulse, MotorFault
-from sim_plant.plant import Plant, earth_to_body
-from sim_plant.vehicle import load_vehicle
+from mavquad.sim_plant.dynamics import continuous_rhs
+from mavquad.sim_plant.environment import Environment, Impulse, MotorFault
+from mavquad.sim_plant.plant import Plant, earth_to_body
+from mavquad.sim_plant.vehicle import load_vehicle
 
 VEHICLE = load_vehicle()
 W0 = VEHICLE.airframe.hover_omega_rads
@@ -63,7 +63,7 @@ def _random_inputs(rng: np.random.Generator, k: int):
 def test_compiled_kernel_is_njit_of_the_plain_functions_and_equal_bit_for_bit() -> None:
     """One source: fast_dynamics' kernels run dynamics' code objects, and compiled =
     plain-on-lists = plain-on-numpy exactly (fastmath off) over random inputs."""
-    from sim_plant import dynamics, fast_dynamics
+    from mavquad.sim_plant import dynamics, fast_dynamics
 
     if not fast_dynamics.HAVE_NUMBA:
         pytest.skip("numba not installed")
@@ -127,8 +127,8 @@ def test_compiled_plant_equals_plain_plant_bit_for_bit() -> None:
 def test_compiled_plant_cache_is_keyed_on_the_sources() -> None:
     """The kernel loaded in this process carries the stamp of today's sources (an edit
     to dynamics.py or fast_dynamics.py recompiles; see test_jit_cache for the mechanism)."""
-    from flightcore.jitcache import functions_key, source_key
-    from sim_plant import fast_dynamics
+    from mavquad.flightcore.jitcache import functions_key, source_key
+    from mavquad.sim_plant import fast_dynamics
 
     if not fast_dynamics.HAVE_NUMBA:
         pytest.skip("numba not installed")
@@ -348,7 +348,7 @@ def test_earth_to_body_rotation_convention() -> None:
 
 def test_controllers_cancel_the_plants_own_gyroscopic_and_coupling_terms() -> None:
     """The model inversion (flightcore) uses the coefficients the plant integrates."""
-    from tools.simulation import plant_model_of
+    from mavquad.simulation import plant_model_of
 
     model, c = plant_model_of(VEHICLE), Plant(VEHICLE).coeffs
     for name in ("a1", "a2", "a3", "a4", "a5", "b1", "b2", "b3"):
@@ -363,7 +363,7 @@ def test_stage_sines_by_angle_addition_are_the_library_s_to_the_last_bits() -> N
     beyond it, and NaN for a NaN increment."""
     import random
 
-    from sim_plant.dynamics import SMALL_ANGLE_RAD, sin_cos_add
+    from mavquad.sim_plant.dynamics import SMALL_ANGLE_RAD, sin_cos_add
 
     rng = random.Random(3)
     worst = 0.0

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.plot import plot, read_flight, title_of
-from tools.pytest_plugin import REPO, Vehicle, set_mode, wait_armable, wait_for
-from tools.simulation import Runner, SimConfig, Simulation
-from tools.step import (
+from mavquad.plot import plot, read_flight, title_of
+from mavquad.pytest_plugin import REPO, Vehicle, set_mode, wait_armable, wait_for
+from mavquad.simulation import Runner, SimConfig, Simulation
+from mavquad.step import (
     DURATION_S,
     SCENARIOS,
     RunResult,
@@ -93,7 +93,7 @@ def _no_bar(stderr: str) -> None:
 def test_cli_step_json_series_and_no_bar_off_a_terminal(tmp_path: Path) -> None:
     out = tmp_path / "step.json"
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "step", "--controller", "pid", "--gains", "tuned",
+        [sys.executable, "-m", "mavquad.cli", "step", "--controller", "pid", "--gains", "tuned",
          "--scenario", "yaw", "--json", str(out), "--series"],
         cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
@@ -104,14 +104,14 @@ def test_cli_step_json_series_and_no_bar_off_a_terminal(tmp_path: Path) -> None:
     assert s["rate_hz"] <= 100.0 and len(s["t_s"]) == len(s["response"]) == 1001
     assert s["response"][-1] == pytest.approx(1.0, abs=0.02)
     assert max(s["omega_max_cmd_rads"]) <= 320.0
-    bad = subprocess.run([sys.executable, "-m", "tools.cli", "step", "--series"], cwd=REPO,
+    bad = subprocess.run([sys.executable, "-m", "mavquad.cli", "step", "--series"], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "--json" in bad.stderr
 
 
 def test_run_lockstep_has_no_bar_off_a_terminal() -> None:
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "run", "--speedup", "max", "--duration", "3",
+        [sys.executable, "-m", "mavquad.cli", "run", "--speedup", "max", "--duration", "3",
          "--no-mavlink"], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     _no_bar(proc.stderr)

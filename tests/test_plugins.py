@@ -16,11 +16,11 @@ from pathlib import Path
 
 import pytest
 
-from flightcore.controllers import plugins
-from flightcore.controllers.base import REGISTRY, PluginError
-from flightcore.flight_controller import all_param_defs
-from tools import step
-from tools.simulation import SimConfig, Simulation
+from mavquad import step
+from mavquad.flightcore.controllers import plugins
+from mavquad.flightcore.controllers.base import REGISTRY, PluginError
+from mavquad.flightcore.flight_controller import all_param_defs
+from mavquad.simulation import SimConfig, Simulation
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "pd_controller.py"
@@ -49,7 +49,7 @@ def _env(*extra_path: Path) -> dict[str, str]:
 
 def _mavquad(*args: str, env: dict[str, str] | None = None,
              timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "mavquad.cli", *args], capture_output=True,
                           text=True, timeout=timeout, env=env or _env(), cwd=ROOT)
 
 
@@ -192,8 +192,9 @@ def test_cli_plugin_errors_are_one_line(tmp_path: Path, args: tuple[str, ...],
 # --------------------------------------------------------------------------- loading errors
 
 _HEAD = '''
-from flightcore.controllers.base import ModelInversionController, PDLaw, pd_param_defs, register
-from flightcore.params import ParamDef
+from mavquad.flightcore.controllers.base import (ModelInversionController, PDLaw, pd_param_defs,
+                                                register)
+from mavquad.flightcore.params import ParamDef
 
 
 class Pd(ModelInversionController):
@@ -294,7 +295,7 @@ def test_entry_point_plugins_load_at_start(tmp_path: Path) -> None:
 
 
 def test_plugin_parameters_over_mavlink() -> None:
-    from tools.pytest_plugin import M, Vehicle, drain, wait_for
+    from mavquad.pytest_plugin import M, Vehicle, drain, wait_for
 
     with Vehicle("--plugin", "examples/pd_controller.py", "--controller", "pd") as v:
         gcs = v.connect()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.pytest_plugin import EXAMPLES, REPO, child_env
+from mavquad.pytest_plugin import EXAMPLES, REPO, child_env
 
 pytestmark = pytest.mark.slow
 
@@ -80,7 +80,7 @@ def test_fails_on_purpose(mavquad_vehicle):
 
 
 def _autoloaded() -> bool:
-    return any(ep.value == "tools.pytest_plugin"
+    return any(ep.value == "mavquad.pytest_plugin"
                for ep in metadata.entry_points(group="pytest11"))
 
 
@@ -88,7 +88,7 @@ def test_the_entry_point_is_declared() -> None:
     import tomllib
 
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
-    assert project["entry-points"]["pytest11"] == {"mavquad": "tools.pytest_plugin"}
+    assert project["entry-points"]["pytest11"] == {"mavquad": "mavquad.pytest_plugin"}
 
 
 def test_loading_the_plugin_changes_nothing_and_its_connections_speak_mavlink2() -> None:
@@ -96,7 +96,7 @@ def test_loading_the_plugin_changes_nothing_and_its_connections_speak_mavlink2()
     plugin parses a MAVLink 2 packet and leaves MAVLINK20 and pymavlink's dialect alone."""
     code = textwrap.dedent("""
         import os, socket, sys
-        import tools.pytest_plugin as p
+        import mavquad.pytest_plugin as p
         assert "pymavlink" not in sys.modules, "pymavlink imported at load"
         assert "MAVLINK20" not in os.environ
         from pymavlink import mavutil
@@ -133,7 +133,7 @@ def test_a_users_project(tmp_path: Path) -> None:
             str(example), str(tmp_path / "test_user.py")]
     if not _autoloaded():  # an installed package predating the entry point
         env["PYTEST_DISABLE_PLUGIN_AUTOLOAD"] = "1"
-        args[3:3] = ["-p", "tools.pytest_plugin"]
+        args[3:3] = ["-p", "mavquad.pytest_plugin"]
     r = subprocess.run(args, env=env, cwd=tmp_path, capture_output=True, text=True,
                        timeout=600)
     out = r.stdout + r.stderr
@@ -159,7 +159,7 @@ def test_a_port_taken_before_the_vehicle_binds_it_is_picked_anew() -> None:
     fresh ports and starts it again, and the client connects."""
     import socket
 
-    from tools.pytest_plugin import Vehicle
+    from mavquad.pytest_plugin import Vehicle
 
     v = Vehicle(speedup="max")
     taken = v.listen_port

@@ -74,8 +74,8 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from mavlink_bridge import ftp as F
-from tools.pytest_plugin import M, Vehicle, free_udp_port
+from mavquad.mavlink_bridge import ftp as F
+from mavquad.pytest_plugin import M, Vehicle, free_udp_port
 
 QGC_SYSID, QGC_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER  # MAVLinkProtocol's defaults
 COMPONENT_METADATA_ID = 397
@@ -664,8 +664,8 @@ def test_the_emulators_param_files_pass_qgcs_parser() -> None:
     """pack_params' output as _parseParamFile takes it: the whole store with and without
     defaults, and names that share prefixes up to 16 characters; what QGC refuses
     (a slice: num_params != total_params; a VECTOR3F or GROUP type) is refused."""
-    from flightcore.params import ParamDef, ParamStore
-    from tools.simulation import SimConfig, Simulation
+    from mavquad.flightcore.params import ParamDef, ParamStore
+    from mavquad.simulation import SimConfig, Simulation
 
     store = Simulation(SimConfig(sensors="perfect")).fc.params
     tricky = ParamStore([ParamDef("PID_Z_IMAX", 1.0, 0, 5, "", "a"),

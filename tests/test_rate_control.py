@@ -21,10 +21,10 @@ import control
 import numpy as np
 import pytest
 
-from flightcore.controllers.rate import RATE_TUNED, RateGains, RateState, rate_law
-from flightcore.modes import MODE_BY_NUMBER, MODES, input_expo
-from tools.cli import AutoTakeoff
-from tools.simulation import SimConfig, Simulation
+from mavquad.cli import AutoTakeoff
+from mavquad.flightcore.controllers.rate import RATE_TUNED, RateGains, RateState, rate_law
+from mavquad.flightcore.modes import MODE_BY_NUMBER, MODES, input_expo
+from mavquad.simulation import SimConfig, Simulation
 
 RP_TIME_S = 0.25
 YAW_TIME_S = 0.6
@@ -80,9 +80,9 @@ def test_rate_law_signs_integrator_hold_and_limit() -> None:
 
 
 def test_linearised_rate_loop_step_response() -> None:
-    """The tuned loop linearised (tools.step.rate_open_loops): closed-loop step response
+    """The tuned loop linearised (mavquad.step.rate_open_loops): closed-loop step response
     rise, overshoot and settling as rate.py's docstring states."""
-    from tools.step import rate_open_loops
+    from mavquad.step import rate_open_loops
 
     loops = rate_open_loops()
     t = np.linspace(0.0, 3.0, 3001)
@@ -299,7 +299,7 @@ def test_pymavlink_rate_stream_and_acro_rc_override() -> None:
     0.1 s to the times). Bad rates are refused with a STATUSTEXT and it keeps flying.
     Then ACRO (custom_mode 1) with RC_CHANNELS_OVERRIDE sticks: mid throttle hovers, roll
     stick 0.2 gives ACRO_RP_RATE·expo(0.2)."""
-    from tools.pytest_plugin import Emulator, M, Monitor, command, guided_takeoff, wait_for
+    from mavquad.pytest_plugin import Emulator, M, Monitor, command, guided_takeoff, wait_for
 
     with Emulator(speedup=SPEEDUP, n_out=1) as emu:
         c = emu.script_client()
@@ -370,7 +370,7 @@ def test_mavsdk_offboard_attitude_rate() -> None:
     from mavsdk.asyncio.plugins.offboard import AttitudeRate, OffboardAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    from tools.pytest_plugin import Emulator, Monitor
+    from mavquad.pytest_plugin import Emulator, Monitor
 
     emu = Emulator(speedup=SPEEDUP, n_out=2)
     emu.start()

@@ -11,18 +11,18 @@ from pathlib import Path
 
 import pytest
 
-from flightcore.types import StatusEvent
-from sim_plant.environment import Environment, MotorFault
-from tools.cli import AutoTakeoff
-from tools.report import EventLog, FlightHealth, RunReport, format_event
-from tools.simulation import SimConfig, Simulation
+from mavquad.cli import AutoTakeoff
+from mavquad.flightcore.types import StatusEvent
+from mavquad.report import EventLog, FlightHealth, RunReport, format_event
+from mavquad.sim_plant.environment import Environment, MotorFault
+from mavquad.simulation import SimConfig, Simulation
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _run(*args: str, timeout: float = 180.0) -> tuple[subprocess.CompletedProcess, dict]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "run", "--speedup", "max",
+    r = subprocess.run([sys.executable, "-m", "mavquad.cli", "run", "--speedup", "max",
                         "--no-mavlink", *args], capture_output=True, text=True,
                        timeout=timeout, env=env, cwd=ROOT)
     assert r.returncode == 0, r.stderr
@@ -181,7 +181,7 @@ def test_health_verdict_with_nothing_armed() -> None:
 
 
 def test_the_same_events_reach_a_ground_station_as_statustext() -> None:
-    from tools.pytest_plugin import Vehicle, wait_for
+    from mavquad.pytest_plugin import Vehicle, wait_for
 
     with Vehicle("--gains", "thesis", "--controller", "pid", "--takeoff", "5",
                  speedup="4") as vehicle:

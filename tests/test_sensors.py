@@ -1,4 +1,4 @@
-"""Sensor models (sim_plant.sensors): readings, rates, latency, determinism, memory."""
+"""Sensor models (mavquad.sim_plant.sensors): readings, rates, latency, determinism, memory."""
 
 from __future__ import annotations
 
@@ -9,15 +9,15 @@ from dataclasses import replace
 
 import pytest
 
-from sim_plant.plant import Plant
-from sim_plant.sensors import (
+from mavquad.sim_plant.plant import Plant
+from mavquad.sim_plant.sensors import (
     PerfectSensing,
     SensorSuite,
     isa_altitude_m,
     isa_pressure_pa,
     mag_declination_rad,
 )
-from sim_plant.vehicle import load_vehicle
+from mavquad.sim_plant.vehicle import load_vehicle
 
 DT = 0.0025
 

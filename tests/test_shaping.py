@@ -10,11 +10,11 @@ import types
 import numpy as np
 import pytest
 
-from flightcore.flight_controller import all_param_defs
-from flightcore.laws.shaping import lag_step, plan, sample, z_limits
-from flightcore.params import ParamStore
-from flightcore.step_shaping import LAG_SPAN, SHAPING_TUNED, StepShaper
-from flightcore.types import Reference, XyMode, ZMode
+from mavquad.flightcore.flight_controller import all_param_defs
+from mavquad.flightcore.laws.shaping import lag_step, plan, sample, z_limits
+from mavquad.flightcore.params import ParamStore
+from mavquad.flightcore.step_shaping import LAG_SPAN, SHAPING_TUNED, StepShaper
+from mavquad.flightcore.types import Reference, XyMode, ZMode
 
 DT = 1.0 / 400.0
 CASES = [(10.0, 6.2, 6.2, 200.0), (-10.0, 8.5, 9.5, 50.0), (0.5, 90.0, 90.0, 15000.0),
@@ -76,7 +76,7 @@ def test_the_same_functions_compile_with_numba() -> None:
     """``numba.njit`` of the very functions (their code objects, the module's helpers
     compiled alongside) gives the plain results."""
     numba = pytest.importorskip("numba")
-    from flightcore.laws import shaping
+    from mavquad.flightcore.laws import shaping
 
     space = dict(vars(shaping))
     for name in ("_phase", "_distance", "_advance", "plan", "sample", "lag_step"):
@@ -107,7 +107,7 @@ def _pos(x: float, y: float, z: float, **kw) -> Reference:
 
 
 def test_tuned_preset_shapes_and_thesis_preset_does_not() -> None:
-    from tools.simulation import SimConfig, Simulation
+    from mavquad.simulation import SimConfig, Simulation
 
     sim = Simulation(SimConfig(sensors="perfect"))
     assert sim.params["SHP_ENABLE"] == 1 and sim.fc.step_shaper.enabled
@@ -214,7 +214,7 @@ def test_the_shaped_copy_carries_every_field_of_the_reference() -> None:
     know every field, including ones added later."""
     from dataclasses import fields
 
-    from flightcore import step_shaping
+    from mavquad.flightcore import step_shaping
 
     src = Reference()
     for i, f in enumerate(fields(Reference)):

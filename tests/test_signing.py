@@ -12,8 +12,8 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.signing import key_from_text, wall_timestamp
-from tools.pytest_plugin import M, Vehicle, arm_and_takeoff, drain, wait_for
+from mavquad.mavlink_bridge.signing import key_from_text, wall_timestamp
+from mavquad.pytest_plugin import M, Vehicle, arm_and_takeoff, drain, wait_for
 
 PASSPHRASE = "correct horse battery staple"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()

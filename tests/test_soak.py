@@ -17,9 +17,8 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.mark.long
 def test_one_minute_soak_takes_both_failsafes() -> None:
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     done = subprocess.run(
-        [sys.executable, "-m", "tools.soak", "--minutes", "1", "--speedup", "10",
+        [sys.executable, "-m", "mavquad.soak", "--minutes", "1", "--speedup", "10",
          "--interval", "30", "--faults", "gps,gcs", "--flood-rate", "1000",
          "--port", "40200"],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=300)

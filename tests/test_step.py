@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools.step import (
+from mavquad.step import (
     DIST_T_S,
     DURATION_S,
     SCENARIOS,
@@ -137,7 +137,7 @@ def test_cli_step_writes_json_and_plots(tmp_path: Path) -> None:
     out = tmp_path / "step.json"
     plots = tmp_path / "figs"
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "step", "--controller", "pid", "--gains", "tuned",
+        [sys.executable, "-m", "mavquad.cli", "step", "--controller", "pid", "--gains", "tuned",
          "--scenario", "roll", "--json", str(out), "--plot", str(plots)],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )
@@ -158,9 +158,9 @@ def test_cli_step_writes_json_and_plots(tmp_path: Path) -> None:
 
 
 def test_cli_step_list_and_bad_scenario() -> None:
-    ok = subprocess.run([sys.executable, "-m", "tools.cli", "step", "--list"], cwd=ROOT,
+    ok = subprocess.run([sys.executable, "-m", "mavquad.cli", "step", "--list"], cwd=ROOT,
                         capture_output=True, text=True, timeout=60)
     assert ok.returncode == 0 and "x_dist" in ok.stdout
-    bad = subprocess.run([sys.executable, "-m", "tools.cli", "step", "--scenario", "loop"],
+    bad = subprocess.run([sys.executable, "-m", "mavquad.cli", "step", "--scenario", "loop"],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "loop" in bad.stderr

@@ -14,13 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from flightcore.flight_controller import all_param_defs
-from flightcore.params import ParamFileError, ParamStore
-from flightcore.storage import StoredFileError, StoreWriter, read_stored, write_atomic
-from mavlink_bridge.bridge import Bridge
-from mavlink_bridge.missions import MissionFileError
-from tools.fuzz_mavlink import LoopbackClient, M, free_udp_port
-from tools.simulation import SimConfig, Simulation
+from mavquad.flightcore.flight_controller import all_param_defs
+from mavquad.flightcore.params import ParamFileError, ParamStore
+from mavquad.flightcore.storage import StoredFileError, StoreWriter, read_stored, write_atomic
+from mavquad.fuzz_mavlink import LoopbackClient, M, free_udp_port
+from mavquad.mavlink_bridge.bridge import Bridge
+from mavquad.mavlink_bridge.missions import MissionFileError
+from mavquad.simulation import SimConfig, Simulation
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -266,7 +266,7 @@ def test_a_bad_mission_file_stops_the_bridge(tmp_path) -> None:
 
 def _run(*args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.run([sys.executable, "-m", "tools.cli", "run", "--duration", "0.5",
+    return subprocess.run([sys.executable, "-m", "mavquad.cli", "run", "--duration", "0.5",
                            "--speedup", "max", *args], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=240)
 

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from flightcore.failsafe import SUP_TILT_MARGIN_RAD
-from flightcore.flight_controller import all_param_defs
-from tools.pytest_plugin import M, Vehicle, drain, wait_for
+from mavquad.flightcore.failsafe import SUP_TILT_MARGIN_RAD
+from mavquad.flightcore.flight_controller import all_param_defs
+from mavquad.pytest_plugin import M, Vehicle, drain, wait_for
 
 STORM = ("WP_SPD", "LAND_SPD_MS", "PID_RLL_P", "PID_PIT_D", "SMC_X_ETA", "ATC_ANGLE_MAX")
 DEFAULTS = {d.name: d.default for d in all_param_defs()}

@@ -22,9 +22,9 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from tools.pytest_plugin import REPO, Emulator, M, child_env, wait_for
-from tools.pytest_plugin import free_port_base as plugin_free_port_base
-from tools.swarm import (
+from mavquad.pytest_plugin import REPO, Emulator, M, child_env, wait_for
+from mavquad.pytest_plugin import free_port_base as plugin_free_port_base
+from mavquad.swarm import (
     PORT_STEP,
     SwarmError,
     grid_homes,
@@ -66,7 +66,7 @@ def test_overlapping_port_plans_are_refused(base: int, step: int, shared: list[s
 
 
 def test_an_overlapping_plan_is_one_clear_error_on_the_command_line() -> None:
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "run", "--count", "3",
+    r = subprocess.run([sys.executable, "-m", "mavquad.cli", "run", "--count", "3",
                         "--port-base", "14530", "--port-step", "5", "--duration", "1",
                         "--speedup", "max"],
                        cwd=REPO, env=child_env(), capture_output=True, text=True, timeout=60)
@@ -118,7 +118,7 @@ def test_swarm_lockstep_with_files(tmp_path: Path) -> None:
     base = free_port_base(COUNT)
     shared = free_port_base(1)
     r = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "run", "--count", str(COUNT), "--workers", "2",
+        [sys.executable, "-m", "mavquad.cli", "run", "--count", str(COUNT), "--workers", "2",
          "--speedup", "max", "--duration", "8", "--takeoff", "5", "--quiet",
          "--port-base", str(base), "--out", f"udp:127.0.0.1:{shared}",
          "--listen", f"udp:127.0.0.1:{shared + 1}",
@@ -369,7 +369,7 @@ def test_router_routes_by_target_system() -> None:
     """The router alone (real UDP on loopback): a packet with a target reaches that
     system only, one without (HEARTBEAT) or with target 0 reaches all, an unknown target
     and garbage are dropped and counted."""
-    from mavlink_bridge.router import Router
+    from mavquad.mavlink_bridge.router import Router
 
     class Sink:
         def __init__(self) -> None:
@@ -415,7 +415,7 @@ def test_router_routes_by_target_system() -> None:
 def test_bench_swarm_figures() -> None:
     """The bench's swarm phase, small: a lockstep run with two workers and a real-time
     trial, each a real ``mavquad run --count 2``."""
-    from tools.bench_swarm import holds_realtime, lockstep
+    from mavquad.bench_swarm import holds_realtime, lockstep
 
     row = lockstep(2, 2, 1.0)
     assert row["n"] == 2 and row["workers"] == 2 and row["sim_s"] == pytest.approx(1.0)
@@ -435,7 +435,7 @@ def test_a_worker_that_cannot_open_its_port_stops_the_run_with_one_error() -> No
     taken.bind(("127.0.0.1", base + PORT_STEP + 1))
     try:
         r = subprocess.run(
-            [sys.executable, "-m", "tools.cli", "run", "--count", str(COUNT), "--workers",
+            [sys.executable, "-m", "mavquad.cli", "run", "--count", str(COUNT), "--workers",
              "2", "--port-base", str(base), "--out", f"udp:127.0.0.1:{shared}",
              "--listen", f"udp:127.0.0.1:{shared + 1}", "--duration", "2",
              "--speedup", "max", "--quiet"],

@@ -19,10 +19,10 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from tools.cli import main as cli_main
-from tools.pytest_plugin import child_env, stop_process
-from tools.simulation import SimConfig, Simulation
-from tools.sweep import (
+from mavquad.cli import main as cli_main
+from mavquad.pytest_plugin import child_env, stop_process
+from mavquad.simulation import SimConfig, Simulation
+from mavquad.sweep import (
     SpecError,
     draw_vehicle,
     make_chunks,
@@ -182,7 +182,7 @@ def test_draws_are_per_vehicle_and_stable() -> None:
 
 
 def test_the_plant_is_perturbed_and_the_controller_keeps_the_nominal_model() -> None:
-    from sim_plant.vehicle import load_vehicle
+    from mavquad.sim_plant.vehicle import load_vehicle
 
     nominal = load_vehicle()
     v = perturbed_vehicle(nominal, draw_vehicle(small(3), 0).values)

@@ -10,13 +10,13 @@ import math
 import numpy as np
 import pytest
 
-from flightcore.controllers.base import REGISTRY, ControllerInputs
-from flightcore.flight_controller import all_param_defs
-from flightcore.params import ParamStore
-from flightcore.types import Reference, StateEstimate, XyMode, ZMode
-from sim_plant.vehicle import load_vehicle
-from tools.simulation import plant_model_of
-from tools.step import SCENARIOS, loop_margins, rate_loop_margins, run_scenario
+from mavquad.flightcore.controllers.base import REGISTRY, ControllerInputs
+from mavquad.flightcore.flight_controller import all_param_defs
+from mavquad.flightcore.params import ParamStore
+from mavquad.flightcore.types import Reference, StateEstimate, XyMode, ZMode
+from mavquad.sim_plant.vehicle import load_vehicle
+from mavquad.simulation import plant_model_of
+from mavquad.step import SCENARIOS, loop_margins, rate_loop_margins, run_scenario
 
 VEHICLE = load_vehicle()
 MODEL = plant_model_of(VEHICLE)
@@ -62,7 +62,7 @@ def test_rate_loop_has_the_claimed_margins() -> None:
     # without the rotor lag and delay there is more phase: the analysis sees the lag
     assert rate_loop_margins(tau_s=0.0)["roll"]["phase_margin_deg"] > 80.0
     # twenty times the tuned roll gains (26 dB) are unstable: the 24 dB margin is real
-    from flightcore.controllers.rate import RATE_TUNED
+    from mavquad.flightcore.controllers.rate import RATE_TUNED
     hot = {k: 20 * v for k, v in RATE_TUNED.items() if k.startswith("RATE_RLL_")}
     assert not rate_loop_margins(hot)["roll"]["stable"]
 

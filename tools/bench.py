@@ -56,13 +56,13 @@ def _hovering_sim(bridge: bool = False, sink: socket.socket | None = None,
                   battery: str | None = None, compiled: bool = True):
     """A vehicle hovering at 10 m after a take-off; ``compiled=False``: the plant runs its
     plain-Python reference (nothing compiled anywhere)."""
-    from tools.cli import AutoTakeoff
-    from tools.simulation import SimConfig, Simulation
+    from mavquad.cli import AutoTakeoff
+    from mavquad.simulation import SimConfig, Simulation
 
     sim = Simulation(SimConfig(battery=battery))
     sim.plant.compiled = compiled and sim.plant.compiled
     if bridge:
-        from mavlink_bridge.bridge import Bridge
+        from mavquad.mavlink_bridge.bridge import Bridge
 
         assert sink is not None
         port = sink.getsockname()[1]
@@ -84,7 +84,7 @@ def _drain(sink: socket.socket) -> int:
 
 def lockstep_speed(seconds: float) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    from tools.simulation import Runner
+    from mavquad.simulation import Runner
 
     sim = _hovering_sim()
     t0 = time.perf_counter()
@@ -261,7 +261,7 @@ def pacing(seconds: float) -> dict[str, Any]:
     """The emulator paced in real time, then the same pacing of a tick that does nothing,
     side by side: on a virtual machine the second shows how much lateness the host's
     scheduling alone causes."""
-    from tools.simulation import Runner
+    from mavquad.simulation import Runner
 
     sim = _hovering_sim()
     runner = Runner(sim, 1.0)
@@ -279,11 +279,9 @@ def pacing(seconds: float) -> dict[str, Any]:
 
 def startup() -> dict[str, float]:
     code = ("import time; t=time.perf_counter();"
-            "from tools.simulation import Simulation, SimConfig; s=Simulation(SimConfig());"
+            "from mavquad.simulation import Simulation, SimConfig; s=Simulation(SimConfig());"
             "s.run_for(0.01); print(time.perf_counter()-t)")
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, env=env)
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
@@ -306,9 +304,9 @@ def battery_figures(max_sim_s: float = 3600.0) -> dict[str, Any]:
     """Hover time of the default pack, measured: lockstep hover at 10 m (full stack, noisy
     sensors; the low failsafe's action switched off) until the low and then the critical
     battery failsafe (whose LAND ends the hover), beside the model's own
-    integration (``sim_plant.battery.hover_estimate`` to BATT_CRT_VOLT); and the cost of
+    integration (``mavquad.sim_plant.battery.hover_estimate`` to BATT_CRT_VOLT); and the cost of
     ``Battery.step`` per tick [µs]."""
-    from sim_plant.battery import Battery, hover_estimate
+    from mavquad.sim_plant.battery import Battery, hover_estimate
 
     sim = _hovering_sim()
     sim.params.set("BATT_FS_LOW_ACT", 0, save=False)  # hover on past the low level
@@ -346,7 +344,7 @@ def failsafe_reaction(speedups: tuple[float, ...] = (1.0, 10.0), timeout_s: floa
     """GCS failsafe reaction time: a ground station (sysid 255) heartbeats at 1 Hz of wall
     time for 3 s and stops; the time from its last heartbeat to the mode change (LAND,
     FS_GCS_TIMEOUT = ``timeout_s``), in wall and simulated seconds, at each speed-up."""
-    from tools.simulation import Runner
+    from mavquad.simulation import Runner
 
     out: dict[str, dict[str, float]] = {}
     for speedup in speedups:
@@ -375,19 +373,19 @@ def failsafe_reaction(speedups: tuple[float, ...] = (1.0, 10.0), timeout_s: floa
 
 
 def _speed(seconds: float) -> dict[str, Any]:
-    from tools.bench_speed import speed_figures
+    from mavquad.bench_speed import speed_figures
 
     return speed_figures(seconds)
 
 
 def _onboard_log(seconds: float) -> dict[str, Any]:
-    from tools.bench_log import onboard_log_figures
+    from mavquad.bench_log import onboard_log_figures
 
     return onboard_log_figures(seconds)
 
 
 def main(args) -> int:
-    from tools.progress import progress_bar
+    from mavquad.progress import progress_bar
 
     report: dict[str, Any] = {"python": sys.version.split()[0]}
     phases: list[tuple[str, str, Any]] = [
@@ -406,13 +404,13 @@ def main(args) -> int:
                        lambda: memory(args.memory_seconds)))
     if args.flood_seconds > 0:
         def flood() -> dict[str, Any]:
-            from tools.bench_mavlink import mavlink_figures
+            from mavquad.bench_mavlink import mavlink_figures
 
             return mavlink_figures(args.flood_seconds, args.flood_rate)
 
         phases.append(("mavlink", f"mavlink {args.flood_seconds:g} s", flood))
     def fuzz() -> dict[str, Any]:
-        from tools.bench_mavlink import fuzz_figures
+        from mavquad.bench_mavlink import fuzz_figures
 
         return fuzz_figures(int(getattr(args, "fuzz_inputs", 10_000)))
 
@@ -420,7 +418,7 @@ def main(args) -> int:
     sizes = tuple(getattr(args, "swarm_sizes", None) or ())
     if sizes:
         def swarm() -> dict[str, Any]:
-            from tools.bench_swarm import swarm_figures
+            from mavquad.bench_swarm import swarm_figures
 
             return swarm_figures(sizes, args.swarm_workers, args.swarm_lockstep_seconds,
                                  args.swarm_seconds, args.swarm_max)
@@ -429,7 +427,7 @@ def main(args) -> int:
     batch_sizes = tuple(getattr(args, "batch_sizes", None) or ())
     if batch_sizes:
         def batch() -> dict[str, Any]:
-            from tools.bench_batch import batch_figures
+            from mavquad.bench_batch import batch_figures
 
             return batch_figures(batch_sizes)
 
@@ -444,11 +442,11 @@ def main(args) -> int:
     text = json.dumps(report, indent=2)
     print(text)
     if "speed" in report:
-        from tools.bench_speed import format_speed
+        from mavquad.bench_speed import format_speed
 
         print(format_speed(report["speed"]), file=sys.stderr)
     if args.out:
-        from flightcore.params import write_atomic
+        from mavquad.flightcore.params import write_atomic
 
         write_atomic(Path(args.out), text + "\n")  # whole or not at all (Ctrl-C, a crash)
     return 0

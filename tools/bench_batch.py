@@ -9,10 +9,10 @@ the batch engine with perfect sensing, the kernel's cold compile and cache load 
   vehicle-step (this process, all threads).
 - ``cold_compile_s`` / ``cache_load_s``: a fresh process with an empty cache directory
   compiles the PID kernel; a second one loads it (``import_s``, the imports of the engine
-  and of ``tools.step``, counted apart).
+  and of ``mavquad.step``, counted apart).
 - ``feedback_noise``: the same at N = min(largest N, 1000) with ``sensors =
   "feedback-noise"`` (sim_plant/feedback_noise.py), beside perfect sensing at that N.
-- ``plain_vehicle_s``: one such flight through ``tools.step.run_scenario`` (the path a
+- ``plain_vehicle_s``: one such flight through ``mavquad.step.run_scenario`` (the path a
   plug-in controller takes in a batch) against the batch's wall time per vehicle;
   ``noisy_vehicle_s`` one with the noisy sensors and the estimator (the path noisy
   sensing takes).
@@ -32,8 +32,8 @@ from typing import Any
 _PROBE = r"""
 import json, time
 t0 = time.perf_counter()
-from tools.batch import engine
-import tools.step  # (scipy and python-control: imported by the first flight otherwise)
+from mavquad.batch import engine
+import mavquad.step  # (scipy and python-control: imported by the first flight otherwise)
 t1 = time.perf_counter()
 engine.tiny_flight("pid")
 t2 = time.perf_counter()
@@ -43,8 +43,7 @@ print(json.dumps({"import_s": t1 - t0, "first_flight_s": t2 - t1}))
 
 def _probe(cache: str) -> dict[str, float]:
     root = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, MAVQUAD_CACHE_DIR=cache,
-               PYTHONPATH=os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]))
+    env = dict(os.environ, MAVQUAD_CACHE_DIR=cache)
     out = subprocess.run([sys.executable, "-c", _PROBE], env=env, cwd=root, check=True,
                          capture_output=True, text=True, timeout=1800).stdout
     return json.loads(out.strip().splitlines()[-1])
@@ -65,9 +64,9 @@ def throughput(sizes: tuple[int, ...], seconds: float = 10.0, settle_s: float = 
     """Vehicle-steps per second at each N (module docstring)."""
     import numba
 
-    from tools import batch
-    from tools.batch import compiled
-    from tools.batch.engine import DEFAULT_CHUNK, Flight, _threads, run_flights
+    from mavquad import batch
+    from mavquad.batch import compiled
+    from mavquad.batch.engine import DEFAULT_CHUNK, Flight, _threads, run_flights
 
     compiled.warm_up(("pid",))
     chunk = chunk or DEFAULT_CHUNK
@@ -98,7 +97,7 @@ def throughput(sizes: tuple[int, ...], seconds: float = 10.0, settle_s: float = 
 def plain_figure(seconds: float = 10.0, settle_s: float = 3.0,
                  sensors: str = "perfect") -> float:
     """Wall seconds of one flight through ``run_scenario``."""
-    from tools.step import run_scenario
+    from mavquad.step import run_scenario
 
     t0 = time.perf_counter()
     run_scenario("pid", "tuned", "z", sensors, duration_s=seconds - settle_s,

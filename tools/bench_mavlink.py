@@ -96,7 +96,7 @@ def mavlink_figures(flood_seconds: float = 30.0, flood_rate_hz: float = 20000.0,
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{out}", source_system=255,
                                      source_component=190)
     duration = flood_seconds + 8.0  # the flood is most of the run the pacing covers
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ)
     ctx = mp.get_context("spawn")
     go = ctx.Event()
     sender = ctx.Process(target=_flood, args=(listen, flood_rate_hz, flood_seconds, go))
@@ -104,7 +104,7 @@ def mavlink_figures(flood_seconds: float = 30.0, flood_rate_hz: float = 20000.0,
     time.sleep(1.5)  # let it import pymavlink before the emulator starts
     t_start = time.perf_counter()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "run", "--speedup", "1", "--duration", str(duration),
+        [sys.executable, "-m", "mavquad.cli", "run", "--speedup", "1", "--duration", str(duration),
          "--listen", f"udpin:127.0.0.1:{listen}", "--out", f"udpout:127.0.0.1:{out}",
          "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
@@ -220,7 +220,7 @@ def command_flood_figures(rates_hz: tuple[float, ...] = (2500.0, 10000.0),
     from pymavlink import mavutil
 
     out_figures: dict[str, Any] = {}
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = dict(os.environ)
     ctx = mp.get_context("spawn")
     for rate in rates_hz:
         listen, out = _free_port(), _free_port()
@@ -230,7 +230,7 @@ def command_flood_figures(rates_hz: tuple[float, ...] = (2500.0, 10000.0),
         sender = ctx.Process(target=_command_flood, args=(listen, rate, seconds, go))
         sender.start()
         proc = subprocess.Popen(
-            [sys.executable, "-m", "tools.cli", "run", "--speedup", "1", "--listen",
+            [sys.executable, "-m", "mavquad.cli", "run", "--speedup", "1", "--listen",
              f"udpin:127.0.0.1:{listen}", "--out", f"udpout:127.0.0.1:{out}", "--quiet"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
         try:
@@ -280,9 +280,9 @@ def fuzz_figures(inputs: int = 10_000, seed: int = 0) -> dict[str, Any]:
     bridge handles (tools/fuzz_mavlink.py) sent over loopback UDP to an in-process
     vehicle ticked in lockstep, 50 per tick. ``inputs_per_s`` counts sending, parsing,
     handling and the flight loop's ticks (building the inputs excluded)."""
-    from mavlink_bridge.bridge import Bridge
-    from tools.fuzz_mavlink import free_udp_port, run_fuzz
-    from tools.simulation import SimConfig, Simulation
+    from mavquad.fuzz_mavlink import free_udp_port, run_fuzz
+    from mavquad.mavlink_bridge.bridge import Bridge
+    from mavquad.simulation import SimConfig, Simulation
 
     sim = Simulation(SimConfig(sensors="perfect"))
     port = free_udp_port()

@@ -11,7 +11,7 @@ stands between that figure and the 300× aim.
   ``..._cpu_x`` is the same per second of this thread's CPU time (``time.thread_time``):
   another process's load does not lower it, as it lowers the wall figure.
 - ``stages``: per stage, its cost per tick [µs] (mean over a timed lockstep run of each
-  path, the two in turns, ``tools.bench.StageTimer``), its share of the tick, and
+  path, the two in turns, ``mavquad.bench.StageTimer``), its share of the tick, and
   ``x_if_free``: the lockstep speed the loop would reach if that stage cost nothing (the
   rest unchanged), i.e. the measured speed × tick / (tick − stage).
   ``flight_core_other`` is the flight controller's tick less its four timed stages
@@ -49,8 +49,8 @@ def _sink() -> socket.socket:
 
 def telemetry_speed(seconds: float) -> dict[str, Any]:
     """Lockstep speed with the default telemetry, compiled and plain, flown in turns."""
-    from tools.bench import _drain, _hovering_sim
-    from tools.simulation import Runner
+    from mavquad.bench import _drain, _hovering_sim
+    from mavquad.simulation import Runner
 
     sinks = {p: _sink() for p in PATHS}
     sims = {p: _hovering_sim(bridge=True, sink=sinks[p], compiled=(p == "compiled"))
@@ -88,7 +88,7 @@ def telemetry_speed(seconds: float) -> dict[str, Any]:
 
 def stage_table(costs: dict[str, dict[str, float]], speed_x: dict[str, float],
                 dt_s: float) -> list[dict[str, Any]]:
-    """Rows of the per-stage table from ``tools.bench.stage_costs`` figures per path.
+    """Rows of the per-stage table from ``mavquad.bench.stage_costs`` figures per path.
     ``x_if_free`` scales the path's measured lockstep speed ``speed_x[path]`` by
     tick / (tick − stage), the shares taken from the timed run (whose timers make every
     tick a little longer than an untimed one); ``timed_x`` is dt / tick of the timed run."""
@@ -122,7 +122,7 @@ def stage_table(costs: dict[str, dict[str, float]], speed_x: dict[str, float],
 
 def speed_figures(seconds: float = 60.0, stage_seconds: float = 10.0) -> dict[str, Any]:
     """The figures of the module docstring."""
-    from tools.bench import StageTimer
+    from mavquad.bench import StageTimer
 
     out: dict[str, Any] = telemetry_speed(seconds)
     dt_s = 1.0 / 400.0

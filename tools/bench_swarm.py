@@ -26,7 +26,6 @@ import os
 import socket
 import subprocess
 import sys
-from pathlib import Path
 from typing import Any
 
 MISSED_LIMIT = 0.005
@@ -35,14 +34,12 @@ MISSED_LIMIT = 0.005
 
 def _env() -> dict[str, str]:
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
 
 def _free_base(count: int, step: int = 10) -> int:
-    """A port base whose whole plan is free now (:func:`tools.swarm.free_port_base`)."""
-    from tools.swarm import free_port_base
+    """A port base whose whole plan is free now (:func:`mavquad.swarm.free_port_base`)."""
+    from mavquad.swarm import free_port_base
 
     return free_port_base(count, step)
 
@@ -60,7 +57,7 @@ def swarm_run(count: int, workers: int, speedup: str, seconds: float,
         listen.bind(("127.0.0.1", 0))
         listen_port = listen.getsockname()[1]
         listen.close()
-        cmd = [sys.executable, "-m", "tools.cli", "run", "--speedup", speedup,
+        cmd = [sys.executable, "-m", "mavquad.cli", "run", "--speedup", speedup,
                "--duration", f"{seconds:g}", "--takeoff", "5", "--quiet",
                "--listen", f"udp:127.0.0.1:{listen_port}"]
         if count > 1:  # one vehicle: the plain `mavquad run` (no own ports)

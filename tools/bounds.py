@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sim_plant.vehicle import Vehicle
+from mavquad.sim_plant.vehicle import Vehicle
 
 
 @dataclass(frozen=True)

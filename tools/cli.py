@@ -24,11 +24,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
-from flightcore.controllers.base import PluginError
-from flightcore.params import ParamFileError, ParamValueError
-from flightcore.storage import StoredFileError
-from mavlink_bridge.links import LinkError, check_link_url
-from sim_plant.vehicle import SENSOR_MODELS, VehicleFileError
+from mavquad.flightcore.controllers.base import PluginError
+from mavquad.flightcore.params import ParamFileError, ParamValueError
+from mavquad.flightcore.storage import StoredFileError
+from mavquad.mavlink_bridge.links import LinkError, check_link_url
+from mavquad.sim_plant.vehicle import SENSOR_MODELS, VehicleFileError
 
 SENSORS_HELP = ("perfect: true state; noisy: IMU/baro/mag/GPS models + estimator; "
                 "feedback-noise: true state + the estimator's measured errors")
@@ -191,9 +191,9 @@ def _home(text: str) -> tuple[float, float, float]:
 
 def _param_assignment(text: str) -> tuple[str, float]:
     """``--param NAME=VALUE``, checked against the parameter declarations."""
-    from flightcore.params import ParamStore
-    from flightcore.renames import RENAMED
-    from tools.simulation import simulation_param_defs
+    from mavquad.flightcore.params import ParamStore
+    from mavquad.flightcore.renames import RENAMED
+    from mavquad.simulation import simulation_param_defs
 
     name, sep, value_s = text.partition("=")
     name = name.strip().upper()
@@ -220,7 +220,7 @@ def _param_assignment(text: str) -> tuple[str, float]:
 
 def _link(kind: str) -> Callable[[str], str]:
     """An argparse type: a link option, normalised to the bridge's URL and its form
-    checked (:func:`mavlink_bridge.links.check_link_url`)."""
+    checked (:func:`mavquad.mavlink_bridge.links.check_link_url`)."""
     def parse(text: str) -> str:
         url = link_url(kind, text)
         why = check_link_url(url)
@@ -494,7 +494,7 @@ SWARM_OPTIONS = ("spacing", "homes", "port_base", "port_step")
 
 def add_swarm_options(r: argparse.ArgumentParser) -> None:
     """``mavquad run``'s options for several vehicles (tools/swarm.py)."""
-    from tools.swarm import DEFAULT_SPACING_M, PORT_BASE, PORT_STEP
+    from mavquad.swarm import DEFAULT_SPACING_M, PORT_BASE, PORT_STEP
 
     g = r.add_argument_group("several vehicles (see the README's port plan)")
     g.add_argument("--count", type=_int_in(1, 255, "a number of vehicles"), default=1,
@@ -518,7 +518,7 @@ def add_swarm_options(r: argparse.ArgumentParser) -> None:
 
 def cmd_run_swarm(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     """``mavquad run --count N``: tools/swarm.py."""
-    from tools.swarm import DEFAULT_SPACING_M, PORT_BASE, PORT_STEP, SwarmError, run_swarm
+    from mavquad.swarm import DEFAULT_SPACING_M, PORT_BASE, PORT_STEP, SwarmError, run_swarm
 
     if args.count == 1:
         raise UsageError(f"--workers {args.workers}: needs --count of at least 2")
@@ -547,7 +547,7 @@ def add_plugin_option(p: argparse.ArgumentParser) -> None:
 
 def controller_choices() -> list[str]:
     """The registered controllers (built-ins and loaded plug-ins), in CTRL_TYPE order."""
-    from flightcore.controllers.base import REGISTRY
+    from mavquad.flightcore.controllers.base import REGISTRY
 
     return [c.name for c in sorted(REGISTRY.values(), key=lambda c: c.number)]
 
@@ -556,7 +556,7 @@ def load_plugins(argv: list[str]) -> None:
     """Before the real parser is built (its --controller choices come from the registry):
     installed entry points (a failing one is a warning), then every ``--plugin`` of
     ``argv`` (a failing one raises PluginError)."""
-    from flightcore.controllers.plugins import load_entry_points, load_plugin
+    from mavquad.flightcore.controllers.plugins import load_entry_points, load_plugin
 
     for problem in load_entry_points():
         print(f"mavquad: warning: {problem}; skipped", file=sys.stderr)
@@ -591,7 +591,7 @@ class AutoTakeoff:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from tools.simulation import Runner, SimConfig, Simulation
+    from mavquad.simulation import Runner, SimConfig, Simulation
 
     def log(text: str) -> None:
         if not args.quiet:
@@ -624,7 +624,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         where = f"not saved to {args.params}" if args.params else "for this run"
         log(f"per-run overrides ({where}): {', '.join(dict.fromkeys(overrides))}")
     if not args.no_mavlink:
-        from mavlink_bridge.bridge import Bridge
+        from mavquad.mavlink_bridge.bridge import Bridge
 
         option_of: dict[str, str] = {}
         for option, given, default in (("--out", args.out, DEFAULT_OUT),
@@ -638,7 +638,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         mission_file = args.mission_file
         if mission_file is None and args.params is not None:
             mission_file = args.params.with_suffix(".mission.json")
-        from mavlink_bridge.signing import Signing, default_state_file, read_key_file
+        from mavquad.mavlink_bridge.signing import Signing, default_state_file, read_key_file
 
         try:
             key = read_key_file(args.signing_key) if args.signing_key else None
@@ -655,7 +655,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         log("links: " + ", ".join(links))
     if args.takeoff is not None:
         sim.hooks.append(AutoTakeoff(args.takeoff, log))
-    from tools.report import RunReport
+    from mavquad.report import RunReport
 
     report = RunReport(sim, None if args.quiet else log)
     runner = Runner(sim, args.speedup)
@@ -671,7 +671,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"{args.rate:g} Hz, speed-up {args.speedup or 'max'}")
     bar = None
     if args.speedup is None and args.duration is not None:  # a long lockstep run: a bar
-        from tools.progress import progress_bar
+        from mavquad.progress import progress_bar
 
         bar = progress_bar(args.duration, "simulated", "s", quiet=args.quiet)
         if not bar.disable:
@@ -705,8 +705,8 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.cmd == "run":
         return cmd_run(args)
     if args.cmd == "step":
-        from tools.step import SCENARIOS
-        from tools.step import main as step_main
+        from mavquad.step import SCENARIOS
+        from mavquad.step import main as step_main
 
         for name in args.scenario or []:
             if name not in SCENARIOS:
@@ -716,15 +716,15 @@ def _dispatch(args: argparse.Namespace) -> int:
                                  f"{', '.join(SCENARIOS)})")
         return step_main(args)
     if args.cmd == "bench":
-        from tools.bench import main as bench_main
+        from mavquad.bench import main as bench_main
 
         return bench_main(args)
     if args.cmd == "sweep":
-        from tools.sweep import main as sweep_main
+        from mavquad.sweep import main as sweep_main
 
         return sweep_main(args)
     if args.cmd == "plot":
-        from tools.plot import main as plot_main
+        from mavquad.plot import main as plot_main
 
         return plot_main(args)
     return 2

@@ -2,8 +2,8 @@
 
 ``mavquad run`` is this, wired from the command line. From Python::
 
-    from tools.emulator import Emulator
-    from tools.simulation import SimConfig
+    from mavquad.emulator import Emulator
+    from mavquad.simulation import SimConfig
 
     with Emulator(SimConfig(controller="smc"), speedup=4.0) as emu:
         # any MAVLink client now sees vehicle 1 on the default links (udpout 127.0.0.1:14550
@@ -30,7 +30,7 @@ from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, TypeVar
 
-from tools.simulation import Runner, SimConfig, Simulation
+from mavquad.simulation import Runner, SimConfig, Simulation
 
 DEFAULT_OUT = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540")
 """Where the vehicle sends by default: QGroundControl/MAVProxy (14550) and MAVSDK (14540)."""
@@ -56,7 +56,7 @@ def attach_mavlink(
     ``udpout:HOST:PORT``, ``udpin:IP:PORT``, ``tcpin:IP:PORT``, ``serial:DEV:BAUD``) and
     attach it; returns the bridge. The mission store defaults to beside the parameter file,
     as in ``mavquad run``."""
-    from mavlink_bridge.bridge import Bridge
+    from mavquad.mavlink_bridge.bridge import Bridge
 
     params_file = sim.cfg.params_file
     if mission_file is None and params_file is not None:

@@ -14,10 +14,10 @@ by pymavlink and then, most of the time, mutated:
 - ``cut``: the packet truncated (the rest never comes);
 - ``random``: random bytes, sometimes starting with a MAVLink magic byte.
 
-:func:`run_fuzz` drives a :class:`~tools.simulation.Simulation` with a bridge on a
+:func:`run_fuzz` drives a :class:`~mavquad.simulation.Simulation` with a bridge on a
 loopback ``udpin`` link and reports the inputs per second, the slowest tick and the
 bridge's handler error counts (which must stay empty). Used by tests/test_fuzz.py and by
-``mavquad bench`` (:func:`tools.bench_mavlink.fuzz_figures`).
+``mavquad bench`` (:func:`mavquad.bench_mavlink.fuzz_figures`).
 """
 
 from __future__ import annotations

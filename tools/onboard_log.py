@@ -35,7 +35,7 @@ next boot (LASTLOG.TXT's "D" mark, AP_Logger_File::Init). LOG_MAX_FILES: logs ke
 numbers wrap and the oldest is overwritten).
 
 Frames and units are ArduPilot's (NED/FRD, degrees, centi-units where its formats say
-so), converted as ``mavlink_bridge.frames`` does for the MAVLink face. Fields this
+so), converted as ``mavquad.mavlink_bridge.frames`` does for the MAVLink face. Fields this
 vehicle has nothing for are 0 (counts, temperatures of parts it does not simulate) or
 NaN (RATE's RDes and PDes: the thesis laws go from attitude to torque, there is no
 body-rate target). The emulator's own message, **QCTL** (thesis controller), in the
@@ -57,15 +57,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from flightcore.dataflash import (
+from mavquad.flightcore.dataflash import (
     MSG,
     PARM,
     DataFlashWriter,
     LogDirectory,
     log_format,
 )
-from flightcore.params import ParamDef
-from mavlink_bridge.frames import GeoOrigin
+from mavquad.flightcore.params import ParamDef
+from mavquad.mavlink_bridge.frames import GeoOrigin
 
 # ArduCopter/defines.h LOG_BITMASK bits
 MASK_ATTITUDE_FAST = 1 << 0
@@ -115,7 +115,7 @@ receiver gives 5-10; ArduPilot logs each fix) [s]."""
 TRANSFER_QUIET_S = 10.0
 """Logging while disarmed waits this long after the last log protocol message [s]."""
 DEFAULT_ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
-"""Home without a bridge (tools.emulator.DEFAULT_HOME)."""
+"""Home without a bridge (mavquad.emulator.DEFAULT_HOME)."""
 GPS_EPOCH_UNIX_S = 315964800
 GPS_LEAP_S = 18
 _NAN = float("nan")

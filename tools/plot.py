@@ -17,7 +17,7 @@ between stamps and ``time_boot_ms``.
 - **Motor outputs**: SERVO_OUTPUT_RAW streams at 2 Hz to ground stations by default, too
   slow to show a rotor's response. The emulator's tlog (``mavquad run --tlog``) therefore
   also holds SERVO_OUTPUT_RAW entries at 50 Hz of simulated time that were recorded, not
-  sent (``mavlink_bridge.bridge.TLOG_MOTORS_HZ``): a tlog is the vehicle's record, and
+  sent (``mavquad.mavlink_bridge.bridge.TLOG_MOTORS_HZ``): a tlog is the vehicle's record, and
   the entries are the same message a client asking for 50 Hz would receive. Other logs
   draw whatever rate they hold; the legend gives the rate found.
 """
@@ -138,12 +138,12 @@ def title_of(flight: Flight, fallback: str) -> str:
         return f"{fallback}: {flight.banner}"
     p = flight.params
     if "CTRL_TYPE" in p:
-        from flightcore.controllers.base import REGISTRY
+        from mavquad.flightcore.controllers.base import REGISTRY
 
         names = {c.number: c.name for c in REGISTRY.values()}
         text = f"{fallback}: controller {names.get(int(p['CTRL_TYPE']), int(p['CTRL_TYPE']))}"
         if "CTRL_PRESET" in p:
-            from flightcore.flight_controller import PRESETS
+            from mavquad.flightcore.flight_controller import PRESETS
 
             i = int(p["CTRL_PRESET"])
             text += f", CTRL_PRESET {PRESETS[i] if 0 <= i < len(PRESETS) else i}"

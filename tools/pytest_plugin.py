@@ -4,7 +4,7 @@ Installed with the package (entry point ``mavquad`` in the ``pytest11`` group), 
 project where ``mavquad`` is installed gets, with no configuration:
 
 ``mavquad_vehicle`` (fixture)
-    A vehicle started for the test in its own process (``python -m tools.cli run``) on free
+    A vehicle started for the test in its own process (``python -m mavquad.cli run``) on free
     127.0.0.1 UDP ports, with a ready pymavlink connection (``.mav``: a HEARTBEAT has come
     back), its connection URLs for other clients, and its log and tlog in the test's
     ``tmp_path``. Stopped cleanly (SIGTERM, then its JSON summary is read) after the test.
@@ -62,8 +62,9 @@ from typing import Any
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-"""The directory holding the ``tools`` package in use (the source tree, or site-packages
-when installed): put on the children's PYTHONPATH so they run this same code."""
+"""In a source checkout, the repository (the ``mavquad`` package is its ``tools/`` folder);
+the project's own tests run their vehicles and examples from here. Children import
+``mavquad`` as installed, as this process does."""
 EXAMPLES = REPO / "examples"
 
 COPTER_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4,
@@ -87,8 +88,8 @@ def __getattr__(name: str) -> Any:
 
 def free_port_base(count: int, step: int = 10) -> int:
     """A ``mavquad run --count`` port base whose whole plan is free on 127.0.0.1 now
-    (:func:`tools.swarm.free_port_base`)."""
-    from tools.swarm import free_port_base as free
+    (:func:`mavquad.swarm.free_port_base`)."""
+    from mavquad.swarm import free_port_base as free
 
     return free(count, step)
 
@@ -114,10 +115,9 @@ def free_udp_port() -> int:
 
 
 def child_env() -> dict[str, str]:
-    """The environment for child processes: this one, with this code first on PYTHONPATH,
-    MAVLink 2 for pymavlink-based children (MAVProxy, scripts) and unbuffered output."""
+    """The environment for child processes: this one, MAVLink 2 for pymavlink-based
+    children (MAVProxy, scripts) and unbuffered output."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     env["MAVLINK20"] = "1"
     env["PYTHONUNBUFFERED"] = "1"
     return env
@@ -166,7 +166,7 @@ def mavlink_connection(url: str, source_system: int = 255, source_component: int
 
 
 class Vehicle:
-    """``python -m tools.cli run`` in a subprocess on loopback UDP. It listens on every port
+    """``python -m mavquad.cli run`` in a subprocess on loopback UDP. It listens on every port
     of ``listen_ports`` (``--listen udpin:127.0.0.1:P``, where scripts send: :meth:`connect`)
     and sends to every port of ``out_ports`` (``--out udpout:127.0.0.1:P``, where a ground
     station listens: :meth:`listen`); ports not given are picked free (``n_listen``,
@@ -203,7 +203,7 @@ class Vehicle:
         self.tlog_path: Path | None = (self.workdir / f"vehicle-{self.listen_port}.tlog"
                                        if tlog else None)
         self.speedup = math.inf if speedup in (None, "max", "lockstep") else float(speedup)
-        self.args = [sys.executable, "-m", "tools.cli", "run",
+        self.args = [sys.executable, "-m", "mavquad.cli", "run",
                      "--speedup", "max" if speedup is None else str(speedup)]
         for p in self.listen_ports:
             self.args += ["--listen", f"udpin:127.0.0.1:{p}"]
@@ -789,7 +789,7 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "mavquad(**options): options of the test's mavquad vehicles: "
-                   + ", ".join(OPTIONS) + " (see tools.pytest_plugin.OPTIONS)")
+                   + ", ".join(OPTIONS) + " (see mavquad.pytest_plugin.OPTIONS)")
 
 
 def vehicle_args(options: Mapping[str, Any], workdir: Path) -> tuple[list[str], dict[str, Any]]:

@@ -1,7 +1,7 @@
 """What ``mavquad run`` tells its user: flight events on the terminal as they happen, a
 flight-health monitor, and the run's one-line JSON summary.
 
-All three hang off the :class:`~tools.simulation.Simulation`'s one event fan-out
+All three hang off the :class:`~mavquad.simulation.Simulation`'s one event fan-out
 (``sim.event_sinks``) and its low-rate monitors (``sim.add_monitor``); nothing here runs
 on a tick where nothing happened.
 """
@@ -13,8 +13,8 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from flightcore.types import StatusEvent
-from sim_plant.dynamics import IZ
+from mavquad.flightcore.types import StatusEvent
+from mavquad.sim_plant.dynamics import IZ
 
 SEVERITY_NAMES = ("emergency", "alert", "critical", "error", "warning", "notice", "info",
                   "debug")

@@ -36,17 +36,17 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
-from flightcore.controllers.base import REGISTRY, PlantModel
-from flightcore.estimator import ComplementaryEstimator, EstimatorGains, TruthEstimator
-from flightcore.flight_controller import PRESETS, FlightController, all_param_defs
-from flightcore.params import ParamDef, ParamStore, ParamValueError
-from flightcore.types import SensorFrame, StateEstimate, StatusEvent, Telemetry, TruthSample
-from sim_plant.environment import Environment
-from sim_plant.faults import SimFaults, sim_param_defs
-from sim_plant.plant import Plant
-from sim_plant.sensors import PerfectSensing, SensorSuite
-from sim_plant.vehicle import SENSOR_MODELS, Vehicle, VehicleFileError, load_vehicle
-from tools.onboard_log import OnboardLog, log_param_defs, onboard_log_dir
+from mavquad.flightcore.controllers.base import REGISTRY, PlantModel
+from mavquad.flightcore.estimator import ComplementaryEstimator, EstimatorGains, TruthEstimator
+from mavquad.flightcore.flight_controller import PRESETS, FlightController, all_param_defs
+from mavquad.flightcore.params import ParamDef, ParamStore, ParamValueError
+from mavquad.flightcore.types import SensorFrame, StateEstimate, StatusEvent, Telemetry, TruthSample
+from mavquad.onboard_log import OnboardLog, log_param_defs, onboard_log_dir
+from mavquad.sim_plant.environment import Environment
+from mavquad.sim_plant.faults import SimFaults, sim_param_defs
+from mavquad.sim_plant.plant import Plant
+from mavquad.sim_plant.sensors import PerfectSensing, SensorSuite
+from mavquad.sim_plant.vehicle import SENSOR_MODELS, Vehicle, VehicleFileError, load_vehicle
 
 
 class SensorModel(Protocol):
@@ -83,7 +83,7 @@ class SimConfig:
     log_dir: Path | None = None
     """Where the onboard DataFlash logs go (``NNNNNNNN.BIN`` + ``LASTLOG.TXT``); None: a
     ``logs`` directory beside ``params_file``, or no onboard log without one
-    (:func:`tools.onboard_log.onboard_log_dir`). The log subscribes to the flight events
+    (:func:`mavquad.onboard_log.onboard_log_dir`). The log subscribes to the flight events
     (its MSG messages), so with one ``fc.drain_events()`` finds them already delivered."""
     battery: str | None = None
     """The pack's model: None keeps the vehicle file's ``[battery] model`` ("lipo" by
@@ -192,7 +192,7 @@ class Simulation:
                 EstimatorGains(), gravity_mss=self.vehicle.airframe.gravity_mss,
                 mag_declination_rad=self.sensors.mag_declination_rad)
         if cfg.sensors == "feedback-noise":
-            from sim_plant.feedback_noise import FeedbackNoiseEstimator
+            from mavquad.sim_plant.feedback_noise import FeedbackNoiseEstimator
 
             self.sensors = PerfectSensing(self.vehicle.sensors)
             return FeedbackNoiseEstimator(self.vehicle.sensors, 1.0 / cfg.loop_rate_hz,

@@ -1,6 +1,6 @@
-"""A soak test of the emulator as a ground station sees it: ``python3 -m tools.soak``.
+"""A soak test of the emulator as a ground station sees it: ``python3 -m mavquad.soak``.
 
-It starts ``python3 -m tools.cli run`` at a speed-up (10 by default) with a signing key (a
+It starts ``python3 -m mavquad.cli run`` at a speed-up (10 by default) with a signing key (a
 temporary key file) and, over real UDP on 127.0.0.1:
 
 - two signed pymavlink ground stations: system 255 (``MAV_GCS_SYSID``) on the ``--listen``
@@ -249,14 +249,13 @@ class Soak:
         self.key = key
         listen, out = args.port, args.port + 1
         self.listen_port = listen
-        cmd = [sys.executable, "-m", "tools.cli", "run", "--speedup", str(args.speedup),
+        cmd = [sys.executable, "-m", "mavquad.cli", "run", "--speedup", str(args.speedup),
                "--signing-key", str(key_file), "--listen", f"udpin:127.0.0.1:{listen}",
                "--out", f"udpout:127.0.0.1:{out}", "--params",
                str(Path(self.tmp.name) / "params.json")]
         for p in RUN_PARAMS:
             cmd += ["--param", p]
         env = dict(os.environ)
-        env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
         self.err_path = Path(self.tmp.name) / "emulator.log"
         self.err = open(self.err_path, "w")  # noqa: SIM115
         self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE,
@@ -526,7 +525,7 @@ def _faults(text: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python3 -m tools.soak", description=__doc__.split(
+    ap = argparse.ArgumentParser(prog="python3 -m mavquad.soak", description=__doc__.split(
         "\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=10.0, help="wall-clock length (10)")
     ap.add_argument("--speedup", type=float, default=10.0, help="emulator speed-up (10)")

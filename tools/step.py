@@ -51,7 +51,7 @@ The scenarios
 
 The attitude steps (roll, pitch) leave x/y free: the tilted thrust accelerates the vehicle
 sideways (about 5 m/s²) for the whole 10 s while z is held, as in the thesis. The
-disturbances are rectangular pulses (``sim_plant.environment.Impulse``) in the direction of
+disturbances are rectangular pulses (``mavquad.sim_plant.environment.Impulse``) in the direction of
 the step: uncountered, the torques would give the body a rate kick of 6.7 rad/s (roll,
 pitch) and 0.77 rad/s (yaw), each about two thirds of the axis's control authority at
 hover; the forces a velocity kick of 1.5 m/s.
@@ -139,14 +139,14 @@ from typing import Any
 import control
 import numpy as np
 
-from flightcore.controllers.base import REGISTRY
-from flightcore.flight_controller import PRESETS
-from flightcore.types import Reference, XyMode, ZMode
-from sim_plant.environment import Environment, Impulse
-from sim_plant.vehicle import Vehicle
-from tools.bounds import settling_bound_s
-from tools.progress import progress_bar
-from tools.simulation import SimConfig, Simulation
+from mavquad.bounds import settling_bound_s
+from mavquad.flightcore.controllers.base import REGISTRY
+from mavquad.flightcore.flight_controller import PRESETS
+from mavquad.flightcore.types import Reference, XyMode, ZMode
+from mavquad.progress import progress_bar
+from mavquad.sim_plant.environment import Environment, Impulse
+from mavquad.sim_plant.vehicle import Vehicle
+from mavquad.simulation import SimConfig, Simulation
 
 DURATION_S = 10.0
 SETTLE_S = 3.0
@@ -161,7 +161,7 @@ SS_WINDOW_S = 1.0
 DIST_T_S = 5.0
 
 AXES = ("roll", "pitch", "yaw", "z", "x", "y")
-# state index (sim_plant.dynamics order) and unit of each axis
+# state index (mavquad.sim_plant.dynamics order) and unit of each axis
 _AXIS_INDEX = {"roll": 6, "pitch": 8, "yaw": 10, "z": 4, "x": 0, "y": 2}
 _AXIS_UNIT = {"roll": "rad", "pitch": "rad", "yaw": "rad", "z": "m", "x": "m", "y": "m"}
 
@@ -344,12 +344,12 @@ class RunResult:
     overrides: dict[str, float] = field(default_factory=dict)
     bound_s: float | None = None
     """Time-optimal lower bound on the settling time for the same limits [s]
-    (``tools.bounds``)."""
+    (``mavquad.bounds``)."""
     t: np.ndarray | None = None
     y: np.ndarray | None = None
     """Response (stepped axis, relative to its pre-step value) at the times ``t``."""
     state: np.ndarray | None = None
-    """True plant state at ``t`` (rows, sim_plant.dynamics order)."""
+    """True plant state at ``t`` (rows, mavquad.sim_plant.dynamics order)."""
     omega_cmd: np.ndarray | None = None
     """Rotor speed commands M1..M4 of the tick ending at ``t``."""
 
@@ -593,7 +593,7 @@ def open_loops(controller: str, gains: str | dict[str, float] = "tuned",
     (``has_linear_model``): ValueError for others."""
     if not has_linear_model(controller):
         raise ValueError(_no_linear_model(controller))
-    from sim_plant.vehicle import load_vehicle
+    from mavquad.sim_plant.vehicle import load_vehicle
 
     v = load_vehicle()
     if tau_s is None:
@@ -636,8 +636,8 @@ def rate_open_loops(gains: dict[str, float] | None = None, tau_s: float | None =
     broken at the plant input, linearised at hover: the PI law kp + ki/s [N m per rad/s]
     × first-order rotor lag × a one-sample delay (3rd-order Padé) × 1/(J s), J the axis
     inertia. ``gains``: RATE_* values over the tuned defaults."""
-    from flightcore.controllers.rate import RATE_TUNED
-    from sim_plant.vehicle import load_vehicle
+    from mavquad.flightcore.controllers.rate import RATE_TUNED
+    from mavquad.sim_plant.vehicle import load_vehicle
 
     v = load_vehicle()
     if tau_s is None:
@@ -695,7 +695,7 @@ def _f(v: float | None, fmt: str = "{:.2f}") -> str:
 
 def format_table(results: list[RunResult]) -> str:
     """A text table of the runs, with the thesis's Table 4.3 settling / rise beside them
-    (bound: the time-optimal lower bound on settling for the same limits, ``tools.bounds``,
+    (bound: the time-optimal lower bound on settling for the same limits, ``mavquad.bounds``,
     and ×bnd the settling time over it; tilt: max tilt [rad]; chat: rotor chatter [rad/s];
     dist pk/rec: largest error after the pulse / recovery time [s]). A thesis settling time
     under the bound is marked: for x/y with the tilt it would need."""
@@ -894,7 +894,7 @@ def write_plots(results: list[RunResult], out_dir: Path) -> list[StepFigure]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sim_plant.vehicle import load_vehicle
+    from mavquad.sim_plant.vehicle import load_vehicle
 
     v = load_vehicle()
     w_max, w_hover = v.motors.omega_max_rads, v.airframe.hover_omega_rads
@@ -1083,7 +1083,7 @@ def main(args: argparse.Namespace) -> int:
     import shutil
     import tempfile
 
-    from flightcore.params import write_atomic
+    from mavquad.flightcore.params import write_atomic
 
     paths: list[Path] = []
     tmp_dir = None

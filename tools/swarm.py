@@ -2,7 +2,7 @@
 
 Vehicles
     System ids ``sysid, sysid+1, ..., sysid+N-1`` (``--sysid``, default 1). Vehicle ``i``
-    (0-based) is an independent :class:`~tools.simulation.Simulation` with its own
+    (0-based) is an independent :class:`~mavquad.simulation.Simulation` with its own
     bridge; the vehicles do not see each other (no collisions, no wake). Vehicle ``i``
     flies with seed ``--seed + i`` (its own sensor noise and gusts); every other option
     (controller, gains, ``--param``, ``--takeoff``, rate, sensors) is the same for all.
@@ -18,7 +18,7 @@ Links and the port plan (:func:`port_plan`)
     The shared links (default: out 14550 and 14540, listen 14560; ``--out``/``--listen``
     /``--tcp``/``--serial`` replace them as for one vehicle) carry every vehicle, each
     with its own system id, so one QGroundControl or MAVProxy sees them all; a
-    :class:`~mavlink_bridge.router.Router` routes what arrives there by target system.
+    :class:`~mavquad.mavlink_bridge.router.Router` routes what arrives there by target system.
     Each vehicle also has two ports of its own on 127.0.0.1, ``PORT_STEP`` (10, as
     ArduPilot's SITL instances) apart from the next vehicle's, from ``--port-base``
     (default 14600, above the single-vehicle defaults)::
@@ -66,7 +66,7 @@ SINGLE_VEHICLE_PORTS = (14540, 14550, 14560)
 """The default ports of a single vehicle; no vehicle of a swarm takes one of them."""
 DEFAULT_SPACING_M = 10.0
 EARTH_RADIUS_M = 6378137.0
-"""ArduPilot's sphere (mavlink_bridge.frames' scaling)."""
+"""ArduPilot's sphere (mavquad.mavlink_bridge.frames' scaling)."""
 
 
 class SwarmError(ValueError):
@@ -266,12 +266,12 @@ def build_vehicle(args: Any, plan: SwarmPlan, i: int, shared: list[Any],
                   log: Callable[[str], None]) -> Vehicle:
     """Vehicle ``i`` of ``plan``: its simulation with a bridge on ``shared`` (views of the
     shared links) and its own ports, per-vehicle files (:func:`vehicle_path`)."""
-    from mavlink_bridge.bridge import Bridge
-    from mavlink_bridge.signing import Signing, default_state_file, read_key_file
-    from tools.cli import AutoTakeoff
-    from tools.onboard_log import onboard_log_dir
-    from tools.report import RunReport
-    from tools.simulation import SimConfig, Simulation
+    from mavquad.cli import AutoTakeoff
+    from mavquad.mavlink_bridge.bridge import Bridge
+    from mavquad.mavlink_bridge.signing import Signing, default_state_file, read_key_file
+    from mavquad.onboard_log import onboard_log_dir
+    from mavquad.report import RunReport
+    from mavquad.simulation import SimConfig, Simulation
 
     n = plan.count
     sysid = plan.sysids[i]
@@ -326,7 +326,7 @@ class _Overruns:
 
 
 class SwarmSim:
-    """Several vehicles as one simulation for :class:`~tools.simulation.Runner`: one tick
+    """Several vehicles as one simulation for :class:`~mavquad.simulation.Runner`: one tick
     polls the router (the shared links), then ticks every vehicle in turn, all at the
     common rate, so all share one simulated clock."""
 
@@ -381,7 +381,7 @@ class SwarmSim:
 
 def shared_link_urls(args: Any) -> list[str]:
     """The shared links of a run (those ``mavquad run`` gives a single vehicle)."""
-    from tools.cli import DEFAULT_LISTEN, DEFAULT_OUT, link_url
+    from mavquad.cli import DEFAULT_LISTEN, DEFAULT_OUT, link_url
 
     urls: dict[str, None] = {}
     for kind, given, default in (("out", args.out, DEFAULT_OUT),
@@ -405,7 +405,7 @@ def run_swarm(args: Any, log: Callable[[str], None]) -> dict[str, Any]:
             f"{first.out_port} listen {first.listen_port} ... vehicle {last.sysid} out "
             f"{last.out_port} listen {last.listen_port}")
     if args.workers > 1:
-        from tools.swarm_workers import run_workers
+        from mavquad.swarm_workers import run_workers
 
         return run_workers(args, plan, log)
     return _run_in_process(args, plan, log)
@@ -425,8 +425,8 @@ def _run_in_process(args: Any, plan: SwarmPlan, log: Callable[[str], None]
                     ) -> dict[str, Any]:
     import time
 
-    from mavlink_bridge.router import Router
-    from tools.simulation import Runner
+    from mavquad.mavlink_bridge.router import Router
+    from mavquad.simulation import Runner
 
     router = Router(plan.shared_links, log) if plan.shared_links else None
     vehicles: list[Vehicle] = []

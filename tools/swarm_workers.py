@@ -1,6 +1,6 @@
 """``mavquad run --count N --workers K``: the vehicles split over K processes.
 
-The main process owns the shared links and their :class:`~mavlink_bridge.router.Router`
+The main process owns the shared links and their :class:`~mavquad.mavlink_bridge.router.Router`
 (the one place that routes by target system); worker ``w`` flies vehicles ``i`` with
 ``i % K == w`` (each with its own ports, opened in the worker). Between the two, one
 :func:`multiprocessing.Pipe` per worker carries batches of records:
@@ -11,7 +11,7 @@ The main process owns the shared links and their :class:`~mavlink_bridge.router.
 
 Each side sends at most one batch per tick (a worker) or per poll of the shared links
 (the main process). Pacing: in a paced run every worker runs its own
-:class:`~tools.simulation.Runner` (absolute deadlines, so the workers stay together on
+:class:`~mavquad.simulation.Runner` (absolute deadlines, so the workers stay together on
 the wall clock) and the main process only forwards; in lockstep the main process says
 "tick" to every worker (:data:`LOCKSTEP_CHUNK` ticks), with the packets routed since the
 last exchange, and waits for every worker's answer (the packets it sent), so every
@@ -35,8 +35,8 @@ import traceback
 from collections.abc import Callable
 from typing import Any
 
-from mavlink_bridge.links import Addr
-from tools.swarm import SwarmError, SwarmPlan, SwarmSim, Vehicle, build_vehicle
+from mavquad.mavlink_bridge.links import Addr
+from mavquad.swarm import SwarmError, SwarmPlan, SwarmSim, Vehicle, build_vehicle
 
 REC = struct.Struct("<BBBHH")
 """One record: kind, shared link index, system id, address length, data length."""
@@ -139,7 +139,7 @@ class _Worker:
 
 def run_workers(args: Any, plan: SwarmPlan, log: Callable[[str], None]) -> dict[str, Any]:
     """Fly ``plan`` in ``args.workers`` processes (module docstring); the run's summary."""
-    from mavlink_bridge.router import Router
+    from mavquad.mavlink_bridge.router import Router
 
     k = min(int(args.workers), plan.count)
     router = Router(plan.shared_links, log) if plan.shared_links else None
@@ -354,7 +354,7 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     for c in inherited:
         c.close()
-    from mavlink_bridge.router import RoutedLink
+    from mavquad.mavlink_bridge.router import RoutedLink
 
     out = bytearray()
     views: dict[tuple[int, int], RoutedLink] = {}
@@ -372,7 +372,7 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
                     mine.append(view)
             vehicles.append(build_vehicle(args, plan, i, mine, log))
     except Exception as exc:  # noqa: BLE001  (told to the main process, which reports it)
-        from tools.cli import UsageError
+        from mavquad.cli import UsageError
 
         known = (SwarmError, UsageError, OSError, ValueError)
         text = str(exc) if isinstance(exc, known) else traceback.format_exc()
@@ -424,7 +424,7 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
             swarm.close()
         _finish(conn, swarm, vehicles, None, time.process_time() - cpu0)
         return
-    from tools.simulation import Runner
+    from mavquad.simulation import Runner
 
     holder: dict[str, Any] = {}
 

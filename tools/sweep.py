@@ -19,7 +19,7 @@ Every key is optional except ``controllers`` and ``scenarios``; units are SI::
                                  # chunk at once in the compiled kernel (tools/batch;
                                  # "noisy" sensing and plug-ins fall back to "plain");
                                  # "plain": one vehicle at a time through
-                                 # tools.step.run_scenario
+                                 # mavquad.step.run_scenario
 
     scenarios = ["z", "x"]       # step scenarios of `mavquad step` by name, and/or
                                  # tables (inline, or [[scenarios]] instead of the list):
@@ -28,7 +28,7 @@ Every key is optional except ``controllers`` and ``scenarios``; units are SI::
     #   wind_speed_ms = 5.0,     SIM_WIND_SPD   ┐ set for every vehicle; a population
     #   wind_dir_deg = 90.0,     SIM_WIND_DIR   │ draw of the same quantity is
     #   wind_turb_ms = 1.0,      SIM_WIND_TURB  │ ignored in this scenario
-    #   gust_peak_n = 0.5,       discrete gusts ┘ (sim_plant.environment) [N]
+    #   gust_peak_n = 0.5,       discrete gusts ┘ (mavquad.sim_plant.environment) [N]
     #   engine_fail = 1,         SIM_ENGINE_FAIL (bitmask, bit 0 = motor 1)
     #   engine_mul = 0.8 }       SIM_ENGINE_MUL (thrust multiplier of those motors)
 
@@ -124,10 +124,10 @@ from typing import Any
 
 import numpy as np
 
-from sim_plant.vehicle import SENSOR_MODELS
+from mavquad.sim_plant.vehicle import SENSOR_MODELS
 
-RUNNERS: dict[str, str] = {"plain": "tools.sweep:run_chunk_plain",
-                           "batch": "tools.batch.sweep:run_chunk_batch"}
+RUNNERS: dict[str, str] = {"plain": "mavquad.sweep:run_chunk_plain",
+                           "batch": "mavquad.batch.sweep:run_chunk_batch"}
 """Chunk runners by name (the spec's ``engine``): "module:function", imported on the
 worker. A vectorised engine registers itself here with the same signature."""
 
@@ -300,8 +300,8 @@ class _Checker:
         self.errors.append(f"{self.src}: {where}: {msg}")
 
     def spec(self, doc: dict[str, Any], text: str) -> SweepSpec:
-        from flightcore.controllers.base import REGISTRY
-        from tools.step import SCENARIOS
+        from mavquad.flightcore.controllers.base import REGISTRY
+        from mavquad.step import SCENARIOS
 
         for k in doc:
             if k not in _TOP_KEYS:
@@ -434,8 +434,8 @@ class _Checker:
     # ---------------------------------------------------------------- gains
     def gains(self, raw: Any, controllers: list[str], registry: dict[str, Any]
               ) -> list[GainSet]:
-        from flightcore.flight_controller import PRESETS
-        from tools.simulation import simulation_param_defs
+        from mavquad.flightcore.flight_controller import PRESETS
+        from mavquad.simulation import simulation_param_defs
 
         defs = {d.name: d for d in simulation_param_defs()}
         owner = {d.name: c for c, cls in registry.items() for d in cls.param_defs()}
@@ -731,20 +731,20 @@ def run_chunk(spec: SweepSpec, chunk: Chunk) -> list[dict[str, Any]]:
 
 def fly(spec: SweepSpec, combo: tuple[str, GainSet, ScenarioSpec, str], draw: Draw,
         **kw: Any) -> Any:
-    """One vehicle of the sweep through ``tools.step.run_scenario``: the perturbed plant,
+    """One vehicle of the sweep through ``mavquad.step.run_scenario``: the perturbed plant,
     the nominal model in the controller, the drawn world. Returns the RunResult."""
-    from tools.step import run_scenario
+    from mavquad.step import run_scenario
 
     return run_scenario(**flight_args(spec, combo, draw), **kw)
 
 
 def flight_args(spec: SweepSpec, combo: tuple[str, GainSet, ScenarioSpec, str], draw: Draw,
                 nominal: Any = None) -> dict[str, Any]:
-    """``tools.step.run_scenario``'s arguments for one vehicle of the sweep (what
+    """``mavquad.step.run_scenario``'s arguments for one vehicle of the sweep (what
     :func:`fly` flies, and what the batch engine reads); ``nominal``: the default vehicle
     (loaded when not given)."""
-    from sim_plant.environment import Environment, MotorFault
-    from sim_plant.vehicle import load_vehicle
+    from mavquad.sim_plant.environment import Environment, MotorFault
+    from mavquad.sim_plant.vehicle import load_vehicle
 
     controller, gains, scn, sensors = combo
     nominal = nominal if nominal is not None else load_vehicle()
@@ -794,7 +794,7 @@ def result_row(spec: SweepSpec, combo: tuple[str, GainSet, ScenarioSpec, str], d
 
 def run_chunk_plain(spec: SweepSpec, chunk: Chunk) -> list[dict[str, Any]]:
     """The plain engine: each vehicle of the chunk, one after the other, through
-    :func:`fly` (``tools.step.run_scenario``, the single-vehicle reference path)."""
+    :func:`fly` (``mavquad.step.run_scenario``, the single-vehicle reference path)."""
     combo = spec.combos()[chunk.combo]
     rows = []
     for i in range(chunk.start, chunk.stop):
@@ -883,7 +883,7 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *,
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from tools.progress import progress_bar
+    from mavquad.progress import progress_bar
 
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
@@ -972,12 +972,12 @@ def warm_worker(engine: str = "plain", controllers: tuple[str, ...] = ()) -> Non
     """Import what a chunk needs and load the compiled plant kernel, and for the batch
     engine the controllers' batch kernels (run on each worker before the sweep's clock
     starts)."""
-    import tools.step  # noqa: F401
-    from sim_plant.fast_dynamics import warm_up
+    import mavquad.step  # noqa: F401
+    from mavquad.sim_plant.fast_dynamics import warm_up
 
     warm_up()
     if engine == "batch":
-        from tools.batch import compiled
+        from mavquad.batch import compiled
 
         compiled.warm_up(tuple(c for c in controllers if c in compiled.LAW_MODULES))
 
@@ -1203,7 +1203,7 @@ def _pick(h: Any) -> dict[str, Any]:
 
 
 def _worst_median(spec: SweepSpec, df: Any, out: Path, plt: Any) -> list[Path]:
-    from tools.step import SCENARIOS, response_of
+    from mavquad.step import SCENARIOS, response_of
 
     paths = []
     combos = spec.combos()

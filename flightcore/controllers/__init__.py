@@ -3,8 +3,8 @@ registers PID, integral backstepping and sliding mode in ``REGISTRY``. Controlle
 one's own register with ``register`` and load with ``plugins.load_plugin`` (module name or
 file) or as ``mavquad.controllers`` entry points (``plugins.load_entry_points``)."""
 
-from flightcore.controllers import backstepping, pid, smc  # noqa: F401
-from flightcore.controllers.base import (
+from mavquad.flightcore.controllers import backstepping, pid, smc  # noqa: F401
+from mavquad.flightcore.controllers.base import (
     REGISTRY,
     Controller,
     ControllerInputs,

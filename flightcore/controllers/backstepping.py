@@ -19,9 +19,9 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from flightcore.controllers.base import LawController, register
-from flightcore.laws import backstepping as backstepping_law
-from flightcore.params import ParamDef
+from mavquad.flightcore.controllers.base import LawController, register
+from mavquad.flightcore.laws import backstepping as backstepping_law
+from mavquad.flightcore.params import ParamDef
 
 _AXES = (("X", "K1", "K2"), ("Y", "K3", "K4"), ("Z", "K5", "K6"),
          ("RLL", "K7", "K8"), ("PIT", "K9", "K10"), ("YAW", "K11", "K12"))
@@ -61,7 +61,7 @@ def _presets() -> dict[str, dict[str, float]]:
 
 @register
 class BacksteppingController(LawController):
-    """The law is ``flightcore.laws.backstepping.update`` (gains κa, κb, λ per axis,
+    """The law is ``mavquad.flightcore.laws.backstepping.update`` (gains κa, κb, λ per axis,
     ``records.BS_PARAMS``; the integrators χ in ``s``); this class keeps the parameters and
     presets (base.LawController does the rest)."""
 

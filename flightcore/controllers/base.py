@@ -1,17 +1,17 @@
 """The one interface every controller implements, the registry, and shared helpers.
 
 The built-in controllers (PID, backstepping, sliding mode) are each a :class:`LawController`:
-thin classes over the plain functions of ``flightcore.laws``, the one implementation of
+thin classes over the plain functions of ``mavquad.flightcore.laws``, the one implementation of
 each law that the batch engine runs too.
 
-Writing your own controller (a plug-in, see ``flightcore.controllers.plugins``): subclass
+Writing your own controller (a plug-in, see ``mavquad.flightcore.controllers.plugins``): subclass
 :class:`Controller` (or :class:`ModelInversionController` with one :class:`AxisLaw` per
 axis, e.g. :class:`PDLaw`), give it a ``name`` and a CTRL_TYPE ``number``, declare its
 gains in ``param_defs`` (:func:`pd_param_defs` does it for PD gains), read them in
 ``configure`` and decorate the class with :func:`register`. ``examples/pd_controller.py``
 is a complete one. A plug-in stays ordinary Python (it is never compiled); the helpers
 below (``clamp``, ``sat``, ``wrap_pi``, ``tilt_from_virtual``, ``virtual_from_accel``,
-``hover_thrust``) are ``flightcore.laws.common``'s, re-exported here.
+``hover_thrust``) are ``mavquad.flightcore.laws.common``'s, re-exported here.
 
 A controller maps (state estimate, reference and its derivatives) → (U1, U2, U3, U4)
 (SPEC §4). It is pure: it imports nothing from ``sim_plant`` or ``mavlink_bridge``, keeps
@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any, ClassVar, Protocol
 
-from flightcore.compiled import have_numba, kernels_or_none, use_compiled
-from flightcore.laws import records
-from flightcore.laws.common import (  # noqa: F401  (re-exported: the helpers' one definition)
+from mavquad.flightcore.compiled import have_numba, kernels_or_none, use_compiled
+from mavquad.flightcore.laws import records
+from mavquad.flightcore.laws.common import (  # noqa: F401  (re-exported: the helpers' one definition)
     clamp,
     hover_thrust,
     pitch_from_demand,
@@ -44,7 +44,7 @@ from flightcore.laws.common import (  # noqa: F401  (re-exported: the helpers' o
     wrap_pi,
     yaw_from_demand,
 )
-from flightcore.laws.records import (
+from mavquad.flightcore.laws.records import (
     IPHI,
     IPHID,
     IPSI,
@@ -59,8 +59,8 @@ from flightcore.laws.records import (
     IZD,
     fill_reference,
 )
-from flightcore.params import ParamDef, ParamStore
-from flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
+from mavquad.flightcore.params import ParamDef, ParamStore
+from mavquad.flightcore.types import ControlEffort, Reference, StateEstimate, XyMode, ZMode
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,7 +187,7 @@ class Controller(ABC):
 
 
 class LawController(Controller):
-    """A controller whose law is one of ``flightcore.laws``' plain functions (the built-in
+    """A controller whose law is one of ``mavquad.flightcore.laws``' plain functions (the built-in
     PID, backstepping and sliding mode): the law is written once there and serves this
     vehicle and the batch engine alike; the class keeps what does not fly.
 
@@ -199,7 +199,7 @@ class LawController(Controller):
       ``x`` (12 floats, ``records``' estimate layout) and ``r`` (21 floats, its reference
       layout) and calls the law: no per-tick allocation but the returned effort.
 
-    ``compiled`` (default ``flightcore.compiled.use_compiled()``: on with numba, off with
+    ``compiled`` (default ``mavquad.flightcore.compiled.use_compiled()``: on with numba, off with
     ``MAVQUAD_COMPILED=0``) calls numba's compilation of the same law, the gains, state and
     model then in (1,) structured arrays (``s`` a record view into its array) and ``x``,
     ``r`` in float64 arrays; the numbers are the same bit for bit
@@ -217,7 +217,7 @@ class LawController(Controller):
         want = use_compiled() if compiled is None else compiled and have_numba()
         k = kernels_or_none() if want else None
         self.compiled = k is not None
-        """Call ``flightcore.compiled``'s njit of the law (else the plain function)."""
+        """Call ``mavquad.flightcore.compiled``'s njit of the law (else the plain function)."""
         self.g: dict[str, float] = {}
         """The law's gains by field name (``records.*_PARAMS`` maps them to parameters)."""
         if k is not None:
@@ -257,7 +257,7 @@ class LawController(Controller):
         x[IPHID], x[ITHD], x[IPSID] = est.euler_rate_rads
         r = self.r
         fill_reference(r, ref)
-        if self.compiled:  # the same law, njit-compiled (flightcore.compiled); the scalars
+        if self.compiled:  # the same law, njit-compiled (mavquad.flightcore.compiled); the scalars
             # converted so that the call always matches the one cached signature
             u1, u2, u3, u4, phi_d, theta_d = self._kernel(
                 self._g_rec, self._s_rec, self._m_rec, x, r, float(inp.dt_s),

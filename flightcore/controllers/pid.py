@@ -16,9 +16,9 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from flightcore.controllers.base import LawController, register
-from flightcore.laws import pid as pid_law
-from flightcore.params import ParamDef
+from mavquad.flightcore.controllers.base import LawController, register
+from mavquad.flightcore.laws import pid as pid_law
+from mavquad.flightcore.params import ParamDef
 
 _LOOPS = ("RLL", "PIT", "YAW", "Z", "XY")
 
@@ -63,7 +63,7 @@ _WHAT = {"RLL": "roll→U2", "PIT": "pitch→U3", "YAW": "yaw→U4", "Z": "z→U
 
 @register
 class PidController(LawController):
-    """The law is ``flightcore.laws.pid.update`` (gains ``records.PID_PARAMS``, the six
+    """The law is ``mavquad.flightcore.laws.pid.update`` (gains ``records.PID_PARAMS``, the six
     integrators in ``s``); this class keeps the parameters and presets (base.LawController
     does the rest)."""
 

@@ -1,7 +1,7 @@
 """Loading controllers written outside this package (plug-ins).
 
-A plug-in is a Python module that defines a :class:`~flightcore.controllers.base.Controller`
-subclass and decorates it with :func:`~flightcore.controllers.base.register` (see
+A plug-in is a Python module that defines a :class:`~mavquad.flightcore.controllers.base.Controller`
+subclass and decorates it with :func:`~mavquad.flightcore.controllers.base.register` (see
 ``examples/pd_controller.py``). It is found in one of three ways:
 
 - a module name on ``sys.path``: ``load_plugin("my_pkg.my_ctrl")``;
@@ -14,7 +14,7 @@ subclass and decorates it with :func:`~flightcore.controllers.base.register` (se
       pd = "my_pkg.my_ctrl"              # the module registers its controllers, or
       pd2 = "my_pkg.my_ctrl:PdController"  # a Controller class, registered if not yet
 
-Every failure raises :class:`~flightcore.controllers.base.PluginError` with one line that
+Every failure raises :class:`~mavquad.flightcore.controllers.base.PluginError` with one line that
 names the plug-in (file or module) and what went wrong, and leaves :data:`REGISTRY` as it
 was before the attempt.
 """
@@ -31,8 +31,8 @@ import traceback
 from pathlib import Path
 from types import ModuleType
 
-import flightcore.flight_controller  # noqa: F401  (reserves the flight core's parameter names)
-from flightcore.controllers.base import REGISTRY, Controller, PluginError, register
+import mavquad.flightcore.flight_controller  # noqa: F401  (reserves the flight core's parameter names)
+from mavquad.flightcore.controllers.base import REGISTRY, Controller, PluginError, register
 
 ENTRY_POINT_GROUP = "mavquad.controllers"
 

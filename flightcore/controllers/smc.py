@@ -17,9 +17,9 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from flightcore.controllers.base import LawController, register
-from flightcore.laws import smc as smc_law
-from flightcore.params import ParamDef
+from mavquad.flightcore.controllers.base import LawController, register
+from mavquad.flightcore.laws import smc as smc_law
+from mavquad.flightcore.params import ParamDef
 
 _AXES = (("X", "ZETA1", "ZETA2"), ("Y", "ZETA3", "ZETA4"), ("Z", "ZETA5", "ZETA6"),
          ("RLL", "ZETA7", "ZETA8"), ("PIT", "ZETA9", "ZETA10"), ("YAW", "ZETA11", "ZETA12"))
@@ -66,7 +66,7 @@ def _presets() -> dict[str, dict[str, float]]:
 
 @register
 class SlidingModeController(LawController):
-    """The law is ``flightcore.laws.smc.update`` (gains ζsw, ζlin, η, Φ per axis,
+    """The law is ``mavquad.flightcore.laws.smc.update`` (gains ζsw, ζlin, η, Φ per axis,
     ``records.SMC_PARAMS``; no memory); this class keeps the parameters and presets
     (base.LawController does the rest)."""
 

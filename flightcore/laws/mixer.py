@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from flightcore.laws.common import jitable
+from mavquad.flightcore.laws.common import jitable
 
 LIMIT_ANY = 1
 LIMIT_YAW = 2

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from flightcore.laws.common import (
+from mavquad.flightcore.laws.common import (
     clamp,
     hover_thrust,
     jitable,
@@ -14,7 +14,7 @@ from flightcore.laws.common import (
     virtual_from_accel,
     wrap_pi,
 )
-from flightcore.laws.records import (
+from mavquad.flightcore.laws.records import (
     IPHI,
     IPHID,
     IPSI,

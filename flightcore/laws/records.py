@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from flightcore.types import XyMode, ZMode
+from mavquad.flightcore.types import XyMode, ZMode
 
 N_X = 12
 IX, IXD, IY, IYD, IZ, IZD, IPHI, IPHID, ITH, ITHD, IPSI, IPSID = range(N_X)
@@ -40,7 +40,7 @@ _ZPOS, _XYPOS = ZMode.POSITION, XyMode.POSITION
 
 
 def fill_reference(r: Any, ref: Any) -> None:
-    """Write ``ref`` (a ``flightcore.types.Reference``) into ``r`` (N_R floats, a list or a
+    """Write ``ref`` (a ``mavquad.flightcore.types.Reference``) into ``r`` (N_R floats, a list or a
     float64 array) in the R_* layout: the one place the layout is filled, for the single
     vehicle's law (every tick) and the batch engine's references alike."""
     r[R_X], r[R_Y], r[R_Z] = ref.pos_nwu_m
@@ -65,7 +65,7 @@ def fill_reference(r: Any, ref: Any) -> None:
 MODEL_FIELDS = ("m", "g", "l", "b", "d", "ixx", "iyy", "izz", "ir", "kx", "ky", "kz", "kphi",
                 "ktheta", "kpsi", "omega_max_rads", "a1", "a2", "a3", "a4", "a5", "b1", "b2",
                 "b3", "hover_thrust_n", "max_thrust_n")
-"""``flightcore.controllers.base.PlantModel``'s fields, the derived ones included."""
+"""``mavquad.flightcore.controllers.base.PlantModel``'s fields, the derived ones included."""
 MODEL_DTYPE = np.dtype([(f, np.float64) for f in MODEL_FIELDS])
 
 # ------------------------------------------------------------------ gains and states

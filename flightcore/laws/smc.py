@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from flightcore.laws.common import (
+from mavquad.flightcore.laws.common import (
     clamp,
     jitable,
     pitch_from_demand,
@@ -18,7 +18,7 @@ from flightcore.laws.common import (
     wrap_pi,
     yaw_from_demand,
 )
-from flightcore.laws.records import (
+from mavquad.flightcore.laws.records import (
     IPHI,
     IPHID,
     IPSI,

@@ -10,7 +10,7 @@ there, where ``<hash>`` is a SHA-256 over the template and its constants
 (whose arithmetic the kernel's world follows), ``sim_plant/feedback_noise.py`` and numba's
 version: an edit to any of
 them names a new directory, whose numba cache starts empty. ``<cache>`` is
-``flightcore.compiled.cache_dir()`` (the compiled laws' own): ``$MAVQUAD_CACHE_DIR``, else
+``mavquad.flightcore.compiled.cache_dir()`` (the compiled laws' own): ``$MAVQUAD_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/mavquad``, else ``~/.cache/mavquad``.
 
 The threading layer is pinned to numba's ``workqueue`` (no OpenMP spin-waiting: STYLE.md,
@@ -27,14 +27,13 @@ import time
 from pathlib import Path
 from types import ModuleType
 
-from flightcore.compiled import cache_dir
+from mavquad.flightcore.compiled import cache_dir
 
 LAW_MODULES = {"pid": "pid", "backstepping": "backstepping", "smc": "smc"}
-"""Controller name → its module in ``flightcore.laws`` (the laws the kernel compiles)."""
+"""Controller name → its module in ``mavquad.flightcore.laws`` (the laws the kernel compiles)."""
 
-_ROOT = Path(__file__).resolve().parents[2]
 _TEMPLATE = Path(__file__).with_name("kernel.py")
-_TEMPLATE_LINE = "from flightcore.laws import pid as law\n"
+_TEMPLATE_LINE = "from mavquad.flightcore.laws import pid as law\n"
 _loaded: dict[tuple[str, str], ModuleType] = {}
 LOAD_TIMES: dict[str, float] = {}
 """Seconds the last :func:`kernel` call per law took to import and load or compile
@@ -43,18 +42,22 @@ LOAD_TIMES: dict[str, float] = {}
 
 def sources() -> list[Path]:
     """The files whose contents the kernel's machine code depends on."""
-    laws = sorted((_ROOT / "flightcore" / "laws").glob("*.py"))
+    import mavquad.flightcore.laws as laws_pkg
+    import mavquad.sim_plant as plant_pkg
+
+    laws = sorted(Path(laws_pkg.__file__).parent.glob("*.py"))
+    plant = Path(plant_pkg.__file__).parent
     return [_TEMPLATE, _TEMPLATE.with_name("layout.py"), *laws,
-            _ROOT / "sim_plant" / "fast_dynamics.py", _ROOT / "sim_plant" / "dynamics.py",
-            _ROOT / "sim_plant" / "environment.py", _ROOT / "sim_plant" / "feedback_noise.py"]
+            plant / "fast_dynamics.py", plant / "dynamics.py",
+            plant / "environment.py", plant / "feedback_noise.py"]
 
 
 def source_hash(files: list[Path] | None = None) -> str:
-    """16 hex digits of ``flightcore.jitcache.source_key`` over ``files`` (default
+    """16 hex digits of ``mavquad.flightcore.jitcache.source_key`` over ``files`` (default
     :func:`sources`) and numba's version."""
     import numba
 
-    from flightcore.jitcache import source_key
+    from mavquad.flightcore.jitcache import source_key
 
     return source_key(files if files is not None else sources(),
                       extra=numba.__version__)[:16]
@@ -89,7 +92,7 @@ def kernel(law: str) -> ModuleType:
     text = _TEMPLATE.read_text()
     if _TEMPLATE_LINE not in text:
         raise RuntimeError(f"{_TEMPLATE} lost its law import line")
-    text = text.replace(_TEMPLATE_LINE, f"from flightcore.laws import {LAW_MODULES[law]} "
+    text = text.replace(_TEMPLATE_LINE, f"from mavquad.flightcore.laws import {LAW_MODULES[law]} "
                         f"as law\n")
     path.parent.mkdir(parents=True, exist_ok=True)
     if not path.exists() or path.read_text() != text:
@@ -109,7 +112,7 @@ def kernel(law: str) -> ModuleType:
 def warm_up(laws: tuple[str, ...] = tuple(LAW_MODULES)) -> dict[str, float]:
     """Load (or compile) each law's kernel by flying one vehicle for one tick; returns
     seconds per law (also in :data:`LOAD_TIMES`)."""
-    from tools.batch.engine import tiny_flight
+    from mavquad.batch.engine import tiny_flight
 
     for law in laws:
         t0 = time.perf_counter()

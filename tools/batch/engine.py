@@ -1,9 +1,9 @@
 """The batch engine: N vehicles through the step scenarios at once, without MAVLink.
 
-Each flight is what ``tools.step.run_scenario(..., sensors="perfect")`` (or
-``"feedback-noise"``: the true state plus ``sim_plant.feedback_noise``'s noise) flies (same
+Each flight is what ``mavquad.step.run_scenario(..., sensors="perfect")`` (or
+``"feedback-noise"``: the true state plus ``mavquad.sim_plant.feedback_noise``'s noise) flies (same
 vehicle, nominal model, gains, world, initial attitude, settle and step), and comes back
-as the same :class:`tools.step.RunResult`, its metrics streamed inside the kernel
+as the same :class:`mavquad.step.RunResult`, its metrics streamed inside the kernel
 (``tools/batch/kernel.py``) rather than computed from kept trajectories. Flights the
 kernel cannot fly go through ``run_scenario`` one by one (the plain path): a plug-in
 controller (plain Python, not compiled), noisy sensing (the estimator is not vectorised
@@ -43,14 +43,14 @@ from typing import Any
 
 import numpy as np
 
-from flightcore.laws import records
-from flightcore.types import Reference
-from sim_plant import feedback_noise as fbn
-from sim_plant.dynamics import ModelCoefficients
-from sim_plant.environment import Environment
-from sim_plant.fast_dynamics import pack_coefficients, rk4_step_fast
-from sim_plant.vehicle import Vehicle, load_vehicle
-from tools.batch import compiled
+from mavquad.batch import compiled
+from mavquad.flightcore.laws import records
+from mavquad.flightcore.types import Reference
+from mavquad.sim_plant import feedback_noise as fbn
+from mavquad.sim_plant.dynamics import ModelCoefficients
+from mavquad.sim_plant.environment import Environment
+from mavquad.sim_plant.fast_dynamics import pack_coefficients, rk4_step_fast
+from mavquad.sim_plant.vehicle import Vehicle, load_vehicle
 
 DEFAULT_CHUNK = 1024
 """Vehicles per kernel launch (memory: a few hundred kB per 1000 vehicles)."""
@@ -58,7 +58,7 @@ DEFAULT_CHUNK = 1024
 
 @dataclass(slots=True)
 class Flight:
-    """One vehicle's flight: ``tools.step.run_scenario``'s arguments."""
+    """One vehicle's flight: ``mavquad.step.run_scenario``'s arguments."""
 
     controller: str
     gains: str
@@ -113,8 +113,8 @@ def _default_vehicle() -> Vehicle:
 
 def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
                       nominal: Vehicle) -> _ControllerSetup:
-    from sim_plant.faults import SIM_PARAM_NAMES
-    from tools.simulation import SimConfig, Simulation
+    from mavquad.sim_plant.faults import SIM_PARAM_NAMES
+    from mavquad.simulation import SimConfig, Simulation
 
     own = tuple(sorted((k, float(v)) for k, v in overrides.items()
                        if k not in SIM_PARAM_NAMES))
@@ -168,7 +168,7 @@ def shaped_references(shaper: Any, hold: Reference, stepped: Reference, dt: floa
                       t_step: float, n_ticks: int) -> np.ndarray:
     """The references the flight controller's step shaper hands its law at each of the
     ``n_ticks`` armed ticks (``records.R_*`` rows): the raw reference is ``hold`` before
-    ``t_step`` and ``stepped`` from it on, as ``tools.step.run_scenario`` flies them, at
+    ``t_step`` and ``stepped`` from it on, as ``mavquad.step.run_scenario`` flies them, at
     the kernel's tick times (1 + k)·dt. The shaper's output depends on time and the raw
     references only, so one table serves every vehicle of a gain set. A copy of
     ``shaper`` (as the pre-roll left it; its parameter store shared) runs the ticks."""
@@ -207,7 +207,7 @@ class _World:
 @functools.cache
 def _sim_defaults() -> dict[str, float]:
     """The SIM_* parameters' defaults (read-only: ``SimFaults.load`` only reads it)."""
-    from sim_plant.faults import sim_param_defs
+    from mavquad.sim_plant.faults import sim_param_defs
 
     return {d.name: d.default for d in sim_param_defs()}
 
@@ -226,7 +226,7 @@ def _world(f: Flight, vehicle: Vehicle, n_ticks: int, t_end: float, disturbed: b
     vehicle would have; its random streams (gusts, turbulence) drawn here, per vehicle,
     in the order ``Environment`` draws them, so a result depends on nothing but the
     flight itself (not on N, the chunk or the thread)."""
-    from sim_plant.faults import SIM_PARAM_NAMES, SimFaults
+    from mavquad.sim_plant.faults import SIM_PARAM_NAMES, SimFaults
 
     sim_over = [(k, v) for k, v in f.overrides.items() if k in SIM_PARAM_NAMES]
     if f.environment is None and not vehicle.faults and not sim_over:
@@ -328,13 +328,13 @@ def compilable(f: Flight) -> bool:
 def run_flights(flights: Sequence[Flight], *, duration_s: float = 10.0,
                 settle_s: float = 3.0, chunk_size: int = DEFAULT_CHUNK,
                 keep: Iterable[int] = (), plain_fallback: bool = True) -> list[Any]:
-    """Fly ``flights`` and return one ``tools.step.RunResult`` each, in order.
+    """Fly ``flights`` and return one ``mavquad.step.RunResult`` each, in order.
 
     Flights the kernel can fly (:func:`compilable`) go in chunks of ``chunk_size``
     vehicles of the same controller and scenario; the others (and any the kernel refuses:
-    :class:`Unsupported`) through ``tools.step.run_scenario`` when ``plain_fallback``.
+    :class:`Unsupported`) through ``mavquad.step.run_scenario`` when ``plain_fallback``.
     ``keep``: indices whose trajectory (``t``, ``y``, ``state``) is kept."""
-    from tools.step import SCENARIOS, run_scenario
+    from mavquad.step import SCENARIOS, run_scenario
 
     keep = set(keep)
     out: list[Any] = [None] * len(flights)
@@ -414,7 +414,7 @@ def _launch(chunk: _Chunk) -> None:
     """The kernel launch of a prepared chunk (in any thread: the kernel holds no GIL)."""
     import numba
 
-    from tools import batch
+    from mavquad import batch
 
     with _LAUNCH_LOCK:
         numba.set_num_threads(chunk.threads)  # (a setting of the calling thread, in numba)
@@ -435,8 +435,8 @@ def _launch(chunk: _Chunk) -> None:
 def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: float,
                    settle_s: float, keep: list[bool]) -> _Chunk:
     """Set up one kernel launch: every flight's arrays, or why the kernel refuses it."""
-    from tools.batch import layout as L
-    from tools.step import _AXIS_INDEX, DIST_T_S, START_ALT_M
+    from mavquad.batch import layout as L
+    from mavquad.step import _AXIS_INDEX, DIST_T_S, START_ALT_M
 
     kern = compiled.kernel(controller)
     n = len(flights)
@@ -610,8 +610,8 @@ def _finish_chunk(chunk: _Chunk, launch: Future[None] | None = None
                   ) -> tuple[list[Any], list[str]]:
     """(RunResult or None where refused, why refused) of a flown chunk; ``launch`` its
     kernel launch where it runs in another thread (waited for here)."""
-    from tools.bounds import settling_bound_s
-    from tools.step import RunResult
+    from mavquad.bounds import settling_bound_s
+    from mavquad.step import RunResult
 
     if launch is not None:
         launch.result()
@@ -639,10 +639,10 @@ def _finish_chunk(chunk: _Chunk, launch: Future[None] | None = None
 
 
 def reason_text(code: int, v: np.ndarray) -> str:
-    """The words ``tools.step.run_scenario`` gives a divergence of kernel code ``code``
+    """The words ``mavquad.step.run_scenario`` gives a divergence of kernel code ``code``
     (values ``v``)."""
-    from tools.batch import layout as L
-    from tools.step import TILT_LIMIT_RAD
+    from mavquad.batch import layout as L
+    from mavquad.step import TILT_LIMIT_RAD
 
     if code == L.NONFINITE_STATE:
         return "non-finite state"
@@ -665,8 +665,8 @@ def _finish(res: Any, a: np.ndarray, why: int, why_k: int, why_v: np.ndarray, dt
             traj: np.ndarray | None, axis: int, pre: float) -> None:
     """Fill a RunResult from the kernel's accumulators (tools/step.py step_metrics and
     run_scenario's arithmetic on the streamed sums)."""
-    from tools.batch import layout as L
-    from tools.step import DIST_T_S, _num
+    from mavquad.batch import layout as L
+    from mavquad.step import DIST_T_S, _num
 
     if why != L.OK:
         res.diverged = {"t_s": round(why_k * dt, 4), "reason": reason_text(why, why_v)}

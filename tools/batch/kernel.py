@@ -1,8 +1,8 @@
 """The batch kernel: one ``prange`` launch flies a chunk of vehicles for all their ticks.
 
-This file is a template: :mod:`tools.batch.compiled` writes one copy per law (the
-``from flightcore.laws import pid as law`` line below rewritten to the law's module) into
-a cache directory named by a hash of this file, the laws and the plant kernel, and
+This file is a template: :mod:`mavquad.batch.compiled` writes one copy per law (the
+``from mavquad.flightcore.laws import pid as law`` line below rewritten to the law's module)
+into a cache directory named by a hash of this file, the laws and the plant kernel, and
 imports it from there, so that numba's on-disk cache (``cache=True``) can never hand back
 a kernel compiled from older sources (STYLE.md, "Stale cache").
 
@@ -13,20 +13,20 @@ flightcore/flight_controller.py FlightController.tick, sim_plant/plant.py Plant.
    ``Plant.truth``); the body rates the supervisor checks are the plant kernel's
    (``rk4_step_fast``'s ``accel_out[3:6]`` arithmetic, as ``PerfectSensing``'s IMU);
    where the vehicle has W_FB_NOISE, that estimate plus the feedback noise
-   (``sim_plant.feedback_noise``: its own functions, its generator's state per vehicle,
+   (``mavquad.sim_plant.feedback_noise``: its own functions, its generator's state per vehicle,
    one noise step per tick as ``FeedbackNoiseEstimator.update``, one in the pre-roll);
 2. the reference: the hold reference, the step reference from the step's time on; or,
    where the gain set shapes steps (SHP_ENABLE), the shaped reference of that tick,
    computed once per chunk and gain set by the flight controller's own
    ``StepShaper`` (it depends on time and the raw references only, not on the vehicle);
-3. the law (``flightcore.laws``) with Ω̄ of last tick's motor commands and the mixer's
-   last saturation as ``hold``; the mixer (``flightcore.laws.mixer.mix``);
+3. the law (``mavquad.flightcore.laws``) with Ω̄ of last tick's motor commands and the mixer's
+   last saturation as ``hold``; the mixer (``mavquad.flightcore.laws.mixer.mix``);
 4. the supervisor: a non-finite output, a tilt beyond SUP_TILT_MAX or a body rate beyond
    SUP_RATE_MAX stop the motors (and end the run);
 5. the motors' clamp to [Ω_min, Ω_max] (a non-finite command stops that motor); the world
-   (:func:`disturbance`, ``sim_plant.environment.Environment.at``'s arithmetic); the plant
-   (``sim_plant.fast_dynamics.rk4_advance_lag_fast``: the plant's own RK4 step, compiled
-   from ``sim_plant.dynamics.rk4_advance_lag``, without the IMU outputs the batch does not
+   (:func:`disturbance`, ``mavquad.sim_plant.environment.Environment.at``'s arithmetic); the plant
+   (``mavquad.sim_plant.fast_dynamics.rk4_advance_lag_fast``: the plant's own RK4 step, compiled
+   from ``mavquad.sim_plant.dynamics.rk4_advance_lag``, without the IMU outputs the batch does not
    read, the rotor lag's factor computed once a flight); a touchdown zeroes the state as
    ``Plant._touch_down`` does;
 6. the run's checks (tools/step.py ``run_scenario``'s ``check``) and the streamed metrics.
@@ -47,15 +47,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from flightcore.laws import common
-from flightcore.laws import pid as law
-from flightcore.laws.mixer import mix
-from flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ, N_R
-from sim_plant import feedback_noise as fbn
-from sim_plant.environment import WIND_TURB_TC_S as TURB_TC_S
-from sim_plant.fast_dynamics import body_rates_fast as plant_body_rates
-from sim_plant.fast_dynamics import rk4_advance_lag_fast, rotor_lag_factor_fast
-from tools.batch.layout import (
+from mavquad.batch.layout import (
     A_CHAT_N,
     A_CHAT_SUM,
     A_DIST_LAST_OUT,
@@ -107,6 +99,14 @@ from tools.batch.layout import (
     W_IMPULSE,
     W_WIND,
 )
+from mavquad.flightcore.laws import common
+from mavquad.flightcore.laws import pid as law
+from mavquad.flightcore.laws.mixer import mix
+from mavquad.flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ, N_R
+from mavquad.sim_plant import feedback_noise as fbn
+from mavquad.sim_plant.environment import WIND_TURB_TC_S as TURB_TC_S
+from mavquad.sim_plant.fast_dynamics import body_rates_fast as plant_body_rates
+from mavquad.sim_plant.fast_dynamics import rk4_advance_lag_fast, rotor_lag_factor_fast
 
 common.make_jitable()
 
@@ -447,9 +447,9 @@ def fly(coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step
     the W_* flags, ``gusts[i, :n_gusts[i]]`` (t0, Fx, Fy, Fz), ``gauss[i]`` its normals,
     ``impulse[i]`` the pulse's force and torque, ``fb_seed[i]`` (6 int64) and
     ``fb_coef[i]`` (4, 12) the feedback noise's generator state and coefficients
-    (``sim_plant.feedback_noise``; read where W_FB_NOISE). Outputs: ``acc[i]`` (A_*), ``why[i]``,
-    ``why_k[i]``, ``why_v[i]`` (reason code, tick since the step, values), trajectories in
-    ``traj[traj_slot[i]]`` where ``traj_slot[i] >= 0``."""
+    (``mavquad.sim_plant.feedback_noise``; read where W_FB_NOISE). Outputs: ``acc[i]`` (A_*),
+    ``why[i]``, ``why_k[i]``, ``why_v[i]`` (reason code, tick since the step, values),
+    trajectories in ``traj[traj_slot[i]]`` where ``traj_slot[i] >= 0``."""
     for i in prange(coef.shape[0]):
         fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
                 tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, ref_tab,

@@ -1,21 +1,21 @@
-"""The sweep's "batch" engine (``tools.sweep.RUNNERS``): a chunk of vehicles of one
+"""The sweep's "batch" engine (``mavquad.sweep.RUNNERS``): a chunk of vehicles of one
 combination through the batch kernel in one launch, with the same rows as the plain
-engine (``tools.sweep.run_chunk_plain``), in vehicle order."""
+engine (``mavquad.sweep.run_chunk_plain``), in vehicle order."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from tools.batch.engine import Flight, run_flights
+from mavquad.batch.engine import Flight, run_flights
 
 
 def run_chunk_batch(spec: Any, chunk: Any) -> list[dict[str, Any]]:
-    """Rows of ``chunk`` (a ``tools.sweep.Chunk`` of ``spec``): each vehicle what
-    ``tools.sweep.fly`` would fly, flown by :func:`tools.batch.engine.run_flights`
+    """Rows of ``chunk`` (a ``mavquad.sweep.Chunk`` of ``spec``): each vehicle what
+    ``mavquad.sweep.fly`` would fly, flown by :func:`mavquad.batch.engine.run_flights`
     (flights the kernel cannot fly, e.g. noisy sensing or a plug-in controller, go
     through ``run_scenario`` one by one, as the plain engine does)."""
-    from sim_plant.vehicle import load_vehicle
-    from tools.sweep import draw_vehicle, flight_args, result_row
+    from mavquad.sim_plant.vehicle import load_vehicle
+    from mavquad.sweep import draw_vehicle, flight_args, result_row
 
     combo = spec.combos()[chunk.combo]
     nominal = load_vehicle()
