@@ -2,12 +2,7 @@
 desired), the plant terms are cancelled, so ε̈ + kd·ε̇ + kp·ε = 0 on every axis.
 Fly it: mavquad run --plugin examples/pd_controller.py --controller pd --takeoff 5"""
 
-from mavquad.flightcore.controllers.base import (
-    ModelInversionController,
-    PDLaw,
-    pd_param_defs,
-    register,
-)
+from mavquad.flightcore.controllers import ModelInversionController, PDLaw, pd_param_defs, register
 from mavquad.flightcore.params import ParamDef
 
 # axis: (kp [1/s²], kd [1/s]); ω = √kp, ζ = kd/(2√kp): attitude ω 10 rad/s, ζ 1

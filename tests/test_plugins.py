@@ -192,8 +192,7 @@ def test_cli_plugin_errors_are_one_line(tmp_path: Path, args: tuple[str, ...],
 # --------------------------------------------------------------------------- loading errors
 
 _HEAD = '''
-from mavquad.flightcore.controllers.base import (ModelInversionController, PDLaw, pd_param_defs,
-                                                register)
+from mavquad.flightcore.controllers import ModelInversionController, PDLaw, pd_param_defs, register
 from mavquad.flightcore.params import ParamDef
 
 
