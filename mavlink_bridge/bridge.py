@@ -1028,7 +1028,10 @@ class Bridge:
         """SETUP_SIGNING: allowed while disarmed, and then only from a packet signed with
         the key in force or, while no key is set, from this machine (a loopback address
         or a serial port: the nearest thing to ArduPilot's USB); refused silently
-        otherwise, with a line in the log."""
+        otherwise, with a line in the log. MAVLink defines no answer to SETUP_SIGNING;
+        one whose timestamp the signature cannot carry (over 48 bits) or that lies more
+        than ``signing.FUTURE_MARGIN_S`` ahead of the clock is refused with a STATUSTEXT
+        to the sender and a log line, and the old state stays."""
         if not self._for_us(m.target_system, m.target_component):
             return
         local = src.addr is None or is_loopback(src.addr)
@@ -1046,6 +1049,11 @@ class Bridge:
         key = bytes(bytearray(m.secret_key))
         try:
             self.signing.setup(key, int(m.initial_timestamp))
+        except ValueError as exc:
+            self.refused_setup_signing += 1
+            self.log(f"mavlink: SETUP_SIGNING refused ({exc})")
+            self.statustext(M.MAV_SEVERITY_ERROR, "Signing setup refused: bad timestamp", src)
+            return
         except OSError as exc:
             self.log(f"mavlink: SETUP_SIGNING: cannot store the key: {exc}")
             self.statustext(M.MAV_SEVERITY_ERROR, "Failed to save signing key")

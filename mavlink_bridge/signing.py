@@ -55,19 +55,38 @@ TICKS_PER_S = 100_000
 """Signing timestamp units per second (10 µs)."""
 ONE_MINUTE = 60 * TICKS_PER_S
 """Added to the stored timestamp at start, as ArduPilot's load_signing_key [10 µs]."""
+MAX_TIMESTAMP = 2**48 - 1
+"""The largest timestamp a MAVLink 2 signature carries (48 bits) [10 µs]."""
+FUTURE_MARGIN_S = 30.0
+"""How far ahead of the vehicle's own clock (:meth:`Signing.own_clock`: the wall clock, or
+the start-up timestamp while that is ahead) a timestamp may be [s]: a signed packet or a
+SETUP_SIGNING further ahead is refused, and a stored timestamp further ahead of the wall
+clock is brought back to it at start. Not in ArduPilot, which takes any timestamp and so
+can be locked out for good by one far-future packet (every new stream is then "more than
+a minute old"). Accepted packets raise the vehicle's signing timestamp but not its own
+clock, so they cannot ratchet it: a client on the wall clock is refused at most this long
+after a key holder ran ahead. A ground station whose clock runs more than this fast is
+refused ("future" in the summary)."""
 SAVE_INTERVAL_S = 30.0
 """The timestamp is stored this often while a key is set [s, wall clock] (ArduPilot: 30 s)."""
 NOTICE_INTERVAL_S = 5.0
 """At most one log line and one STATUSTEXT about refused packets per this time [s, wall]."""
 ACCEPT_UNSIGNED = frozenset({M.MAVLINK_MSG_ID_RADIO_STATUS, M.MAVLINK_MSG_ID_RADIO})
 """Message ids accepted unsigned (or wrongly signed), as ArduPilot's accept_list."""
-REFUSAL_KINDS = ("unsigned", "bad_signature", "replayed")
+REFUSAL_KINDS = ("unsigned", "bad_signature", "replayed", "future")
 """The reasons a packet is refused, as counted in the summary."""
 
 
 def wall_timestamp() -> int:
     """The signing clock now: 10 µs units since 1 January 2015 UTC."""
     return int((max(time.time(), EPOCH_2015_S) - EPOCH_2015_S) * TICKS_PER_S)
+
+
+def latest_acceptable(margin_s: float = FUTURE_MARGIN_S, clock: int | None = None) -> int:
+    """The latest timestamp taken now: ``clock`` (default the wall clock) plus
+    ``margin_s``, at most :data:`MAX_TIMESTAMP` [10 µs]."""
+    now = wall_timestamp() if clock is None else clock
+    return min(MAX_TIMESTAMP, now + int(margin_s * TICKS_PER_S))
 
 
 def key_from_text(text: str) -> bytes:
@@ -109,11 +128,16 @@ def default_state_file(params_file: Path | None, key_file: Path | None) -> Path 
 
 class SigningParser(M.MAVLink):
     """pymavlink's parser, with the signature compared before the stream timestamp is
-    recorded, and the reason of the last refusal kept in ``refusal``."""
+    recorded, a timestamp more than ``future_margin_s`` ahead of the wall clock refused
+    (it would raise the vehicle's clock and lock out every new stream), and the reason
+    of the last refusal kept in ``refusal``."""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, latest: Callable[[], int] = latest_acceptable,
+                 **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.refusal: str | None = None
+        self.latest = latest
+        """The latest timestamp taken now [10 µs] (:meth:`Signing.latest_acceptable`)."""
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int
                         ) -> bool:
@@ -121,6 +145,10 @@ class SigningParser(M.MAVLink):
         sig = hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6]  # type: ignore[operator]
         if sig != bytes(msgbuf[-6:]):
             self.refusal = "bad_signature"
+            return False
+        timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+        if timestamp > self.latest():
+            self.refusal = "future"
             return False
         if not super().check_signature(msgbuf, srcSystem, srcComponent):
             self.refusal = "replayed"
@@ -137,8 +165,12 @@ class Signing:
     over a stored one; ``state_file`` None keeps nothing on disk."""
 
     def __init__(self, key: bytes | None = None, state_file: Path | None = None,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None,
+                 future_margin_s: float = FUTURE_MARGIN_S) -> None:
         self.log = log or (lambda _t: None)
+        self.future_margin_s = future_margin_s
+        self._boot_ts = 0
+        """The timestamp taken at start [10 µs] (see :meth:`own_clock`)."""
         self.state_file = Path(state_file) if state_file is not None else None
         self.shared = M.MAVLinkSigning()
         self.shared.link_id = 0
@@ -154,7 +186,15 @@ class Signing:
             key = stored_key
         ts = wall_timestamp()
         if key is not None and stored_key == key and stored_ts:
-            ts = max(ts, stored_ts + ONE_MINUTE)
+            latest = latest_acceptable(future_margin_s)
+            if stored_ts <= latest:  # ArduPilot's: packets from before the restart stay old
+                ts = max(ts, stored_ts + ONE_MINUTE)
+            else:  # (a file written before timestamps were checked, or by hand)
+                self.log(f"signing: the stored timestamp of {self.state_file} is "
+                         f"{(stored_ts - wall_timestamp()) / TICKS_PER_S:.0f} s ahead of "
+                         f"the clock; using the clock + {future_margin_s:.0f} s")
+                ts = latest
+        self._boot_ts = ts
         self._activate(key, ts)
         if key is not None and self.state_file is not None and stored_key != key:
             self.save()  # remember the key from the command line
@@ -171,10 +211,13 @@ class Signing:
             key = bytes.fromhex(key_hex) if key_hex else None
             if key is not None and len(key) != 32:
                 raise ValueError("secret_key is not 32 bytes")
-            if ts < 0:
-                raise ValueError("negative timestamp")
+            if not 0 <= ts <= MAX_TIMESTAMP:
+                raise ValueError(f"timestamp {ts} does not fit the signature's 48 bits "
+                                 f"(0 to {MAX_TIMESTAMP})")
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
-            raise ValueError(f"signing state file {f}: {exc}") from None
+            from mavquad.flightcore.storage import StoredFileError
+
+            raise StoredFileError(f"signing state file {f}: {exc}") from None
         return key, ts
 
     def _activate(self, key: bytes | None, timestamp: int) -> None:
@@ -187,8 +230,31 @@ class Signing:
         s.secret_key = bytes(key)
         s.sign_outgoing = True
         s.allow_unsigned_callback = _accept_unsigned
-        s.timestamp = max(int(timestamp), wall_timestamp())
-        s.stream_timestamps.clear()
+        s.timestamp = min(max(int(timestamp), wall_timestamp()), MAX_TIMESTAMP)
+        # the streams' last timestamps are kept, as ArduPilot's load_signing_key keeps
+        # its signing_streams: a packet captured before a re-key with the same key is
+        # still a replay after it
+
+    def own_clock(self) -> int:
+        """The vehicle's own signing clock [10 µs]: the wall clock, or the start-up
+        timestamp while that is ahead (stored + 1 min). Packets never move it."""
+        return max(wall_timestamp(), self._boot_ts)
+
+    def latest_acceptable(self) -> int:
+        """The latest timestamp a packet or SETUP_SIGNING may carry now [10 µs]:
+        :meth:`own_clock` + ``future_margin_s``, within 48 bits."""
+        return latest_acceptable(self.future_margin_s, self.own_clock())
+
+    def timestamp_problem(self, timestamp: int) -> str:
+        """Why a SETUP_SIGNING ``initial_timestamp`` cannot be taken ("" when it can):
+        more than 48 bits, or beyond :meth:`latest_acceptable`."""
+        if timestamp < 0 or timestamp > MAX_TIMESTAMP:
+            return f"timestamp {timestamp} does not fit the signature's 48 bits"
+        if timestamp > self.latest_acceptable():
+            ahead = (timestamp - self.own_clock()) / TICKS_PER_S
+            return (f"timestamp {ahead:.0f} s ahead of the clock "
+                    f"(at most {self.future_margin_s:.0f} s)")
+        return ""
 
     @property
     def active(self) -> bool:
@@ -224,7 +290,8 @@ class Signing:
     # ------------------------------------------------------------------ use
     def new_parser(self, sysid: int, compid: int) -> SigningParser:
         """A parser for one peer, sharing the vehicle's signing state."""
-        p = SigningParser(None, srcSystem=sysid, srcComponent=compid)
+        p = SigningParser(None, srcSystem=sysid, srcComponent=compid,
+                          latest=self.latest_acceptable)
         p.robust_parsing = True
         p.signing = self.shared
         return p
@@ -264,7 +331,12 @@ class Signing:
 
     def setup(self, secret_key: bytes, initial_timestamp: int) -> None:
         """SETUP_SIGNING: store the new key and timestamp, then use them (all zero:
-        signing off). OSError if it cannot be stored; the old key then stays."""
+        signing off). ValueError (nothing changed) for a timestamp the signature cannot
+        carry or too far ahead (:meth:`timestamp_problem`); OSError if it cannot be
+        stored, the old key then stays."""
+        problem = self.timestamp_problem(int(initial_timestamp))
+        if problem:
+            raise ValueError(problem)
         old = (self.shared.secret_key, self.shared.sign_outgoing,
                self.shared.allow_unsigned_callback, self.shared.timestamp)
         self._activate(bytes(secret_key), int(initial_timestamp))

@@ -642,9 +642,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         try:
             key = read_key_file(args.signing_key) if args.signing_key else None
-            signing = Signing(key, default_state_file(args.params, args.signing_key), log)
         except ValueError as exc:
             raise UsageError(f"--signing-key: {exc}") from None
+        signing = Signing(key, default_state_file(args.params, args.signing_key), log)
         try:
             bridge = Bridge(sim.fc, sim.clock, links, sysid=args.sysid, home=args.home,
                             mission_file=mission_file, tlog=args.tlog, log=log,
