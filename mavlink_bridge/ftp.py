@@ -30,6 +30,15 @@ what a client sees):
   component). At most ``MAX_SESSIONS`` may hold an open file; another open is refused
   with NoSessionsAvailable unless the oldest one has been idle ``SESSION_TIMEOUT_S``
   (it is then closed and reused). A session idle ``SESSION_KILL_S`` is closed.
+  The table of sessions is bounded: ``MAX_KNOWN_SESSIONS`` in all and
+  ``MAX_PEER_SESSIONS`` per peer (link and address, whatever system ids it uses); a
+  request on a new session when the table is full and no idle session (no file, no
+  work under way) can be forgotten is refused with NoSessionsAvailable and creates
+  nothing. A session in the table is never dropped while it has a file open or work
+  under way.
+- Work spread over ticks (bursts, CRCs) is shared between peers in turn, a step each
+  (a burst packet, a CRC chunk), so one peer's CRCs cannot starve another's download.
+  A request repeated while its CRC is still being computed is not started again.
 - A request repeated byte for byte on its session (the client missed the reply and
   sent it again with the same sequence number) is answered with the reply already sent,
   not executed again; a repeated BurstReadFile is a new burst from its offset, as on
@@ -167,7 +176,12 @@ third, so that telemetry and the client's requests still get through)."""
 REPORT_INTERVAL_S = 5.0
 """One log line per kind of refusal per this time [s, wall clock]."""
 MAX_KNOWN_SESSIONS = 64
-"""Session entries remembered (with their last reply) before idle ones are forgotten."""
+"""Session entries remembered (with their last reply) before idle ones are forgotten;
+with none idle, a new session is refused (NoSessionsAvailable)."""
+MAX_PEER_SESSIONS = 8
+"""Session entries one peer (link and address) may hold; its oldest idle one is forgotten
+for a new one, and with none idle the new one is refused. A ground station uses one or
+two; this bounds one peer's files, CRCs and bursts under way."""
 
 PARAM_PCK_MAGIC = 0x671B
 PARAM_PCK_MAGIC_DEFAULTS = 0x671C
@@ -351,7 +365,7 @@ def _param_query(query: str) -> tuple[bool, int, int]:
         key, _, value = item.partition("=")
         if key not in ("withdefaults", "start", "count"):
             continue
-        if not value.isdigit():
+        if not (value.isascii() and value.isdigit()):  # (str.isdigit takes "٣" too)
             raise ValueError(f"{key}={value!r}")
         v = int(value)
         if key == "withdefaults":
@@ -429,7 +443,7 @@ class _Session:
         self.bursts = 0
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, eq=False)
 class _Job:
     """Work spread over ticks for one session: a burst or a CRC."""
 
@@ -471,6 +485,8 @@ class FtpServer:
         self._pck_cache: dict[tuple, tuple[tuple, bytes]] = {}
         self._request = b""
         """The payload of the request being handled."""
+        self._turn = 0
+        """Rotates which peer's work goes first in :meth:`pump`."""
         self._rates: dict[tuple, list[float]] = {}
         """Per client (Source.key()): [burst rate bytes/s, time of the last cut, lost
         since the last burst request (0/1)]."""
@@ -505,10 +521,16 @@ class FtpServer:
         key = (src.key(), ident)
         sess = self._sessions.get(key)
         if sess is None:
+            if not self._make_room(_peer(src)):
+                self.naks += 1
+                self._report(("table", 0), f"mavftp: session {ident} from {src.sysid}/"
+                             f"{src.compid} refused: {len(self._sessions)} sessions known, "
+                             "none idle")
+                self._reply(src, seq + 1, ident, OP_NAK, opcode, offset,
+                            bytes((ERR_NO_SESSIONS_AVAILABLE,)))
+                return
             sess = _Session(key, ident, src, last_s=now)
             self._sessions[key] = sess
-            if len(self._sessions) > MAX_KNOWN_SESSIONS:
-                self._forget_idle()
         sess.src = src
         if sess.last_request == payload and sess.last_reply is not None:
             # the client missed our reply and asked again: the same reply, not a re-run
@@ -518,6 +540,11 @@ class FtpServer:
             sess.last_s = now
             self._send_payload(src, sess.last_reply)
             return
+        if sess.last_request == payload and any(j.session is sess and j.request == payload
+                                                and j.opcode == OP_CALC_FILE_CRC32
+                                                for j in self._jobs):
+            sess.last_s = now
+            return  # asked again while its CRC is being computed: the answer is coming
         self._request = payload
         try:
             reply = self._dispatch(sess, opcode, seq, size, offset, data, now)
@@ -644,6 +671,7 @@ class FtpServer:
         f = _Open(path, fd=fd, size=0)
         self._start_job(_Job(sess, sess.src, OP_CALC_FILE_CRC32, (seq + 1) & 0xFFFF, 0,
                              crc_file=f))
+        sess.last_request, sess.last_reply = self._request, None
         return None
 
     def _param_file(self, query: str, path: str) -> bytes:
@@ -776,12 +804,34 @@ class FtpServer:
             if s.file is not None and now - s.last_s > SESSION_KILL_S:
                 self._end(s)
 
-    def _forget_idle(self) -> None:
+    def _make_room(self, peer: tuple) -> bool:
+        """Room in the session table for one more session of ``peer``: forget idle
+        sessions (no file, no job) as needed, the peer's own oldest first when it is at
+        ``MAX_PEER_SESSIONS``; False when there is none to forget."""
         busy = {id(j.session) for j in self._jobs}
-        idle = sorted((s for s in self._sessions.values()
-                       if s.file is None and id(s) not in busy), key=lambda s: s.last_s)
-        for s in idle[:len(self._sessions) - MAX_KNOWN_SESSIONS // 2]:
-            del self._sessions[s.key]
+
+        def idle(of_peer: bool) -> list[_Session]:
+            return sorted((s for s in self._sessions.values()
+                           if s.file is None and id(s) not in busy
+                           and (not of_peer or _peer(s.src) == peer)),
+                          key=lambda s: s.last_s)
+        mine = sum(1 for s in self._sessions.values() if _peer(s.src) == peer)
+        if mine >= MAX_PEER_SESSIONS:
+            own = idle(True)
+            if not own:
+                return False
+            self._forget(own[0])
+        if len(self._sessions) >= MAX_KNOWN_SESSIONS:
+            others = idle(False)
+            if not others:
+                return False
+            for s in others[:max(1, len(self._sessions) - MAX_KNOWN_SESSIONS // 2)]:
+                self._forget(s)
+        return True
+
+    def _forget(self, sess: _Session) -> None:
+        self._end(sess)  # (idle: nothing open; closed all the same)
+        self._sessions.pop(sess.key, None)
 
     def close(self) -> None:
         """Close every open file (the bridge is closing)."""
@@ -810,27 +860,41 @@ class FtpServer:
 
     def pump(self) -> None:
         """Send the next burst packets and step CRCs: at most ``PACKETS_PER_PUMP``
-        packets and about ``PUMP_BUDGET_S`` of wall time per call, round-robin over the
-        jobs (the flight loop calls this once per tick while :attr:`busy`)."""
+        packets and about ``PUMP_BUDGET_S`` of wall time per call (the flight loop calls
+        this once per tick while :attr:`busy`). Peers take turns, one step each (a
+        burst packet or a CRC chunk), starting with the next peer at every call; within
+        a peer its jobs take turns too."""
         if not self._jobs:
             self.busy = False
             return
         deadline = time.perf_counter() + PUMP_BUDGET_S
-        packets = 0
-        progress = True
-        while self._jobs and packets < PACKETS_PER_PUMP and progress:
+        by_peer: dict[tuple, list[_Job]] = {}
+        for job in self._jobs:
+            by_peer.setdefault(_peer(job.src), []).append(job)
+        peers = list(by_peer.values())
+        self._turn = (self._turn + 1) % (1 << 30)
+        start = self._turn % len(peers)
+        peers = peers[start:] + peers[:start]
+        packets, rnd, progress = 0, 0, True
+        while progress and packets < PACKETS_PER_PUMP:
             progress = False
-            for job in list(self._jobs):
-                if job.opcode == OP_CALC_FILE_CRC32:
-                    self._step_crc(job, deadline)
+            for jobs in peers:
+                live = [j for j in jobs if j in self._jobs]
+                for k in range(len(live)):
+                    job = live[(rnd + self._turn + k) % len(live)]
+                    if job.opcode == OP_CALC_FILE_CRC32:
+                        self._step_crc(job)
+                    elif self._may_send(job):
+                        self._step_burst(job)
+                        packets += 1
+                    else:
+                        continue  # waits for its rate: the peer's next job
                     progress = True
-                elif self._may_send(job):
-                    self._step_burst(job)
-                    packets += 1
-                    progress = True
+                    break
                 if packets >= PACKETS_PER_PUMP or time.perf_counter() > deadline:
                     progress = False
                     break
+            rnd += 1
         self.busy = bool(self._jobs)
 
     def _may_send(self, job: _Job) -> bool:
@@ -920,23 +984,21 @@ class FtpServer:
         sess.last_s = self.wall_clock()
         self.packets_sent += 1
 
-    def _step_crc(self, job: _Job, deadline: float) -> None:
+    def _step_crc(self, job: _Job) -> None:
+        """One CRC_CHUNK of a CRC (or its answer, at the end of the file)."""
         f = job.crc_file
         assert f is not None
-        while True:
-            try:
-                chunk = f.read(job.offset, CRC_CHUNK)
-            except OSError as exc:
-                err = _os_error(exc, f"reading {f.name}: {exc.strerror}")
-                self._finish_crc(job, OP_NAK, err.data())
-                return
-            if not chunk:
-                self._finish_crc(job, OP_ACK, struct.pack("<I", job.crc))
-                return
-            job.crc = ap_crc32(chunk, job.crc)
-            job.offset += len(chunk)
-            if time.perf_counter() > deadline:
-                return
+        try:
+            chunk = f.read(job.offset, CRC_CHUNK)
+        except OSError as exc:
+            err = _os_error(exc, f"reading {f.name}: {exc.strerror}")
+            self._finish_crc(job, OP_NAK, err.data())
+            return
+        if not chunk:
+            self._finish_crc(job, OP_ACK, struct.pack("<I", job.crc))
+            return
+        job.crc = ap_crc32(chunk, job.crc)
+        job.offset += len(chunk)
 
     def _finish_crc(self, job: _Job, op: int, body: bytes) -> None:
         sess = job.session
@@ -964,6 +1026,12 @@ class FtpServer:
         """For the run's summary: requests, NAKs, burst packets sent."""
         return {"ftp_requests": self.requests, "ftp_naks": self.naks,
                 "ftp_burst_packets": self.packets_sent}
+
+
+def _peer(src: Source) -> tuple:
+    """The peer a request comes from, for the per-peer bounds and turns: its link and
+    address (one program, whatever system and component ids it sends with)."""
+    return (id(src.link), src.addr)
 
 
 def _path(data: bytes, size: int) -> str:
