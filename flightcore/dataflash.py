@@ -326,10 +326,13 @@ class LogDirectory:
         return self.path / f"{int(log_num):08d}.BIN"
 
     def read_lastlog(self) -> tuple[int, bool]:
-        """(the newest log's number or 0, marked for discard — LOG_DISARMED 3)."""
+        """(the newest log's number or 0, marked for discard — LOG_DISARMED 3); (0,
+        False) when there is no LASTLOG.TXT. Any other OSError (EMFILE, EIO) is raised:
+        taken as "no log yet" it would make the next log number 1 and truncate a log
+        that exists."""
         try:
             text = (self.path / LASTLOG).read_text(encoding="ascii", errors="replace")
-        except OSError:
+        except FileNotFoundError:
             return 0, False
         m = re.match(r"\s*(\d+)(D?)", text)
         if not m:
@@ -360,17 +363,21 @@ class LogDirectory:
     def entries(self) -> list[int]:
         """Log numbers in list-entry order, oldest first: after a wrap the numbers above
         LASTLOG's come first (AP_Logger_File::find_oldest_log / get_num_logs)."""
-        last, _ = self.read_lastlog()
+        try:
+            last, _ = self.read_lastlog()
+        except OSError:
+            last = 0  # (a listing only: by number)
         nums = self.numbers()
         return [n for n in nums if n > last] + [n for n in nums if n <= last]
 
     def next_number(self) -> int:
         """The number of the next log (AP_Logger_File::start_new_log): LASTLOG's + 1 (an
-        empty newest log is reused), back to 1 after LOG_MAX_FILES."""
+        empty newest log is reused), back to 1 after LOG_MAX_FILES. OSError when the
+        directory cannot be read (no number is guessed)."""
         last, _ = self.read_lastlog()
         try:
             size = self.file_of(last).stat().st_size if last else 0
-        except OSError:
+        except FileNotFoundError:
             size = 0
         if size > 0 or last == 0:
             last += 1

@@ -242,7 +242,12 @@ class OnboardLog:
             if num > d.max_files():
                 num = 1
         else:
-            num = d.next_number()
+            try:
+                num = d.next_number()
+            except OSError as exc:
+                self.log(f"onboard log: no log started: cannot read {d.path}: "
+                         f"{exc.strerror or exc}")
+                return
         self._last_started = num
         self._erased = False
         self.log_num = num
@@ -315,7 +320,10 @@ class OnboardLog:
 
     def _discard_unarmed_log(self) -> None:
         """LOG_DISARMED 3: the newest log, marked "D" and never armed, goes at boot."""
-        num, discard = self.directory.read_lastlog()
+        try:
+            num, discard = self.directory.read_lastlog()
+        except OSError:
+            return  # (kept: a log is removed only when LASTLOG.TXT says so)
         if discard and num:
             try:
                 self.directory.file_of(num).unlink()
