@@ -302,6 +302,20 @@ class Fence:
         return max((self.distances_m.get(b, 0.0) for b, _ in FENCE_NAMES if mask & b),
                    default=0.0)
 
+    def destination_within(self, cfg: FenceConfig, point_nwu_m: tuple[float, float, float],
+                           home_nwu_m: tuple[float, float, float]) -> bool:
+        """``point_nwu_m`` lies inside every enabled fence (AC_Fence::
+        check_destination_within_fence: below FENCE_ALT_MAX above home, inside the
+        circle around home, inside the polygon zones); True with no fence enabled."""
+        enabled = self.enabled_fences(cfg)
+        x, y, z = point_nwu_m
+        if enabled & TYPE_ALT_MAX and z - home_nwu_m[2] >= cfg.alt_max_m:
+            return False
+        if enabled & TYPE_CIRCLE and math.hypot(x - home_nwu_m[0], y - home_nwu_m[1]) \
+                >= cfg.radius_m:
+            return False
+        return not (enabled & TYPE_POLYGON and self.geometry.breached((x, y)))
+
     def prearm_failure(self, cfg: FenceConfig, pos_nwu_m: tuple[float, float, float] | None,
                        home_nwu_m: tuple[float, float, float]) -> str:
         """AC_Fence::pre_arm_check's reason ("" when fine); ``pos_nwu_m`` None = no

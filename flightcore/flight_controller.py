@@ -557,6 +557,12 @@ class FlightController:
         self._fence_next_s = self.t_s  # check at the next tick
         return OK
 
+    def rally_points_outside_fence(self) -> list[int]:
+        """Indices of the rally points outside an enabled fence (RTL ignores them)."""
+        cfg, home = self.fence_config(), self.home_nwu_m
+        return [i for i, p in enumerate(self.rally_points_nwu_m)
+                if not self.fence.destination_within(cfg, p, home)]
+
     def set_rally_points(self, points_nwu_m: list[Vec3]) -> CommandResult:
         """Replace the rally points (local NWU [m])."""
         if not all(math.isfinite(v) and abs(v) < 1e6 for p in points_nwu_m for v in p):
@@ -1025,8 +1031,16 @@ class FlightController:
         self.event(6, "Home position set")
         return OK
 
+    def mission_refusal(self, items: list[MissionItem]) -> str:
+        """Why ``items`` cannot replace the mission now ("" when they can): not a valid
+        mission, or no items while AUTO flies the mission (ArduPilot's AP_Mission::clear
+        refuses while the mission runs)."""
+        if not items and self.mode.name == "AUTO" and self.mission_items:
+            return "Mission running: not cleared"
+        return validate_mission(items, self.home_nwu_m)
+
     def set_mission(self, items: list[MissionItem]) -> CommandResult:
-        reason = validate_mission(items, self.home_nwu_m)
+        reason = self.mission_refusal(items)
         if reason:
             return CommandResult(False, reason)
         self.mission_items = list(items)

@@ -423,10 +423,12 @@ class LandMode(Mode):
 def rtl_target(fc: FlightController) -> tuple[Vec3, bool]:
     """Where RTL goes (x, y NWU [m], z: the point's altitude above the local origin, or
     home's), as ArduCopter's AP_Rally::calc_best_rally_or_home_location: the nearest rally
-    point, ignored when all are farther than RALLY_LIMIT_KM (home is used then) or when
-    RALLY_INCL_HOME is set and home is nearer. Returns (target, is a rally point)."""
+    point inside the enabled fences (AP_Rally_Copter::is_valid drops the others), ignored
+    when all are farther than RALLY_LIMIT_KM (home is used then) or when RALLY_INCL_HOME
+    is set and home is nearer. Returns (target, is a rally point)."""
     home = fc.home_nwu_m
-    pts = fc.rally_points_nwu_m
+    cfg = fc.fence_config()
+    pts = [p for p in fc.rally_points_nwu_m if fc.fence.destination_within(cfg, p, home)]
     if not pts:
         return home, False
     x, y, _ = fc.est.pos_nwu_m

@@ -40,7 +40,12 @@ items (:mod:`mavquad.mavlink_bridge.guided_item`).
 FENCE and RALLY (MAV_MISSION_TYPE_FENCE / _RALLY, no home item at seq 0): the same
 upload, download and clear, with the items and refusals of
 :mod:`mavquad.mavlink_bridge.fence_rally`; a refused upload keeps the old list. One upload at a
-time, of whichever type.
+time per type, as ArduPilot (one MissionItemProtocol per type): another client's
+MISSION_COUNT of that type is DENIED meanwhile. A client that sends its MISSION_COUNT
+again restarts its upload but not the time-out, which runs from its last item (or its
+first count): a peer that never sends an item loses the lock after 8 s however often it
+asks again. MISSION_CLEAR_ALL (or an empty upload) while AUTO flies the mission is
+refused with MAV_MISSION_ERROR, as ArduPilot's AP_Mission::clear; the vehicle flies on.
 
 The mission file (JSON) keeps the items as uploaded, written crash-safely
 (:mod:`mavquad.flightcore.storage`: the old or the new file survives a kill) by the bridge's
@@ -319,7 +324,8 @@ class MissionService:
         self._log = log
         self.mission_file = Path(mission_file) if mission_file is not None else None
         self.items: list[RawItem] = []
-        self.upload: _Upload | None = None
+        self.uploads: dict[int, _Upload] = {}
+        """The upload under way per mission type (at most one each)."""
         self._last_done: tuple[tuple, int, int] | None = None
         """(source key, count, result) of the last finished upload (to re-ACK)."""
         self.next_service_s = math.inf
@@ -409,7 +415,18 @@ class MissionService:
             if not r.ok:
                 return M.MAV_MISSION_INVALID, r.reason
             self.rally_items = list(raws)
+        self._flag_rally_outside_fence()
         return M.MAV_MISSION_ACCEPTED, ""
+
+    def _flag_rally_outside_fence(self) -> None:
+        """Accepted as ArduPilot accepts them, but said: rally points outside an enabled
+        fence are never flown to (RTL goes home or to another point instead)."""
+        outside = self.fc.rally_points_outside_fence()
+        if outside:
+            which = ", ".join(str(i) for i in outside[:5]) + ("…" if len(outside) > 5 else "")
+            self._statustext(4, f"Rally point {which} outside fence: unused"[:50])
+            self._log(f"rally: point(s) {which} outside the enabled fence: RTL will not "
+                      "go there")
 
     def items_of(self, mtype: int) -> list[RawItem] | None:
         """The stored list of a mission type (None: a type without lists)."""
@@ -450,12 +467,21 @@ class MissionService:
         self._send(src, M.MAVLink_mission_request_message(
             src.sysid, src.compid, up.expected, up.mtype))
         up.last_request_s = now_s
-        self.next_service_s = now_s + REQUEST_RETRY_S
+        self._schedule()
+
+    def _schedule(self) -> None:
+        """When :meth:`service` is due next: the earliest re-request of an upload."""
+        self.next_service_s = min((u.last_request_s + REQUEST_RETRY_S
+                                   for u in self.uploads.values()), default=math.inf)
+
+    def _drop_upload(self, mtype: int, up: _Upload | None = None) -> None:
+        """End the upload of ``mtype`` (only if it is ``up``, when given)."""
+        if up is None or self.uploads.get(mtype) is up:
+            self.uploads.pop(mtype, None)
+            self._schedule()
 
     def _finish(self, up: _Upload, result: int, reason: str = "") -> None:
-        if self.upload is up:  # (not a later upload begun while this one was stored)
-            self.upload = None
-            self.next_service_s = math.inf
+        self._drop_upload(up.mtype, up)  # (not a later upload begun while this was stored)
         self._last_done = (up.source.key(), up.count, result)
         self._ack(up.source, result, up.mtype)
         if reason:
@@ -481,6 +507,10 @@ class MissionService:
         reason = validate_mission(fitems)
         if reason:
             done(_result_for_reason(reason), reason)
+            return
+        reason = self.fc.mission_refusal(fitems)
+        if reason:  # (before the file is written: it must hold what is in force)
+            done(M.MAV_MISSION_ERROR if not fitems else _result_for_reason(reason), reason)
             return
         path = self.mission_file
         if path is None:
@@ -515,7 +545,8 @@ class MissionService:
             return
         r = self.fc.set_mission(fitems)
         if not r.ok:
-            done(_result_for_reason(r.reason), r.reason)
+            done(M.MAV_MISSION_ERROR if not fitems else _result_for_reason(r.reason),
+                 r.reason)
             return
         self.items = list(raws)
         done(M.MAV_MISSION_ACCEPTED, "")
@@ -534,33 +565,38 @@ class MissionService:
             self._ack(src, M.MAV_MISSION_ACCEPTED if count == 0 else M.MAV_MISSION_UNSUPPORTED,
                       mtype)
             return
-        up = self.upload
+        up = self.uploads.get(mtype)
         if up is not None and up.source.key() != src.key():
             self._ack(src, M.MAV_MISSION_DENIED, mtype)
-            self._statustext(4, "Mission upload busy with another client")
+            self._statustext(4, f"{_TYPE_NAMES[mtype]} upload busy with another client")
             return
+        # the same client starting again: its time-out runs on from its last item
+        last_rx_s = up.last_rx_s if up is not None else now_s
         if mtype in _ZONE_TYPES:
-            self._on_zone_count(src, mtype, count, now_s)
+            self._on_zone_count(src, mtype, count, now_s, last_rx_s)
             return
         if count > MAX_ITEMS:
             self._ack(src, M.MAV_MISSION_NO_SPACE)
             return
         if count <= 1:
-            self.upload = None
-            self.next_service_s = math.inf
+            self._drop_upload(mtype)
 
             def cleared(result: int, reason: str) -> None:
                 self._last_done = (src.key(), count, result)
                 self._ack(src, result)
                 if result == M.MAV_MISSION_ACCEPTED:
                     self._log("mission cleared")
+                elif reason:
+                    self._statustext(4, f"Mission clear: {reason}")
+                    self._log(f"mission clear refused: {reason}")
             self._install([], cleared)
             return
-        up = _Upload(src, count, [None] * count, 0, now_s, now_s)
-        self.upload = up
+        up = _Upload(src, count, [None] * count, 0, last_rx_s, now_s)
+        self.uploads[mtype] = up
         self._request(up, now_s)
 
-    def _on_zone_count(self, src: Source, mtype: int, count: int, now_s: float) -> None:
+    def _on_zone_count(self, src: Source, mtype: int, count: int, now_s: float,
+                       last_rx_s: float) -> None:
         """MISSION_COUNT of a fence or rally list (0 clears it)."""
         limit = fence_rally.MAX_FENCE_ITEMS if mtype == M.MAV_MISSION_TYPE_FENCE \
             else fence_rally.MAX_RALLY_ITEMS
@@ -571,13 +607,12 @@ class MissionService:
             result, reason = self._install_zone(mtype, [])
             self._last_done = (src.key(), count, result)
             self._ack(src, result, mtype)
-            self.upload = None
-            self.next_service_s = math.inf
+            self._drop_upload(mtype)
             if reason:
                 self._statustext(4, f"{_TYPE_NAMES[mtype]} clear: {reason}")
             return
-        up = _Upload(src, count, [None] * count, 0, now_s, now_s, mtype)
-        self.upload = up
+        up = _Upload(src, count, [None] * count, 0, last_rx_s, now_s, mtype)
+        self.uploads[mtype] = up
         self._request(up, now_s)
 
     def _check_item(self, mtype: int, seq: int, raw: RawItem) -> None:
@@ -599,12 +634,10 @@ class MissionService:
             self._ack(src, M.MAV_MISSION_UNSUPPORTED, mtype)
             return
         seq = int(m.seq)
-        up = self.upload
-        if up is None or up.source.key() != src.key() or up.mtype != mtype:
+        up = self.uploads.get(mtype)
+        if up is None or up.source.key() != src.key():
             done = self._last_done
-            if up is not None and up.source.key() == src.key():
-                self._ack(src, M.MAV_MISSION_ERROR, mtype)  # another type is uploading
-            elif (src.key(), seq + 1) in self._saving:
+            if (src.key(), seq + 1) in self._saving:
                 return  # a resent last item: the ACK comes once the mission is stored
             elif done is not None and done[0] == src.key() and seq == done[1] - 1:
                 self._ack(src, done[2], mtype)  # our final ACK was lost: say it again
@@ -655,8 +688,7 @@ class MissionService:
                 self._log(f"{_TYPE_NAMES[mtype].lower()}: {len(zraws)} items uploaded")
             return
         raws = [r for r in up.items[1:] if r is not None]
-        self.upload = None  # the next upload may start while this one is stored
-        self.next_service_s = math.inf
+        self._drop_upload(mtype, up)  # the next upload may start while this one is stored
 
         def stored(result: int, reason: str) -> None:
             self._finish(up, result, reason)
@@ -680,16 +712,14 @@ class MissionService:
                       "as ArduCopter does")
 
     def service(self, now_s: float) -> None:
-        """Re-ask for the next item after REQUEST_RETRY_S; give up after UPLOAD_TIMEOUT_S."""
-        up = self.upload
-        if up is None:
-            self.next_service_s = math.inf
-            return
-        if now_s - up.last_rx_s > UPLOAD_TIMEOUT_S:
-            self._finish(up, M.MAV_MISSION_OPERATION_CANCELLED, "timed out")
-            return
-        if now_s - up.last_request_s >= REQUEST_RETRY_S:
-            self._request(up, now_s)
+        """Re-ask for the next item after REQUEST_RETRY_S; give up after UPLOAD_TIMEOUT_S
+        without an item (each upload on its own)."""
+        for up in list(self.uploads.values()):
+            if now_s - up.last_rx_s > UPLOAD_TIMEOUT_S:
+                self._finish(up, M.MAV_MISSION_OPERATION_CANCELLED, "timed out")
+            elif now_s - up.last_request_s >= REQUEST_RETRY_S:
+                self._request(up, now_s)
+        self._schedule()
 
     # ------------------------------------------------------------------ download
     def on_request_list(self, m: Any, src: Source) -> None:
@@ -704,7 +734,8 @@ class MissionService:
         """MISSION_REQUEST_INT (as_int) or MISSION_REQUEST: send that item."""
         mtype = int(getattr(m, "mission_type", 0))
         seq = int(m.seq)
-        if self.upload is not None and self.upload.source.key() == src.key():
+        up = self.uploads.get(mtype)
+        if up is not None and up.source.key() == src.key():
             return  # the client confuses directions; the upload goes on
         items = self.items_of(mtype)
         if mtype in _ZONE_TYPES and items is not None and 0 <= seq < len(items):
