@@ -137,10 +137,17 @@ def kernels() -> ModuleType:
         cached = all(any((d / "__pycache__").glob(f"{path.stem}.{fn}-*.nbi"))
                      for fn in ("pid_update", "backstepping_update", "smc_update", "mix"))
         if not cached:  # compile: the helpers the laws call must be known to numba first
+            if not os.environ.get("NUMBA_CACHE_DIR"):  # (elsewhere: cannot tell)
+                print("mavquad: compiling the control laws for this machine (once after "
+                      "installing or changing them; 10-20 s)", file=sys.stderr, flush=True)
             from mavquad.flightcore.laws import common
 
             common.make_jitable()
         _warm_up(module)  # (from numba's disk cache when cached: no compiler set-up)
+        from mavquad.flightcore.jitcache import mark_used, prune_versions
+
+        mark_used(path)
+        prune_versions(d, "laws_")
         _kernels = module
     return _kernels
 

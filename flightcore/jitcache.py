@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import hashlib
 import inspect
+import os
+import shutil
 import types
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -63,6 +65,46 @@ def source_key(sources: Iterable[Source], extra: str = "") -> str:
         h.update(path.read_bytes())
     h.update(extra.encode())
     return h.hexdigest()
+
+
+KEEP_VERSIONS = 4
+"""Versions of each generated cache entry kept (the most recently used): enough for a
+release and the one before it run side by side, without the cache growing with every
+upgrade."""
+
+
+def mark_used(path: Path) -> None:
+    """Note that the cache entry ``path`` (a file or folder) was used now (its mtime)."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def prune_versions(cache: Path, prefix: str, keep: int = KEEP_VERSIONS) -> list[Path]:
+    """Remove all but the ``keep`` most recently used entries ``cache/prefix*`` (files or
+    folders, by mtime: :func:`mark_used`) and numba's files for each removed one in
+    ``cache/__pycache__`` (named after its stem). Returns what was removed; failures are
+    ignored (another process may be pruning too)."""
+    try:
+        entries = [p for p in cache.iterdir() if p.name.startswith(prefix)
+                   and not p.name.endswith(".tmp")]
+        entries.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+    except OSError:
+        return []
+    removed = []
+    for old in entries[keep:]:
+        numba_files = list((cache / "__pycache__").glob(f"{old.stem}.*"))
+        for p in [old, *numba_files]:
+            try:
+                if p.is_dir():
+                    shutil.rmtree(p)
+                else:
+                    p.unlink()
+                removed.append(p)
+            except OSError:
+                pass
+    return removed
 
 
 def _clone(f: types.FunctionType, g: dict[str, Any]) -> types.FunctionType:

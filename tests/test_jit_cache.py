@@ -122,3 +122,29 @@ def test_cache_is_used_and_every_edit_recompiles(tmp_path: Path) -> None:
     assert source_key(files, extra=repr([("fastmath", False)])) != before
     assert source_key(files[:2], extra=repr([("fastmath", False)])) != source_key(
         files[:2], extra=repr([("fastmath", True)]))
+
+
+def test_old_cache_versions_are_pruned_the_recently_used_kept(tmp_path: Path) -> None:
+    """Six versions of the generated laws module and of the batch kernel folder: the four
+    most recently used of each stay, with their numba files; the others go, with theirs."""
+    from mavquad.flightcore.jitcache import KEEP_VERSIONS, mark_used, prune_versions
+
+    pyc = tmp_path / "__pycache__"
+    pyc.mkdir()
+    for i in range(6):
+        f = tmp_path / f"laws_{i:016x}.py"
+        f.write_text("")
+        (pyc / f"laws_{i:016x}.pid_update-12.py311.nbi").write_text("")
+        d = tmp_path / f"batch-{i:016x}"
+        (d / "__pycache__").mkdir(parents=True)
+        (d / "kernel_pid.py").write_text("")
+        for p in (f, d):
+            os.utime(p, (1_000_000 + i, 1_000_000 + i))
+    mark_used(tmp_path / f"laws_{0:016x}.py")  # the oldest, used just now: kept
+    removed = prune_versions(tmp_path, "laws_") + prune_versions(tmp_path, "batch-")
+    laws = sorted(p.name for p in tmp_path.glob("laws_*.py"))
+    assert laws == [f"laws_{i:016x}.py" for i in (0, 3, 4, 5)]
+    assert sorted(p.name.split(".")[0] for p in pyc.iterdir()) == [p[:-3] for p in laws]
+    assert sorted(p.name for p in tmp_path.glob("batch-*")) == [
+        f"batch-{i:016x}" for i in range(6 - KEEP_VERSIONS, 6)]
+    assert len(removed) == 2 * 2 + 2  # two modules with their index files, two folders

@@ -12,7 +12,8 @@
   printed as a table on stderr).
 - ``pacing``: a real-time run at 400 Hz: lateness of each tick against its absolute
   deadline (p50/p99/max), missed deadlines, and drift between wall and simulated time.
-- ``startup_s``: importing the stack and building a vehicle (numba's cache warm).
+- ``startup_s``: importing the stack and building a vehicle (numba's cache warm), and
+  the same with empty caches (``cold_compile_s``: the first start after installing).
 - ``mavlink``: first heartbeat, COMMAND_ACK latency, parameter download and a packet
   flood against an emulator process (``tools/bench_mavlink.py``).
 - ``memory``: resident memory after the first simulated minute and at the end of a long
@@ -281,13 +282,23 @@ def startup() -> dict[str, float]:
     code = ("import time; t=time.perf_counter();"
             "from mavquad.simulation import Simulation, SimConfig; s=Simulation(SimConfig());"
             "s.run_for(0.01); print(time.perf_counter()-t)")
+    import tempfile
+
     env = dict(os.environ)
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, env=env)
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                        text=True, env=env)
-    return {"import_and_build_s": round(float(r.stdout.strip()), 3),
-            "process_total_s": round(time.perf_counter() - t0, 3)}
+    out = {"import_and_build_s": round(float(r.stdout.strip()), 3),
+           "process_total_s": round(time.perf_counter() - t0, 3)}
+    with tempfile.TemporaryDirectory(prefix="mavquad-cold-") as cold:
+        # the first start after installing: empty caches for the laws and the plant
+        env = dict(os.environ, MAVQUAD_CACHE_DIR=str(Path(cold) / "mavquad"),
+                   NUMBA_CACHE_DIR=str(Path(cold) / "numba"))
+        r = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                           text=True, env=env)
+        out["cold_compile_s"] = round(float(r.stdout.strip().splitlines()[-1]), 3)
+    return out
 
 
 def memory(seconds: float) -> dict[str, Any]:

@@ -99,6 +99,14 @@ def kernel(law: str) -> ModuleType:
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(text)
         os.replace(tmp, path)  # atomic: concurrent workers see a whole file
+    from mavquad.flightcore.jitcache import mark_used, prune_versions
+
+    mark_used(path.parent)
+    prune_versions(cache_dir(), "batch-")
+    if not os.environ.get("NUMBA_CACHE_DIR") and not any(
+            (path.parent / "__pycache__").glob(f"{path.stem}.fly-*.nbi")):
+        print(f"mavquad: compiling the batch kernel for {law} (once per release and "
+              "machine; about a minute)", file=sys.stderr, flush=True)
     name = f"_mavquad_batch_{law}_{digest}"
     spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None
