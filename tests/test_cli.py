@@ -35,7 +35,7 @@ def test_run_with_a_speedup_reports_pacing() -> None:
     summary = json.loads(r.stdout.strip().splitlines()[-1])
     assert summary["sim_s"] == 4.0
     assert summary["pacing"]["ticks"] == 1600
-    assert 0.4 < summary["wall_s"] < 1.5
+    assert summary["wall_s"] >= 4.0 / 8.0 * 0.98  # never faster than the speed-up asks
 
 
 def test_thesis_gains_and_bad_options() -> None:

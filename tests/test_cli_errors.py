@@ -329,11 +329,6 @@ def test_overrides_are_not_saved_but_a_ground_station_set_is(tmp_path) -> None:
 # --------------------------------------------------------------------------- Ctrl-C
 
 
-READY = "import sys, mavquad.cli; print('ready', file=sys.stderr, flush=True); " \
-        "sys.exit(mavquad.cli.main(sys.argv[1:]))"
-"""``python -m mavquad.cli`` that says when its imports are done: the Ctrl-C tests count
-their delay from there, so a loaded machine's slow start does not move the interrupt
-into the interpreter's imports."""
 
 
 def _as_a_terminal() -> None:
@@ -344,45 +339,50 @@ def _as_a_terminal() -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
-def _interrupt(args: list[str], after_s: float, timeout: float = 60.0
+def _interrupt(args: list[str], at: str, timeout: float = 120.0
                ) -> subprocess.CompletedProcess:
-    """SIGINT ``after_s`` [s] after the command's imports are done."""
-    proc = subprocess.Popen([sys.executable, "-c", READY, *args], cwd=ROOT,
-                            env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            stdin=subprocess.DEVNULL, text=True, preexec_fn=_as_a_terminal)
+    """SIGINT once the command says it is at the pause point ``at``
+    (``mavquad.testpoint``): the same place on any machine, however fast."""
+    from mavquad.testpoint import ENV
+
+    proc = subprocess.Popen([sys.executable, "-m", "mavquad.cli", *args], cwd=ROOT,
+                            env={**_env(), ENV: at}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+                            preexec_fn=_as_a_terminal)
     assert proc.stderr is not None
-    first = proc.stderr.readline()
-    assert first == "ready\n", first + proc.communicate(timeout=timeout)[1]
-    time.sleep(after_s)
+    before = []
+    for line in proc.stderr:  # (the lines before the point, e.g. a compile notice)
+        if line == f"mavquad: paused at {at}\n":
+            break
+        before.append(line)
+    else:
+        raise AssertionError(f"never reached {at}: " + "".join(before))
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=timeout)
-    return subprocess.CompletedProcess(args, proc.returncode, out, err)
+    return subprocess.CompletedProcess(args, proc.returncode, out, "".join(before) + err)
 
 
-@pytest.mark.quiet  # signal timing: run alone (.ci/run's second part)
 def test_ctrl_c_in_step_stops_cleanly_and_writes_nothing(tmp_path) -> None:
     js, figs = tmp_path / "m.json", tmp_path / "figs"
-    r = _interrupt(["step", "--json", str(js), "--plot", str(figs)], after_s=4.0)
+    r = _interrupt(["step", "--json", str(js), "--plot", str(figs)], at="step")
     _refused_interrupt(r)
     assert not js.exists()
     assert not figs.exists() or not list(figs.iterdir())
 
 
-@pytest.mark.quiet  # signal timing: run alone (.ci/run's second part)
 def test_ctrl_c_in_bench_stops_cleanly_and_writes_nothing(tmp_path) -> None:
     out = tmp_path / "bench.json"
-    r = _interrupt(["bench", "--out", str(out), "--flood-seconds", "0"], after_s=4.0)
+    r = _interrupt(["bench", "--out", str(out), "--flood-seconds", "0"], at="bench")
     _refused_interrupt(r)
     assert not out.exists()
 
 
-@pytest.mark.quiet  # signal timing: run alone (.ci/run's second part)
 def test_ctrl_c_in_plot_and_at_run_start_stops_cleanly(tmp_path, flight_tlog) -> None:
     out = tmp_path / "f.png"
-    r = _interrupt(["plot", str(flight_tlog), "--out", str(out)], after_s=1.5)
+    r = _interrupt(["plot", str(flight_tlog), "--out", str(out)], at="plot")
     _refused_interrupt(r)
     assert not list(tmp_path.iterdir())  # neither the image nor a temporary
-    r = _interrupt(["run", "--no-mavlink"], after_s=0.8)  # before its own handler is set
+    r = _interrupt(["run", "--no-mavlink"], at="run-start")  # before its own handler
     _refused_interrupt(r)
 
 

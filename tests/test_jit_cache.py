@@ -17,11 +17,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-import pytest
-
 from mavquad.flightcore.jitcache import source_key
-
-pytest.importorskip("numba")
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -203,7 +203,7 @@ def test_mix_equals_the_mixer_class() -> None:
 
 # ------------------------------------------------------------------ compiled = plain
 
-numba = pytest.importorskip("numba")
+import numba  # noqa: E402  (a dependency: never skipped)
 
 
 @pytest.fixture(scope="module")
@@ -263,14 +263,18 @@ def test_layouts_equal_the_plants() -> None:
     assert records.model_dict(MODEL)["max_thrust_n"] == MODEL.max_thrust_n
 
 
-def test_wrap_pi_equals_todays_bit_for_bit() -> None:
-    """common.wrap_pi skips fmod where fmod would return its argument unchanged."""
-    from mavquad.flightcore.controllers.base import wrap_pi as today
-
+def test_wrap_pi_wraps_into_a_turn_and_leaves_small_angles_alone() -> None:
+    """common.wrap_pi: into (−π, π], the same angle modulo 2π (checked with
+    math.remainder, which shares no code with it), and an angle already in (−π, π)
+    moved by at most the rounding of (a + π) − π."""
     rng = random.Random(3)
     values = [rng.uniform(-30.0, 30.0) for _ in range(20000)]
     edges = [0.0, -0.0, math.pi, -math.pi, 2 * math.pi, -2 * math.pi, 3 * math.pi, 1e-300,
              math.nextafter(math.pi, 0.0), math.nextafter(-math.pi, 0.0),
              math.nextafter(math.pi, 4.0), math.nextafter(-math.pi, -4.0)]
     for v in values + edges:
-        assert bits(common.wrap_pi(v)) == bits(today(v)), v
+        r = common.wrap_pi(v)
+        assert -math.pi < r <= math.pi, v
+        assert abs(math.remainder(r - v, 2.0 * math.pi)) < 1e-13, v
+        if -math.pi < v < math.pi:
+            assert abs(r - v) <= math.ulp(2.0 * math.pi), v

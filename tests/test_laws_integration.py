@@ -252,7 +252,6 @@ def test_compiled_switch_flies_the_same_numbers(name: str) -> None:
     """``compiled=True`` (mavquad.flightcore.compiled: njit of the same law, records for gains and
     state) gives the plain path's effort and law-state bit for bit, gain changes included;
     the compiled Mixer gives the plain Mixer's output."""
-    pytest.importorskip("numba")
     from mavquad.flightcore.mixer import Mixer
 
     rng = random.Random(f"switch-{name}")
@@ -291,7 +290,6 @@ def test_compiled_switch_flies_the_same_numbers(name: str) -> None:
 def test_compiled_calls_take_any_number_type() -> None:
     """Whole numbers and numpy scalars where floats are expected reach the compiled law
     and mixer as the floats and bool of the one cached signature (no compile in flight)."""
-    pytest.importorskip("numba")
     from mavquad.flightcore.mixer import Mixer
 
     ctl = REGISTRY["pid"](MODEL, ParamStore(all_param_defs()), compiled=True)

@@ -75,7 +75,8 @@ def test_lag_step_is_the_exact_first_order_lag() -> None:
 def test_the_same_functions_compile_with_numba() -> None:
     """``numba.njit`` of the very functions (their code objects, the module's helpers
     compiled alongside) gives the plain results."""
-    numba = pytest.importorskip("numba")
+    import numba
+
     from mavquad.flightcore.laws import shaping
 
     space = dict(vars(shaping))

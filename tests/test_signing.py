@@ -92,15 +92,14 @@ def test_signed_clients_fly_others_change_nothing(tmp_path: Path) -> None:
         # a signed packet counts once; the same bytes again are a replay
         pkt = _signed_param_set(before + 2.0, KEY)
         good.port.sendto(pkt, ("127.0.0.1", v.listen_port))
-        time.sleep(0.5)
+        # (read on the same socket: handled after the packet, on any machine)
         assert _param(good, "WP_SPD") == pytest.approx(before + 2.0)
         good.mav.param_set_send(1, 1, b"WP_SPD", before, M.MAV_PARAM_TYPE_REAL32)
         assert wait_for(good, "PARAM_VALUE", 5.0,
                         lambda m: m.param_id == "WP_SPD"
                         and abs(m.param_value - before) < 1e-3) is not None
         good.port.sendto(pkt, ("127.0.0.1", v.listen_port))
-        time.sleep(0.5)
-        assert _param(good, "WP_SPD") == pytest.approx(before)
+        assert _param(good, "WP_SPD") == pytest.approx(before)  # (after the replay)
 
         # a flood of unsigned packets: one STATUSTEXT about it, not one per packet
         drain(good)
@@ -146,8 +145,7 @@ def test_key_and_timestamp_survive_a_restart(tmp_path: Path) -> None:
         assert state.exists()
         pkt = _signed_param_set(7.5, KEY, link_id=3)
         c.port.sendto(pkt, ("127.0.0.1", v.listen_port))
-        time.sleep(0.5)
-        c.setup_signing(KEY, sign_outgoing=True)
+        c.setup_signing(KEY, sign_outgoing=True)  # (its read below comes after the packet)
         assert _param(c, "WP_SPD") == pytest.approx(7.5)
         ts_running = json.loads(state.read_text())["timestamp"]
         _stop_and_summary(v)
@@ -163,9 +161,11 @@ def test_key_and_timestamp_survive_a_restart(tmp_path: Path) -> None:
                         lambda m: m.param_id == "WP_SPD"
                         and abs(m.param_value - 5.0) < 1e-3) is not None
         good.port.sendto(pkt, ("127.0.0.1", v.listen_port))  # the replay
-        bare = _client(v, None, sysid=254, timeout=3.0)
-        bare.mav.param_set_send(1, 1, b"WP_SPD", 9.0, M.MAV_PARAM_TYPE_REAL32)
-        time.sleep(0.5)
+        bare = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)  # unsigned
+        good.port.sendto(bare.param_set_encode(1, 1, b"WP_SPD", 9.0,
+                                               M.MAV_PARAM_TYPE_REAL32).pack(bare),
+                         ("127.0.0.1", v.listen_port))
+        # the signed read, on the same socket, is handled after both
         assert _param(good, "WP_SPD") == pytest.approx(5.0)
         summary = _stop_and_summary(v)
     assert summary["mavlink"]["refused_replayed"] >= 1

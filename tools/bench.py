@@ -446,7 +446,10 @@ def main(args) -> int:
     # one tick per phase (stderr, terminals only); the bar is idle while a phase runs, so
     # it does not disturb the pacing figures
     with progress_bar(len(phases), "bench", "phase") as bar:
+        from mavquad.testpoint import pause_point
+
         for key, desc, fn in phases:
+            pause_point("bench")
             bar.set_description(f"bench: {desc}")
             report[key] = fn()
             bar.update(1)

@@ -663,6 +663,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     def stop(_sig, _frm) -> None:
         runner.stop_requested = True
 
+    from mavquad.testpoint import pause_point
+
+    pause_point("run-start")  # (a Ctrl-C here is the interpreter's: "interrupted")
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     gains = args.gains or ('stored' if args.params else 'tuned')

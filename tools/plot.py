@@ -262,6 +262,9 @@ def main(args) -> int:
                                dir=out.parent)
     os.close(fd)
     try:
+        from mavquad.testpoint import pause_point
+
+        pause_point("plot")
         plot(flight, Path(tmp), title=title_of(flight, path.name))
         os.replace(tmp, out)
     finally:

@@ -1036,8 +1036,11 @@ def main(args: argparse.Namespace) -> int:
     wall0 = time.perf_counter()
     results = []
     bar = progress_bar(len(names) * len(runs), "step", "run")
+    from mavquad.testpoint import pause_point
+
     for name in names:
         for ctrl, gains in runs:
+            pause_point("step")
             bar.set_description(f"step {name} {gains} {ctrl}")
             results.append(run_scenario(ctrl, gains, name, args.sensors, args.seed))
             bar.update(1)

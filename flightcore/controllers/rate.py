@@ -27,7 +27,8 @@ linearised at hover is kp·(s + ki/kp)/s × 1/(τs + 1) (20 ms rotor lag) × a o
 1/(J s), J the axis inertia. Roll/pitch: crossover ω_c = 25 rad/s → kp = Ixx·ω_c ≈ 0.19,
 integrator corner ki/kp = 1 rad/s; yaw: ω_c = 8 rad/s (the rotor drag torque is small:
 a faster yaw loop only saturates) → kp = Izz·ω_c ≈ 0.10, corner 0.5 rad/s. Margins
-(``mavquad.step.rate_loop_margins``, checked in ``tests/test_tuning.py``): roll/pitch phase
+(``mavquad.step.rate_loop_margins``; ``tests/test_tuning.py`` checks PM ≥ 30°, GM ≥ 6 dB and
+ω_c ≈ kp/J): roll/pitch phase
 margin 59°, gain margin 24 dB, crossover 23 rad/s; yaw 76°, 34 dB, 7.6 rad/s. Linear step
 response: roll/pitch rise 0.05 s, overshoot 10 %, within 5 % after 0.19 s. On the full
 plant in GUIDED (0.8 rad/s and 1 rad/s steps, perfect sensing or the estimator): p, q rise
