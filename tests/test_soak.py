@@ -1,5 +1,6 @@
 """The soak script (tools/soak.py) in short: one minute at speed-up 10, two faults, the
-signed ground stations and the unsigned flood; its JSON report is checked."""
+signed ground stations and the unsigned flood; its JSON report is checked. It runs in
+.ci/run's quiet part (its telemetry rates are real time), on two ports found free."""
 
 from __future__ import annotations
 
@@ -11,16 +12,20 @@ from pathlib import Path
 
 import pytest
 
+from mavquad.pytest_plugin import free_port_base
+
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.long
+@pytest.mark.quiet
+@pytest.mark.slow
 def test_one_minute_soak_takes_both_failsafes() -> None:
     env = dict(os.environ)
+    port = free_port_base(1)  # (its --listen port and the --out port after it)
     done = subprocess.run(
         [sys.executable, "-m", "mavquad.soak", "--minutes", "1", "--speedup", "10",
          "--interval", "30", "--faults", "gps,gcs", "--flood-rate", "1000",
-         "--port", "40200"],
+         "--port", str(port)],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     report = json.loads(done.stdout)
     assert done.returncode == 0, (report, done.stderr[-2000:])
