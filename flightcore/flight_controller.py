@@ -256,6 +256,9 @@ class GuidedState:
     rate_flu_rads: Vec3 = (0.0, 0.0, 0.0)
     """Body-rate target (p, q, r) FLU [rad/s] when ``kind`` is "rate"."""
     taking_off: bool = False
+    takeoff_to_announce: bool = False
+    """A take-off whose "Takeoff complete" event is still due (the vehicle itself, not its
+    reference, within ``modes.TAKEOFF_DONE_M`` of the altitude)."""
     stamp_s: float = 0.0
     yaw_target_rad: float | None = None
 
@@ -769,7 +772,7 @@ class FlightController:
             self.event(3, "Disarm refused: flying")
             return CommandResult(False, "flying")
         self.armed = False
-        self.guided.taking_off = False
+        self.guided.taking_off = self.guided.takeoff_to_announce = False
         self.event(6, f"Disarming motors{': ' + reason if reason else ''}")
         return OK
 
@@ -820,7 +823,8 @@ class FlightController:
         self.shaper.reset(e.pos_nwu_m)
         self.guided = GuidedState(kind="position",
                                   pos_nwu_m=(e.pos_nwu_m[0], e.pos_nwu_m[1], alt_m),
-                                  yaw_rad=e.euler_rad[2], taking_off=True, stamp_s=self.t_s)
+                                  yaw_rad=e.euler_rad[2], taking_off=True,
+                                  takeoff_to_announce=True, stamp_s=self.t_s)
         self.event(6, f"Takeoff to {alt_m:.1f} m")
         return CommandResult(True, in_progress=True)
 
@@ -860,7 +864,7 @@ class FlightController:
             g.kind = "position"
             g.pos_nwu_m = pos_nwu_m
             g.vel_nwu_ms = (0.0, 0.0, 0.0)
-            g.taking_off = False
+            g.taking_off = g.takeoff_to_announce = False
         elif vel_nwu_ms is not None:
             g.kind = "velocity"
             g.vel_nwu_ms = vel_nwu_ms
@@ -1079,7 +1083,7 @@ class FlightController:
         if self.armed:
             self.event(0, f"Crash: Disarming: {why}")
             self.armed = False
-            self.guided.taking_off = False
+            self.guided.taking_off = self.guided.takeoff_to_announce = False
         else:
             self.event(0, f"Crash: {why}")
         self.failsafe_reason = self.failsafe_reason or f"crash: {why}"

@@ -17,6 +17,10 @@ from typing import TYPE_CHECKING, ClassVar
 from mavquad.flightcore.mission import MissionCmd, MissionItem
 from mavquad.flightcore.types import Reference, StateEstimate, Vec3, XyMode, ZMode
 
+TAKEOFF_DONE_M = 0.1
+"""A GUIDED take-off is complete (event "Takeoff complete") when the estimated height is
+within this of its target [m]: the vehicle, not its reference, has arrived."""
+
 if TYPE_CHECKING:
     from mavquad.flightcore.flight_controller import FlightController
 
@@ -320,6 +324,9 @@ class GuidedMode(Mode):
                        fc.p("WP_ACC"), g.vel_nwu_ms)
         if g.taking_off and fc.shaper.pos[2] >= g.pos_nwu_m[2] - 0.05:
             g.taking_off = False
+        if g.takeoff_to_announce and fc.est.pos_nwu_m[2] >= g.pos_nwu_m[2] - TAKEOFF_DONE_M:
+            g.takeoff_to_announce = False
+            fc.event(6, "Takeoff complete")
         if not fc.landed or fc.shaper.pos[2] > 0.2:
             fc.mark_flying()
         g.yaw_rad = fc.advance_yaw(g.yaw_rad, g.yaw_rate_rads, dt)

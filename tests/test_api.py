@@ -19,7 +19,7 @@ EXAMPLES = ("api_simulation.py", "api_emulator.py")
 
 
 def _run_example(name: str) -> str:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ)
     r = subprocess.run([sys.executable, str(ROOT / "examples" / name)], capture_output=True,
                        text=True, timeout=180, env=env, cwd=ROOT)
     assert r.returncode == 0, r.stderr

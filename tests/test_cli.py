@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _mavquad(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ)
     return subprocess.run([sys.executable, "-m", "mavquad.cli", *args], capture_output=True,
                           text=True, timeout=timeout, env=env, cwd=ROOT)
 
@@ -27,7 +27,9 @@ def test_run_takeoff_in_lockstep_and_exit_cleanly() -> None:
     assert abs(summary["true"]["pos_nwu_m"][2] - 6.0) < 0.3
     assert abs(summary["estimate"]["pos_nwu_m"][2] - 6.0) < 0.3
     assert "taking off to 6 m" in r.stderr
-
+    assert "Takeoff complete" in r.stderr  # when the vehicle, not its reference, is there
+    texts = [e["text"] for e in summary["events"]["first"]]
+    assert texts.index("Takeoff to 6.0 m") < texts.index("Takeoff complete")
 
 def test_run_with_a_speedup_reports_pacing() -> None:
     r = _mavquad("run", "--duration", "4", "--speedup", "8", "--no-mavlink", "--quiet")

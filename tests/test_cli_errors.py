@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _env() -> dict[str, str]:
-    return dict(os.environ, PYTHONPATH=str(ROOT))
+    return dict(os.environ)
 
 
 def _mavquad(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:

@@ -197,7 +197,7 @@ def test_a_log_cut_anywhere_reads_to_its_last_whole_message(flown, tmp_path) -> 
 def test_kill_9_mid_flight_leaves_a_readable_log(tmp_path) -> None:
     """``mavquad run --takeoff`` killed with SIGKILL while flying: the log on disk reads
     with DFReader up to the last block handed to the writer thread."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ)
     proc = subprocess.Popen(
         [sys.executable, "-m", "mavquad.cli", "run", "--no-mavlink", "--quiet",
          "--log-dir", str(tmp_path), "--takeoff", "5", "--speedup", "4",

@@ -74,7 +74,7 @@ print(json.dumps({
 
 
 def _run(d: Path) -> dict:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(d), str(ROOT)]))
+    env = dict(os.environ, PYTHONPATH=str(d))
     env.pop("NUMBA_CACHE_DIR", None)
     out = subprocess.run([sys.executable, "run.py"], cwd=d, env=env, capture_output=True,
                          text=True, timeout=300)

@@ -44,7 +44,7 @@ def pd(registry: None) -> type:
 
 
 def _env(*extra_path: Path) -> dict[str, str]:
-    return dict(os.environ, PYTHONPATH=os.pathsep.join(str(p) for p in (*extra_path, ROOT)))
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(str(p) for p in extra_path))
 
 
 def _mavquad(*args: str, env: dict[str, str] | None = None,

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _run(*args: str, timeout: float = 180.0) -> tuple[subprocess.CompletedProcess, dict]:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = dict(os.environ)
     r = subprocess.run([sys.executable, "-m", "mavquad.cli", "run", "--speedup", "max",
                         "--no-mavlink", *args], capture_output=True, text=True,
                        timeout=timeout, env=env, cwd=ROOT)

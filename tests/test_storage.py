@@ -265,7 +265,7 @@ def test_a_bad_mission_file_stops_the_bridge(tmp_path) -> None:
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = dict(os.environ)
     return subprocess.run([sys.executable, "-m", "mavquad.cli", "run", "--duration", "0.5",
                            "--speedup", "max", *args], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=240)

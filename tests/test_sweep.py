@@ -226,7 +226,6 @@ def test_an_embedded_local_cluster_gives_the_same_rows(tmp_path: Path,
                                                        monkeypatch: pytest.MonkeyPatch) -> None:
     """Two worker processes of a LocalCluster against this process alone (one worker: the
     loopback test below, after its kill)."""
-    monkeypatch.setenv("PYTHONPATH", str(ROOT))
     spec = small(2, controllers=("pid",), scenarios=small(2).scenarios[:1])
     run_sweep(spec, tmp_path / "inline", workers=0, chunk_size=2, quiet=True)
     doc = run_sweep(spec, tmp_path / "w2", workers=2, chunk_size=1, quiet=True)
