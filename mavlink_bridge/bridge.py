@@ -291,6 +291,7 @@ class Bridge:
         seed: int | None = None,
         signing: Signing | None = None,
         log_dir: Path | None = None,
+        stream_phase: float = 0.0,
     ) -> None:
         if not 1 <= int(sysid) <= 255:
             raise ValueError(f"sysid {sysid} outside 1..255")
@@ -309,6 +310,10 @@ class Bridge:
         self.boot_epoch_us = int(epoch * 1e6)
         now = clock()
         self._t0 = now
+        self.stream_phase = float(stream_phase) % 1.0
+        """The fraction of each stream's interval by which this vehicle's streams are
+        shifted from its start [0, 1): a swarm gives its vehicles evenly spread phases, so
+        that their telemetry is not all built and sent on the same ticks."""
         self.signing = signing if signing is not None else Signing(log=self.log)
         self.refused_setup_signing = 0
         self._backlog: list[tuple[_LinkState, Addr, _PeerState]] = []
@@ -358,7 +363,7 @@ class Bridge:
         self._reject_suppressed: dict[str, int] = {}
         self._handler_errors: dict[str, int] = {}
         self._home_sent: tuple[float, float, float] | None = None
-        self._next_events_s = now
+        self._next_events_s = now + self.stream_phase * EVENTS_INTERVAL_S
         self._next_due = now
         self._publish_events: Callable[[], int] = self._drain_own_events
         self._requester: Source | None = None
@@ -476,8 +481,8 @@ class Bridge:
             sched = StreamSchedule(t)
             # in phase with the vehicle's start: a message goes out (and into the tlog)
             # at the same moments for every peer, not once per peer
-            t0 = self._t0
             for mid, interval in sched.interval_s.items():
+                t0 = self._t0 + self.stream_phase * interval
                 sched.next_s[mid] = t0 + math.ceil((t - t0) / interval - 1e-9) * interval
             sched.next_due = min(sched.next_s.values(), default=math.inf)
             peer = _PeerState(parser, sched)

@@ -447,3 +447,42 @@ def test_a_worker_that_cannot_open_its_port_stops_the_run_with_one_error() -> No
         f"mavquad: error: udpin:127.0.0.1:{base + PORT_STEP + 1}: port {base + PORT_STEP + 1}"
         " is already in use (another emulator or program listens there); choose another "
         "port"], r.stderr
+
+
+def test_swarm_vehicles_send_their_streams_at_spread_phases() -> None:
+    """Each vehicle of a swarm shifts its streams by its own fraction of each interval
+    (Bridge's ``stream_phase``), so N vehicles do not build and send their telemetry on
+    the same ticks: received over UDP from two vehicles in lockstep, ATTITUDE (10 Hz)
+    arrives a half-interval apart, at the same rate."""
+    from mavquad.mavlink_bridge.bridge import Bridge
+    from mavquad.simulation import SimConfig, Simulation
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    port = rx.getsockname()[1]
+    sims = []
+    for sysid, phase in ((1, 0.0), (2, 0.5)):
+        sim = Simulation(SimConfig(sensors="perfect"))
+        sim.attach_bridge(Bridge(sim.fc, sim.clock, [f"udpout:127.0.0.1:{port}"],
+                                 sysid=sysid, stream_phase=phase))
+        sims.append(sim)
+    parser = M.MAVLink(None)
+    times: dict[int, list[float]] = {1: [], 2: []}
+    try:
+        for _ in range(int(2.0 / sims[0].dt_s)):
+            for sim in sims:
+                sim.tick()
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    for m in parser.parse_buffer(rx.recv(65536)) or []:
+                        if m.get_type() == "ATTITUDE":
+                            times[m.get_srcSystem()].append(sims[0].t_s)
+    finally:
+        for sim in sims:
+            sim.bridge.close()
+        rx.close()
+    a, b = times[1][-10:], times[2][-10:]
+    assert len(times[1]) >= 15 and abs(len(times[1]) - len(times[2])) <= 1
+    offsets = [((y - x) % 0.1) / 0.1 for x, y in zip(a, b, strict=True)]
+    assert all(abs(o - 0.5) <= 0.05 for o in offsets), offsets  # (within two 2.5 ms ticks)

@@ -304,7 +304,8 @@ def build_vehicle(args: Any, plan: SwarmPlan, i: int, shared: list[Any],
         links: list[Any] = [*shared, *plan.ports[i].links()]
         bridge = Bridge(sim.fc, sim.clock, links, sysid=sysid, home=plan.homes[i],
                         mission_file=mission, tlog=vehicle_path(args.tlog, sysid, n),
-                        log=vlog, seed=args.seed + i, signing=Signing(key, state, vlog))
+                        log=vlog, seed=args.seed + i, signing=Signing(key, state, vlog),
+                        stream_phase=i / n)  # (telemetry spread over the period)
         sim.attach_bridge(bridge)
     if args.takeoff is not None:
         sim.hooks.append(AutoTakeoff(args.takeoff, vlog))
