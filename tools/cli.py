@@ -16,6 +16,7 @@ import argparse
 import difflib
 import json
 import math
+import os
 import re
 import signal
 import sys
@@ -130,6 +131,26 @@ def _takeoff(text: str) -> float:
     if not 0.0 < v <= TAKEOFF_MAX_M:
         raise argparse.ArgumentTypeError(f"must be {what}, got {text}")
     return v
+
+
+ONE_PROCESS_MAX = 30
+"""``--workers auto`` flies up to this many vehicles in one process, more on one process per
+core: measured with ``mavquad bench``'s swarm figures on the 2-core machine, one process
+held 35 vehicles in real time at 400 Hz (≤ 0.5 % missed deadlines) and two held 65."""
+
+
+def _workers(text: str) -> int | str:
+    """An argparse type: ``auto`` or a number of processes 1..64."""
+    return "auto" if text == "auto" else _int_in(1, 64, "a number of processes or auto")(text)
+
+
+def resolve_workers(workers: int | str, count: int) -> int:
+    """The number of processes for ``--workers`` (``auto``: :data:`ONE_PROCESS_MAX`)."""
+    if workers != "auto":
+        return int(workers)
+    if count <= ONE_PROCESS_MAX:
+        return 1
+    return max(1, min(os.cpu_count() or 1, 64, count))
 
 
 def _int_in(lo: int, hi: int | None, what: str) -> Callable[[str], int]:
@@ -501,9 +522,9 @@ def add_swarm_options(r: argparse.ArgumentParser) -> None:
                    metavar="N",
                    help="fly N vehicles, system ids --sysid .. --sysid+N-1, all on the shared "
                         "links and each on its own ports")
-    g.add_argument("--workers", type=_int_in(1, 64, "a number of processes"), default=1,
-                   metavar="K",
-                   help="split the vehicles over K processes (1: all in this one)")
+    g.add_argument("--workers", type=_workers, default="auto", metavar="K|auto",
+                   help="split the vehicles over K processes (1: all in this one; auto: "
+                        f"one up to {ONE_PROCESS_MAX} vehicles, else one per core)")
     g.add_argument("--spacing", type=_positive("metres"), metavar="M",
                    help=f"homes on a grid M metres apart, from --home (default: "
                         f"{DEFAULT_SPACING_M:g})")
@@ -603,7 +624,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                  if getattr(args, o) is not None]
         if given:
             raise UsageError(f"--no-mavlink: cannot be combined with {', '.join(given)}")
-    if args.count > 1 or args.workers > 1:
+    explicit_workers = args.workers != "auto"
+    args.workers = resolve_workers(args.workers, args.count)
+    if args.count > 1 or (explicit_workers and args.workers > 1):
         return cmd_run_swarm(args, log)
     given = [f"--{o.replace('_', '-')}" for o in SWARM_OPTIONS if getattr(args, o) is not None]
     if given:
