@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import hashlib
 import inspect
-import os
 import shutil
 import types
 import warnings
@@ -73,29 +72,44 @@ release and the one before it run side by side, without the cache growing with e
 upgrade."""
 
 
+def _used_marker(path: Path) -> Path:
+    return path.with_name(path.name + ".used")
+
+
 def mark_used(path: Path) -> None:
-    """Note that the cache entry ``path`` (a file or folder) was used now (its mtime)."""
+    """Note that the cache entry ``path`` (a file or folder) was used now: the mtime of a
+    marker beside it (``NAME.used``), not of the entry itself, whose mtime older numba
+    versions take as part of their cache stamp."""
     try:
-        os.utime(path)
+        _used_marker(path).touch()
     except OSError:
         pass
 
 
+def _last_used(path: Path) -> float:
+    try:
+        return _used_marker(path).stat().st_mtime
+    except OSError:
+        return path.stat().st_mtime
+
+
 def prune_versions(cache: Path, prefix: str, keep: int = KEEP_VERSIONS) -> list[Path]:
     """Remove all but the ``keep`` most recently used entries ``cache/prefix*`` (files or
-    folders, by mtime: :func:`mark_used`) and numba's files for each removed one in
-    ``cache/__pycache__`` (named after its stem). Returns what was removed; failures are
-    ignored (another process may be pruning too)."""
+    folders, by :func:`mark_used`, else their mtime), with their markers and numba's files
+    for each in ``cache/__pycache__`` (named after its stem). Returns what was removed;
+    failures are ignored (another process may be pruning too)."""
     try:
         entries = [p for p in cache.iterdir() if p.name.startswith(prefix)
-                   and not p.name.endswith(".tmp")]
-        entries.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+                   and not p.name.endswith((".tmp", ".used"))]
+        entries.sort(key=_last_used, reverse=True)
     except OSError:
         return []
     removed = []
     for old in entries[keep:]:
         numba_files = list((cache / "__pycache__").glob(f"{old.stem}.*"))
-        for p in [old, *numba_files]:
+        for p in [old, _used_marker(old), *numba_files]:
+            if not p.exists():
+                continue
             try:
                 if p.is_dir():
                     shutil.rmtree(p)
