@@ -33,7 +33,6 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
-import tempfile
 import warnings
 from pathlib import Path
 from types import ModuleType
@@ -118,22 +117,9 @@ def kernels() -> ModuleType:
         d = cache_dir()
         d.mkdir(parents=True, exist_ok=True)
         path = d / f"laws_{key}.py"
-        if not path.exists():  # written once: its stamp is numba's cache key
-            fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp")
-            with os.fdopen(fd, "w") as f:
-                f.write(_SOURCE.format(key=key))
-            try:
-                os.link(tmp, path)  # (another process may have written it meanwhile)
-            except FileExistsError:
-                pass
-            finally:
-                os.unlink(tmp)
-        name = f"_mavquad_laws_{key}"
-        spec = importlib.util.spec_from_file_location(name, path)
-        assert spec is not None and spec.loader is not None
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module  # (numba's cache re-imports the module by name)
-        spec.loader.exec_module(module)
+        from mavquad.flightcore.jitcache import load_generated, mark_used, prune_versions
+
+        module = load_generated(path, _SOURCE.format(key=key), f"_mavquad_laws_{key}")
         cached = all(any((d / "__pycache__").glob(f"{path.stem}.{fn}-*.nbi"))
                      for fn in ("pid_update", "backstepping_update", "smc_update", "mix"))
         if not cached:  # compile: the helpers the laws call must be known to numba first
@@ -144,8 +130,6 @@ def kernels() -> ModuleType:
 
             common.make_jitable()
         _warm_up(module)  # (from numba's disk cache when cached: no compiler set-up)
-        from mavquad.flightcore.jitcache import mark_used, prune_versions
-
         mark_used(path)
         prune_versions(d, "laws_")
         _kernels = module

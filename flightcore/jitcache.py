@@ -30,8 +30,11 @@ with plain ``cache=True`` would share (and keep invalidating) that index.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import inspect
+import os
 import shutil
+import sys
 import types
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -70,6 +73,35 @@ KEEP_VERSIONS = 4
 """Versions of each generated cache entry kept (the most recently used): enough for a
 release and the one before it run side by side, without the cache growing with every
 upgrade."""
+
+
+def load_generated(path: Path, text: str, name: str) -> types.ModuleType:
+    """The module ``text`` written to ``path`` and imported as ``name``: the one way the
+    project loads code it generates for numba (the laws' entry points, the batch kernels).
+
+    The file's name carries a hash of the sources ``text`` comes from, so numba's cache
+    beside it (``__pycache__``, ``cache=True``) can never hand back code compiled from
+    other sources. The file is written only when missing or different (atomically:
+    another process sees the old file or the new one, never a half-written one), because
+    rewriting it would change its mtime, part of older numba versions' cache stamp. The
+    module is registered in ``sys.modules`` under ``name``, as numba's cache re-imports it
+    by name."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        current = path.read_text()
+    except OSError:
+        current = None
+    if current != text:
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load the generated module {path}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
 
 
 def _used_marker(path: Path) -> Path:

@@ -20,7 +20,6 @@ that matters.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import sys
 import time
@@ -94,25 +93,15 @@ def kernel(law: str) -> ModuleType:
         raise RuntimeError(f"{_TEMPLATE} lost its law import line")
     text = text.replace(_TEMPLATE_LINE, f"from mavquad.flightcore.laws import {LAW_MODULES[law]} "
                         f"as law\n")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not path.exists() or path.read_text() != text:
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)  # atomic: concurrent workers see a whole file
-    from mavquad.flightcore.jitcache import mark_used, prune_versions
+    from mavquad.flightcore.jitcache import load_generated, mark_used, prune_versions
 
-    mark_used(path.parent)
-    prune_versions(cache_dir(), "batch-")
     if not os.environ.get("NUMBA_CACHE_DIR") and not any(
             (path.parent / "__pycache__").glob(f"{path.stem}.fly-*.nbi")):
         print(f"mavquad: compiling the batch kernel for {law} (once per release and "
               "machine; about a minute)", file=sys.stderr, flush=True)
-    name = f"_mavquad_batch_{law}_{digest}"
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
+    mod = load_generated(path, text, f"_mavquad_batch_{law}_{digest}")
+    mark_used(path.parent)
+    prune_versions(cache_dir(), "batch-")
     _loaded[key] = mod
     return mod
 
