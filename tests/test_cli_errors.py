@@ -257,12 +257,26 @@ def test_plot_into_a_missing_directory_makes_it(tmp_path, flight_tlog) -> None:
 # --------------------------------------------------------------------------- links
 
 
+def _own_links(*which: str) -> list[str]:
+    """``--out``/``--listen`` on free loopback ports instead of the defaults (14550, 14540,
+    14560), which another program on the machine may hold."""
+    from mavquad.pytest_plugin import free_udp_ports
+
+    ports = free_udp_ports(len(which))
+    kind = {"out": "udpout", "listen": "udpin"}
+    return [a for w, p in zip(which, ports, strict=True)
+            for a in (f"--{w}", f"{kind[w]}:127.0.0.1:{p}")]
+
+
 def test_links_that_cannot_be_opened() -> None:
-    _refused(_cli("run", *RUN_QUICK[1:], "--out", "udp:no.such.host.invalid:31550"),
+    _refused(_cli("run", *RUN_QUICK[1:], "--out", "udp:no.such.host.invalid:31550",
+                  *_own_links("listen")),
              "--out", "cannot resolve host 'no.such.host.invalid'")
-    _refused(_cli("run", *RUN_QUICK[1:], "--listen", "udp:999.0.0.1:30951"),
+    _refused(_cli("run", *RUN_QUICK[1:], "--listen", "udp:999.0.0.1:30951",
+                  *_own_links("out")),
              "--listen", "cannot resolve host '999.0.0.1'")
-    _refused(_cli("run", *RUN_QUICK[1:], "--serial", "/dev/nonexistent"),
+    _refused(_cli("run", *RUN_QUICK[1:], "--serial", "/dev/nonexistent",
+                  *_own_links("out", "listen")),
              "--serial", "/dev/nonexistent", "No such file or directory")
 
 
@@ -272,12 +286,14 @@ def test_a_port_in_use_is_refused() -> None:
         tcp.bind(("127.0.0.1", 0))
         tcp.listen()
         port = tcp.getsockname()[1]
-        _refused(_cli("run", *RUN_QUICK[1:], "--tcp", f"127.0.0.1:{port}"),
+        _refused(_cli("run", *RUN_QUICK[1:], "--tcp", f"127.0.0.1:{port}",
+                      *_own_links("out", "listen")),
                  f"--tcp: tcpin:127.0.0.1:{port}", f"port {port} is already in use")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
         udp.bind(("127.0.0.1", 0))
         port = udp.getsockname()[1]
-        _refused(_cli("run", *RUN_QUICK[1:], "--listen", f"udp:127.0.0.1:{port}"),
+        _refused(_cli("run", *RUN_QUICK[1:], "--listen", f"udp:127.0.0.1:{port}",
+                      *_own_links("out")),
                  "--listen", f"port {port} is already in use")
 
 
