@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import sys
 import warnings
 from pathlib import Path
 from types import ModuleType
@@ -117,15 +116,19 @@ def kernels() -> ModuleType:
         d = cache_dir()
         d.mkdir(parents=True, exist_ok=True)
         path = d / f"laws_{key}.py"
-        from mavquad.flightcore.jitcache import load_generated, mark_used, prune_versions
+        from mavquad.flightcore.jitcache import (
+            load_generated,
+            mark_used,
+            on_disk,
+            prune_versions,
+            say_compiling,
+        )
 
         module = load_generated(path, _SOURCE.format(key=key), f"_mavquad_laws_{key}")
-        cached = all(any((d / "__pycache__").glob(f"{path.stem}.{fn}-*.nbi"))
-                     for fn in ("pid_update", "backstepping_update", "smc_update", "mix"))
-        if not cached:  # compile: the helpers the laws call must be known to numba first
-            if not os.environ.get("NUMBA_CACHE_DIR"):  # (elsewhere: cannot tell)
-                print("mavquad: compiling the control laws for this machine (once after "
-                      "installing or changing them; 10-20 s)", file=sys.stderr, flush=True)
+        if not on_disk(path, ("pid_update", "backstepping_update", "smc_update", "mix")):
+            # compile: the helpers the laws call must be known to numba first
+            say_compiling("the control laws for this machine (once after installing or "
+                          "changing them; 10-20 s)")
             from mavquad.flightcore.laws import common
 
             common.make_jitable()

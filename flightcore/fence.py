@@ -302,19 +302,28 @@ class Fence:
         return max((self.distances_m.get(b, 0.0) for b, _ in FENCE_NAMES if mask & b),
                    default=0.0)
 
+    def breaches_at(self, cfg: FenceConfig, point_nwu_m: tuple[float, float, float],
+                    home_nwu_m: tuple[float, float, float]) -> int:
+        """The enabled fences ``point_nwu_m`` is outside of (bitmask; 0: inside them all),
+        computed afresh: FENCE_ALT_MAX above home, the circle around home, the polygon
+        zones."""
+        enabled = self.enabled_fences(cfg)
+        x, y, z = point_nwu_m
+        out = 0
+        if enabled & TYPE_ALT_MAX and z - home_nwu_m[2] >= cfg.alt_max_m:
+            out |= TYPE_ALT_MAX
+        if enabled & TYPE_CIRCLE and math.hypot(x - home_nwu_m[0], y - home_nwu_m[1]) \
+                >= cfg.radius_m:
+            out |= TYPE_CIRCLE
+        if enabled & TYPE_POLYGON and self.geometry.breached((x, y)):
+            out |= TYPE_POLYGON
+        return out
+
     def destination_within(self, cfg: FenceConfig, point_nwu_m: tuple[float, float, float],
                            home_nwu_m: tuple[float, float, float]) -> bool:
         """``point_nwu_m`` lies inside every enabled fence (AC_Fence::
-        check_destination_within_fence: below FENCE_ALT_MAX above home, inside the
-        circle around home, inside the polygon zones); True with no fence enabled."""
-        enabled = self.enabled_fences(cfg)
-        x, y, z = point_nwu_m
-        if enabled & TYPE_ALT_MAX and z - home_nwu_m[2] >= cfg.alt_max_m:
-            return False
-        if enabled & TYPE_CIRCLE and math.hypot(x - home_nwu_m[0], y - home_nwu_m[1]) \
-                >= cfg.radius_m:
-            return False
-        return not (enabled & TYPE_POLYGON and self.geometry.breached((x, y)))
+        check_destination_within_fence); True with no fence enabled."""
+        return self.breaches_at(cfg, point_nwu_m, home_nwu_m) == 0
 
     def prearm_failure(self, cfg: FenceConfig, pos_nwu_m: tuple[float, float, float] | None,
                        home_nwu_m: tuple[float, float, float]) -> str:
@@ -333,17 +342,7 @@ class Fence:
         if cfg.types & TYPE_CIRCLE and cfg.radius_m < cfg.margin_m:
             return "Circle FENCE_MARGIN is greater than FENCE_RADIUS"
         # (computed afresh for the home that arming sets, not from the last check)
-        breached = 0
-        if pos_nwu_m is not None:
-            enabled = self.enabled_fences(cfg)
-            x, y, z = pos_nwu_m
-            if enabled & TYPE_ALT_MAX and z - home_nwu_m[2] >= cfg.alt_max_m:
-                breached |= TYPE_ALT_MAX
-            if enabled & TYPE_CIRCLE and math.hypot(x - home_nwu_m[0], y - home_nwu_m[1]) \
-                    >= cfg.radius_m:
-                breached |= TYPE_CIRCLE
-            if enabled & TYPE_POLYGON and self.geometry.breached((x, y)):
-                breached |= TYPE_POLYGON
+        breached = self.breaches_at(cfg, pos_nwu_m, home_nwu_m) if pos_nwu_m is not None else 0
         if breached:
             return f"Vehicle breaching {fence_names(breached)}"
         # (FENCE_ALT_MIN, not modelled, at its default of -10 m)

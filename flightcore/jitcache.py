@@ -104,6 +104,23 @@ def load_generated(path: Path, text: str, name: str) -> types.ModuleType:
     return module
 
 
+def on_disk(path: Path, functions: Iterable[str]) -> bool:
+    """numba's cache holds an index for each of ``functions`` of the generated module
+    ``path`` (``__pycache__`` beside it). False where ``NUMBA_CACHE_DIR`` puts the cache
+    elsewhere: then it cannot be told."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return False
+    pyc = path.parent / "__pycache__"
+    return all(any(pyc.glob(f"{path.stem}.{fn}-*.nbi")) for fn in functions)
+
+
+def say_compiling(what: str) -> None:
+    """One line on stderr before a cold compile (where it can be told:
+    :func:`on_disk`), so that the wait is explained."""
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        print(f"mavquad: compiling {what}", file=sys.stderr, flush=True)
+
+
 def _used_marker(path: Path) -> Path:
     return path.with_name(path.name + ".used")
 

@@ -540,9 +540,8 @@ class FtpServer:
             sess.last_s = now
             self._send_payload(src, sess.last_reply)
             return
-        if sess.last_request == payload and any(j.session is sess and j.request == payload
-                                                and j.opcode == OP_CALC_FILE_CRC32
-                                                for j in self._jobs):
+        if any(j.session is sess and j.opcode == OP_CALC_FILE_CRC32 and j.request == payload
+               for j in self._jobs):
             sess.last_s = now
             return  # asked again while its CRC is being computed: the answer is coming
         self._request = payload
@@ -671,7 +670,6 @@ class FtpServer:
         f = _Open(path, fd=fd, size=0)
         self._start_job(_Job(sess, sess.src, OP_CALC_FILE_CRC32, (seq + 1) & 0xFFFF, 0,
                              crc_file=f))
-        sess.last_request, sess.last_reply = self._request, None
         return None
 
     def _param_file(self, query: str, path: str) -> bytes:

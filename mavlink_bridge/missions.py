@@ -264,6 +264,8 @@ def flight_item(fc_seq: int, raw: RawItem, origin: frames.GeoOrigin) -> MissionI
 def _result_for_reason(reason: str) -> int:
     """A MAV_MISSION_RESULT for one of validate_mission's reasons."""
     r = reason.lower()
+    if "mission running" in r:  # (FlightController.mission_refusal: not cleared in AUTO)
+        return M.MAV_MISSION_ERROR
     if "from home" in r:  # the envelope's horizontal limit
         return M.MAV_MISSION_INVALID_PARAM5_X
     if "jump" in r:
@@ -510,7 +512,7 @@ class MissionService:
             return
         reason = self.fc.mission_refusal(fitems)
         if reason:  # (before the file is written: it must hold what is in force)
-            done(M.MAV_MISSION_ERROR if not fitems else _result_for_reason(reason), reason)
+            done(_result_for_reason(reason), reason)
             return
         path = self.mission_file
         if path is None:
@@ -545,8 +547,7 @@ class MissionService:
             return
         r = self.fc.set_mission(fitems)
         if not r.ok:
-            done(M.MAV_MISSION_ERROR if not fitems else _result_for_reason(r.reason),
-                 r.reason)
+            done(_result_for_reason(r.reason), r.reason)
             return
         self.items = list(raws)
         done(M.MAV_MISSION_ACCEPTED, "")

@@ -128,9 +128,9 @@ def default_state_file(params_file: Path | None, key_file: Path | None) -> Path 
 
 class SigningParser(M.MAVLink):
     """pymavlink's parser, with the signature compared before the stream timestamp is
-    recorded, a timestamp more than ``future_margin_s`` ahead of the wall clock refused
-    (it would raise the vehicle's clock and lock out every new stream), and the reason
-    of the last refusal kept in ``refusal``."""
+    recorded, a timestamp later than ``latest()`` (:meth:`Signing.latest_acceptable`)
+    refused (it would raise the vehicle's timestamp and lock out every new stream), and
+    the reason of the last refusal kept in ``refusal``."""
 
     def __init__(self, *args: Any, latest: Callable[[], int] = latest_acceptable,
                  **kwargs: Any) -> None:

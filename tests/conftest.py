@@ -16,7 +16,10 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from importlib import metadata
+
+import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported anywhere
 
@@ -36,3 +39,18 @@ def pytest_sessionstart(session: object) -> None:
 
     if compiled.use_compiled():
         compiled.kernels_or_none()
+
+
+@pytest.fixture
+def registry() -> Iterator[None]:
+    """Whatever a test registers (a plug-in controller) is gone afterwards: other tests,
+    in the same process when pytest runs without xdist, count or iterate the built-ins."""
+    from mavquad.flightcore.controllers import plugins
+    from mavquad.flightcore.controllers.base import REGISTRY
+
+    saved, loaded = dict(REGISTRY), dict(plugins._LOADED)
+    yield
+    REGISTRY.clear()
+    REGISTRY.update(saved)
+    plugins._LOADED.clear()
+    plugins._LOADED.update(loaded)

@@ -255,7 +255,7 @@ def test_divergence_is_caught_as_the_single_vehicle_catches_it() -> None:
     assert reasons[2] == "could not start: Leaning"
 
 
-def test_a_plugin_controller_flies_its_plain_path() -> None:
+def test_a_plugin_controller_flies_its_plain_path(registry: None) -> None:
     from mavquad.flightcore.controllers import plugins
 
     plugins.load_plugin(str(ROOT / "examples" / "pd_controller.py"))

@@ -11,7 +11,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -24,17 +23,6 @@ from mavquad.simulation import SimConfig, Simulation
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "pd_controller.py"
-
-
-@pytest.fixture
-def registry() -> Iterator[None]:
-    """Whatever a test registers is gone afterwards (other tests count the built-ins)."""
-    saved, loaded = dict(REGISTRY), dict(plugins._LOADED)
-    yield
-    REGISTRY.clear()
-    REGISTRY.update(saved)
-    plugins._LOADED.clear()
-    plugins._LOADED.update(loaded)
 
 
 @pytest.fixture

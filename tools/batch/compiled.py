@@ -21,7 +21,6 @@ that matters.
 from __future__ import annotations
 
 import os
-import sys
 import time
 from pathlib import Path
 from types import ModuleType
@@ -93,12 +92,17 @@ def kernel(law: str) -> ModuleType:
         raise RuntimeError(f"{_TEMPLATE} lost its law import line")
     text = text.replace(_TEMPLATE_LINE, f"from mavquad.flightcore.laws import {LAW_MODULES[law]} "
                         f"as law\n")
-    from mavquad.flightcore.jitcache import load_generated, mark_used, prune_versions
+    from mavquad.flightcore.jitcache import (
+        load_generated,
+        mark_used,
+        on_disk,
+        prune_versions,
+        say_compiling,
+    )
 
-    if not os.environ.get("NUMBA_CACHE_DIR") and not any(
-            (path.parent / "__pycache__").glob(f"{path.stem}.fly-*.nbi")):
-        print(f"mavquad: compiling the batch kernel for {law} (once per release and "
-              "machine; about a minute)", file=sys.stderr, flush=True)
+    if not on_disk(path, ("fly",)):
+        say_compiling(f"the batch kernel for {law} (once per release and machine; about a "
+                      "minute)")
     mod = load_generated(path, text, f"_mavquad_batch_{law}_{digest}")
     mark_used(path.parent)
     prune_versions(cache_dir(), "batch-")
