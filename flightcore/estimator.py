@@ -5,8 +5,10 @@ Two estimators share the :class:`Estimator` interface:
 - :class:`TruthEstimator` passes on the true state that the "perfect sensing" sensor model
   puts in ``frame.truth`` (the thesis's controllers are fed the true state);
 - :class:`ComplementaryEstimator`, fixed-gain complementary filters on the IMU, barometer,
-  magnetometer and GPS samples, cheap enough for a 400 Hz loop in pure Python (a few µs a
-  tick: scalar ``math`` only).
+  magnetometer and GPS samples. Their arithmetic is ``flightcore/laws/estimation.py``
+  (plain functions over arrays, compiled by numba where it is installed, the batch
+  kernel's too); the class holds one vehicle's arrays and turns a
+  :class:`~mavquad.flightcore.types.SensorFrame` into that module's sample layout.
 
 Frames (SPEC §2): earth NWU, body FLU, thesis Euler angles (φ, ϑ, ψ) with
 C = Rz(ψ)·Ry(ϑ)·Rx(φ) (eq. 2.4) mapping body to earth; positive ϑ is nose down. At rest an
@@ -20,26 +22,35 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
+from mavquad.flightcore.laws import estimation as core
+from mavquad.flightcore.laws.records import (
+    M_ALT,
+    M_AX,
+    M_AY,
+    M_AZ,
+    M_BARO,
+    M_BX,
+    M_BY,
+    M_BZ,
+    M_GPS,
+    M_GPS_T,
+    M_GPS_VX,
+    M_GPS_VY,
+    M_GPS_VZ,
+    M_GPS_X,
+    M_GPS_Y,
+    M_GPS_Z,
+    M_GX,
+    M_GY,
+    M_GZ,
+    M_IMU,
+    M_MAG,
+    M_T,
+    N_M,
+)
 from mavquad.flightcore.types import SensorFrame, StateEstimate
-
-_TWO_PI = 2.0 * math.pi
-_EPS_S = 1e-6
-
-
-def _wrap(a: float) -> float:
-    """Wrap an angle to (−π, π] (for angles already within a turn or two of it)."""
-    while a > math.pi:
-        a -= _TWO_PI
-    while a <= -math.pi:
-        a += _TWO_PI
-    return a
-
-
-def _aligning(active: bool, err: float, threshold: float) -> bool:
-    """Hysteresis of the align gains: on above ``threshold``, off below half of it."""
-    return err > (0.5 * threshold if active else threshold)
 
 
 @runtime_checkable
@@ -281,19 +292,8 @@ class ComplementaryEstimator:
     into true ones; ``gravity_mss`` is the g the accelerometer reads at rest.
     """
 
-    __slots__ = (
-        "gains", "gravity_mss", "mag_declination_rad", "_inv_gate_g",
-        "_phi", "_th", "_psi", "_bgx", "_bgy", "_bgz",
-        "_p", "_q", "_r", "_phid", "_thd", "_psid", "_cphi", "_cth",
-        "_z", "_vz", "_baz", "_x", "_y", "_vx", "_vy", "_axe", "_aye", "_aze", "_sx", "_sy",
-        "_att_init", "_imu_attn", "_warm", "_t_imu0", "_n_imu", "_t_imu",
-        "_mag_init", "_t_mag0", "_n_mag", "_t_mag",
-        "_alt_init", "_t_baro0", "_t_baro",
-        "_pos_init", "_t_gps0", "_t_gps", "_t_gps_meas", "_gps_aid", "_gcphi", "_gcth",
-        "_base", "_rlx", "_rly", "_galign", "_elp", "_malign",
-        "_att_ok", "_alt_ok", "_pos_ok", "_check_t", "_hist", "_hi", "_pos_ratio",
-        "_vel_ratio", "_hgt_ratio", "_mag_ratio",
-    )
+    __slots__ = ("gains", "gravity_mss", "mag_declination_rad", "compiled", "_es", "_hist",
+                 "_gn", "_m", "_out", "_update", "_tolist")
 
     def __init__(
         self,
@@ -301,14 +301,42 @@ class ComplementaryEstimator:
         *,
         gravity_mss: float = 9.81,
         mag_declination_rad: float = 0.0,
+        compiled: bool | None = None,
     ) -> None:
         self.gains = gains if gains is not None else EstimatorGains()
         if self.gains.history_len < 2:
             raise ValueError("history_len must be >= 2")
         self.gravity_mss = float(gravity_mss)
         self.mag_declination_rad = float(mag_declination_rad)
-        gate = self.gains.acc_gate * self.gravity_mss
-        self._inv_gate_g = 1.0 / gate if gate > 0.0 else math.inf
+        gn = core.gains_array(self.gains, self.gravity_mss, self.mag_declination_rad)
+        n_hist = self.gains.history_len * core.N_H
+        kernels = None
+        if compiled is None or compiled:
+            from mavquad.flightcore.compiled import kernels_or_none, use_compiled
+
+            if compiled or use_compiled():
+                kernels = kernels_or_none()
+        self.compiled = kernels is not None
+        """The numba compilation of ``laws.estimation.update`` runs (else the plain
+        function on Python lists: the same arithmetic, bit for bit)."""
+        if kernels is not None:
+            import numpy as np
+
+            self._es: Any = np.zeros(core.N_E)
+            self._hist: Any = np.zeros(n_hist)
+            self._gn: Any = np.array(gn)
+            self._m: Any = np.zeros(N_M)
+            self._out: Any = np.zeros(core.N_O)
+            self._update = kernels.estimator_update
+            self._tolist = self._out.tolist
+        else:
+            self._es = [0.0] * core.N_E
+            self._hist = [0.0] * n_hist
+            self._gn = gn
+            self._m = [0.0] * N_M
+            self._out = [0.0] * core.N_O
+            self._update = core.update
+            self._tolist = self._out.copy
         self.reset()
 
     @property
@@ -316,494 +344,85 @@ class ComplementaryEstimator:
         return "complementary"
 
     def reset(self) -> None:
-        self._phi = self._th = self._psi = 0.0
-        self._bgx = self._bgy = self._bgz = 0.0
-        self._p = self._q = self._r = 0.0
-        self._phid = self._thd = self._psid = 0.0
-        self._cphi = self._cth = self._gcphi = self._gcth = 0.0
-        self._z = self._vz = self._baz = 0.0
-        self._x = self._y = self._vx = self._vy = 0.0
-        self._axe = self._aye = self._aze = 0.0
-        self._sx = self._sy = 0.0
-        self._rlx = self._rly = self._elp = 0.0
-        self._galign = self._malign = False
-        self._att_init = self._warm = self._mag_init = False
-        self._imu_attn = True  # the next IMU sample initialises the attitude
-        self._alt_init = self._pos_init = self._gps_aid = False
-        self._att_ok = self._alt_ok = self._pos_ok = False
-        self._pos_ratio = self._vel_ratio = self._hgt_ratio = self._mag_ratio = 0.0
-        self._t_imu0 = self._t_imu = self._t_mag0 = self._t_mag = 0.0
-        self._n_imu = self._n_mag = 0
-        self._t_baro0 = self._t_baro = self._t_gps0 = self._t_gps = self._t_gps_meas = 0.0
-        self._base: tuple[float, float, float, float, float] | None = None
-        self._check_t = math.inf
-        # (t, x, y, ẋ, ẏ, Sx, Sy) per tick, a ring
-        self._hist: list[tuple[float, float, float, float, float, float, float]] = [
-            (-math.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        ] * self.gains.history_len
-        self._hi = 0
+        core.reset(self._es, self._hist)
 
     # ------------------------------------------------------------------ inspection
     @property
     def gyro_bias_flu_rads(self) -> tuple[float, float, float]:
         """The learned gyro bias [rad/s]."""
-        return (self._bgx, self._bgy, self._bgz)
+        es = self._es
+        return (float(es[core.E_BGX]), float(es[core.E_BGY]), float(es[core.E_BGZ]))
 
     @property
     def accel_bias_up_mss(self) -> float:
         """The learned vertical (earth-frame) accelerometer bias [m/s²]."""
-        return self._baz
+        return float(self._es[core.E_BAZ])
 
     @property
     def pos_test_ratio(self) -> float:
         """The last fix's horizontal position innovation over ``gps_gate_m`` [-]: above 1
         the fix was rejected (ArduPilot's EKF reports the same ratio as its position
         "variance"; FS_EKF_THRESH is compared with it)."""
-        return self._pos_ratio
+        return float(self._es[core.E_POS_RATIO])
 
     @property
     def vel_test_ratio(self) -> float:
         """The last fix's horizontal velocity innovation over ``gps_vel_gate_ms`` [-]
         (reported in EKF_STATUS_REPORT.velocity_variance, as EKF3's √(test ratio))."""
-        return self._vel_ratio
+        return float(self._es[core.E_VEL_RATIO])
 
     @property
     def hgt_test_ratio(self) -> float:
         """The last baro sample's altitude innovation over ``baro_gate_m`` [-]."""
-        return self._hgt_ratio
+        return float(self._es[core.E_HGT_RATIO])
 
     @property
     def mag_test_ratio(self) -> float:
         """The last magnetometer sample's heading innovation over ``mag_gate_rad`` [-]."""
-        return self._mag_ratio
+        return float(self._es[core.E_MAG_RATIO])
 
     @property
     def gps_aided(self) -> bool:
         """True while roll/pitch are referenced to GPS rather than to the accelerometer."""
-        return self._gps_aid
+        return bool(self._es[core.E_GPS_AID])
 
     # ------------------------------------------------------------------ the tick
     def update(self, frame: SensorFrame, dt_s: float) -> StateEstimate:
         """Predict by ``dt_s`` with this tick's IMU sample (or the last one), then fuse the
-        magnetometer, barometer and GPS samples of ``frame``."""
-        t = frame.t_s
+        magnetometer, barometer and GPS samples of ``frame`` (``laws.estimation.update``)."""
+        m = self._m
+        m[M_T] = frame.t_s
         imu = frame.imu
-        phi = self._phi
-        th = self._th
         if imu is not None:
-            if self._imu_attn:  # first sample, or the first after a gap
-                self._imu_back(imu.accel_flu_mss, t)
-                phi = self._phi
-                th = self._th
-            gx, gy, gz = imu.gyro_flu_rads
-            ax, ay, az = imu.accel_flu_mss
-            p = gx - self._bgx
-            q = gy - self._bgy
-            r = gz - self._bgz
-            psi = self._psi
-            sph = math.sin(phi)
-            cph = math.cos(phi)
-            sth = math.sin(th)
-            cth = math.cos(th)
-            sps = math.sin(psi)
-            cps = math.cos(psi)
-            if -1e-3 < cth < 1e-3:  # gimbal lock of the Euler kinematics: keep finite
-                cth = 1e-3 if cth >= 0.0 else -1e-3
-            u = q * sph + r * cph
-            phid = p + u * sth / cth
-            thd = q * cph - r * sph
-            psid = u / cth
-            if self._gps_aid:
-                c_phi = self._gcphi
-                c_th = self._gcth
-            else:
-                c_phi, c_th = self._level(ax, ay, az, phi, th, sph, cph, t, dt_s)
-            # specific force to NWU (rows of C), minus gravity and the vertical bias
-            r12 = sph * sth
-            r13 = cph * sth
-            axe = cps * cth * ax + (cps * r12 - sps * cph) * ay + (cps * r13 + sps * sph) * az
-            aye = sps * cth * ax + (sps * r12 + cps * cph) * ay + (sps * r13 - cps * sph) * az
-            aze = -sth * ax + cth * sph * ay + cth * cph * az - self.gravity_mss - self._baz
-            self._p = p
-            self._q = q
-            self._r = r
-            self._phid = phid
-            self._thd = thd
-            self._psid = psid
-            self._cphi = c_phi
-            self._cth = c_th
-            self._axe = axe
-            self._aye = aye
-            self._aze = aze
-            self._t_imu = t
+            m[M_IMU] = 1.0
+            m[M_GX], m[M_GY], m[M_GZ] = imu.gyro_flu_rads
+            m[M_AX], m[M_AY], m[M_AZ] = imu.accel_flu_mss
         else:
-            if self._att_init and t - self._t_imu > self.gains.imu_timeout_s:
-                self._imu_lost()
-            phid = self._phid
-            thd = self._thd
-            psid = self._psid
-            c_phi = self._cphi
-            c_th = self._cth
-            axe = self._axe
-            aye = self._aye
-            aze = self._aze
-
-        # ---- predict
-        h = dt_s
-        phi += (phid + c_phi) * h
-        th += (thd + c_th) * h
-        psi = self._psi + psid * h
-        if psi > math.pi:
-            psi -= _TWO_PI
-        elif psi <= -math.pi:
-            psi += _TWO_PI
-        if phi > math.pi:
-            phi -= _TWO_PI
-        elif phi <= -math.pi:
-            phi += _TWO_PI
-        self._phi = phi
-        self._th = th
-        self._psi = psi
-        hh = 0.5 * h * h
-        vz = self._vz
-        self._z += vz * h + aze * hh
-        self._vz = vz + aze * h
-        vx = self._vx
-        vy = self._vy
-        self._x += vx * h + axe * hh
-        self._y += vy * h + aye * hh
-        self._vx = vx + axe * h
-        self._vy = vy + aye * h
-        self._sx += axe * h
-        self._sy += aye * h
-
-        # ---- fuse the slower sensors
-        if frame.mag is not None:
-            self._fuse_mag(frame.mag.field_flu_gauss, t)
-        if frame.baro is not None:
-            self._fuse_baro(frame.baro.alt_m, t)
-        if frame.gps is not None:
-            gps = frame.gps
-            self._fuse_gps(gps.t_s, gps.pos_nwu_m, gps.vel_nwu_ms, t)
-        if t >= self._check_t:
-            self._check_health(t)
-
-        # ---- history for the GPS latency
-        i = self._hi
-        self._hist[i] = (t, self._x, self._y, self._vx, self._vy, self._sx, self._sy)
-        i += 1
-        self._hi = 0 if i == len(self._hist) else i
-
+            m[M_IMU] = 0.0
+        mag = frame.mag
+        if mag is not None:
+            m[M_MAG] = 1.0
+            m[M_BX], m[M_BY], m[M_BZ] = mag.field_flu_gauss
+        else:
+            m[M_MAG] = 0.0
+        baro = frame.baro
+        if baro is not None:
+            m[M_BARO] = 1.0
+            m[M_ALT] = baro.alt_m
+        else:
+            m[M_BARO] = 0.0
+        gps = frame.gps
+        if gps is not None:
+            m[M_GPS] = 1.0
+            m[M_GPS_T] = gps.t_s
+            m[M_GPS_X], m[M_GPS_Y], m[M_GPS_Z] = gps.pos_nwu_m
+            m[M_GPS_VX], m[M_GPS_VY], m[M_GPS_VZ] = gps.vel_nwu_ms
+        else:
+            m[M_GPS] = 0.0
+        self._update(self._es, self._hist, self._gn, m, dt_s, self._out)
+        o = self._tolist()
         return StateEstimate(
-            t,
-            (self._x, self._y, self._z),
-            (self._vx, self._vy, self._vz),
-            (self._phi, self._th, self._psi),
-            (phid, thd, psid),
-            (self._p, self._q, self._r),
-            (axe, aye, aze),
-            self._att_ok,
-            self._alt_ok,
-            self._pos_ok,
+            frame.t_s, (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8]),
+            (o[9], o[10], o[11]), (o[12], o[13], o[14]), (o[15], o[16], o[17]),
+            o[18] != 0.0, o[19] != 0.0, o[20] != 0.0,
         )
-
-    # ------------------------------------------------------------------ attitude
-    def _init_attitude(self, accel: tuple[float, float, float], t: float) -> None:
-        ax, ay, az = accel
-        self._phi = math.atan2(ay, az)
-        self._th = math.atan2(-ax, math.sqrt(ay * ay + az * az))
-        self._att_init = True
-        self._warm = True
-        self._t_imu0 = t
-        self._n_imu = 0
-        self._check_t = min(self._check_t, t + self.gains.attitude_settle_s)
-
-    def _level(
-        self, ax: float, ay: float, az: float, phi: float, th: float, sph: float, cph: float,
-        t: float, dt_s: float,
-    ) -> tuple[float, float]:
-        """Accelerometer levelling: the roll and pitch correction rates [rad/s]; also
-        learns the gyro bias from them."""
-        gains = self.gains
-        warm = self._warm
-        if warm:
-            # during the settle time the tilt is the running mean of the accelerometer's,
-            # and the gyro bias is not learned (the corrections are not small yet)
-            self._n_imu += 1
-            if t - self._t_imu0 >= gains.attitude_settle_s or dt_s <= 0.0:
-                warm = self._warm = False
-        ayz = math.sqrt(ay * ay + az * az)
-        w = 1.0 - abs(math.sqrt(ax * ax + ayz * ayz) - self.gravity_mss) * self._inv_gate_g
-        if w <= 0.0:
-            return 0.0, 0.0
-        e_phi = _wrap(math.atan2(ay, az) - phi)
-        e_th = math.atan2(-ax, ayz) - th
-        k = gains.acc_tilt_gain * w
-        if warm:
-            k = max(k, 1.0 / (self._n_imu * dt_s))
-            return k * e_phi, k * e_th
-        # gyro bias: integral of the correction in body axes (φ̇ → p; ϑ̇ → q cφ, −r sφ)
-        kb = gains.gyro_bias_gain * w * dt_s
-        self._bgx -= kb * e_phi
-        kb *= e_th
-        self._bgy -= kb * cph
-        self._bgz += kb * sph
-        return k * e_phi, k * e_th
-
-    def _bias_step(self, dbx: float, dby: float, dbz: float) -> None:
-        """Subtract (dbx, dby, dbz) from the gyro bias and clamp it."""
-        lim = self.gains.gyro_bias_max_rads
-        self._bgx = min(lim, max(-lim, self._bgx - dbx))
-        self._bgy = min(lim, max(-lim, self._bgy - dby))
-        self._bgz = min(lim, max(-lim, self._bgz - dbz))
-
-    def _imu_back(self, accel: tuple[float, float, float], t: float) -> None:
-        self._imu_attn = False
-        if not self._att_init:
-            self._init_attitude(accel, t)
-        elif t - self._t_imu0 >= self.gains.attitude_settle_s:
-            self._att_ok = True  # after a gap: carry on from the predicted attitude
-            self._check_t = min(self._check_t, t + self.gains.imu_timeout_s)
-
-    def _imu_lost(self) -> None:
-        self._att_ok = False
-        self._imu_attn = True
-        self._p = self._q = self._r = 0.0
-        self._phid = self._thd = self._psid = 0.0
-        self._cphi = self._cth = 0.0
-        self._axe = self._aye = 0.0
-        self._aze = -self._baz
-
-    def _fuse_mag(self, m: tuple[float, float, float], t: float) -> None:
-        bx, by, bz = m
-        phi, th = self._phi, self._th
-        sph, cph = math.sin(phi), math.cos(phi)
-        sth, cth = math.sin(th), math.cos(th)
-        mhx = cth * bx + sth * (sph * by + cph * bz)
-        mhy = cph * by - sph * bz
-        if mhx * mhx + mhy * mhy < 1e-12:
-            return  # no horizontal field: no heading
-        psi_m = -self.mag_declination_rad - math.atan2(mhy, mhx)
-        gains = self.gains
-        if not self._mag_init:
-            self._mag_init = True
-            self._t_mag0 = self._t_mag = t
-            self._n_mag = 1
-            self._psi = _wrap(psi_m)
-            return
-        e = _wrap(psi_m - self._psi)
-        self._mag_ratio = abs(e) / gains.mag_gate_rad if gains.mag_gate_rad > 0.0 else 0.0
-        T = min(t - self._t_mag, 1.0)
-        self._t_mag = t
-        self._n_mag += 1
-        a = min(1.0, T / gains.align_tau_s) if gains.align_tau_s > 0.0 else 1.0
-        self._elp += a * (e - self._elp)
-        aligning = self._malign = _aligning(
-            self._malign, abs(self._elp), gains.align_threshold_rad
-        )
-        alpha = (gains.mag_align_gain if aligning else gains.mag_yaw_gain) * T
-        settling = t - self._t_mag0 < gains.attitude_settle_s
-        if settling:
-            alpha = max(alpha, 1.0 / self._n_mag)  # running mean while settling
-        self._psi = _wrap(self._psi + min(alpha, 1.0) * e)
-        if not (aligning or settling or self._warm):
-            # gyro bias from the heading correction (ψ̇ → p −sϑ, q sφ cϑ, r cφ cϑ)
-            kb = gains.gyro_bias_gain * T * e
-            self._bias_step(-kb * sth, kb * sph * cth, kb * cph * cth)
-
-    # ------------------------------------------------------------------ altitude
-    def _fuse_baro(self, alt_m: float, t: float) -> None:
-        gains = self.gains
-        if not self._alt_init:
-            self._alt_init = True
-            self._z = alt_m
-            self._vz = 0.0
-            self._t_baro0 = self._t_baro = t
-            self._check_t = min(self._check_t, t + gains.altitude_settle_s)
-            return
-        T = t - self._t_baro
-        self._t_baro = t
-        e = alt_m - self._z
-        self._hgt_ratio = abs(e) / gains.baro_gate_m if gains.baro_gate_m > 0.0 else 0.0
-        self._z += min(1.0, gains.baro_alt_gain * T) * e
-        self._vz += gains.baro_vel_gain * T * e
-        self._baz -= gains.baro_bias_gain * T * e
-
-    # ------------------------------------------------------------------ position
-    def _estimate_at(
-        self, t_m: float, now: float
-    ) -> tuple[float, float, float, float, float, float]:
-        """(x, y, ẋ, ẏ, Sx, Sy) as estimated at ``t_m`` (from the history ring)."""
-        if t_m >= now - _EPS_S:
-            return (self._x, self._y, self._vx, self._vy, self._sx, self._sy)
-        hist = self._hist
-        n = len(hist)
-        j = (self._hi - 1) % n
-        best = hist[j]
-        for _ in range(n):
-            best = hist[j]
-            if best[0] <= t_m + _EPS_S:
-                break
-            j = j - 1 if j > 0 else n - 1
-        if best[0] == -math.inf:  # no history yet
-            return (self._x, self._y, self._vx, self._vy, self._sx, self._sy)
-        d = t_m - best[0]  # 0 when the fix was measured on a tick, as the plant's are
-        return (
-            best[1] + best[3] * d, best[2] + best[4] * d, best[3], best[4],
-            best[5] + self._axe * d, best[6] + self._aye * d,
-        )
-
-    def _fuse_gps(
-        self,
-        t_m: float,
-        pos: tuple[float, float, float],
-        vel: tuple[float, float, float],
-        now: float,
-    ) -> None:
-        gains = self.gains
-        lag = max(0.0, now - t_m)
-        xm, ym, vxm, vym, sxm, sym = self._estimate_at(t_m, now)
-        if not self._pos_init:
-            self._t_gps = now
-            self._pos_ratio = 0.0
-            self._pos_init = True
-            self._t_gps0 = now
-            self._t_gps_meas = t_m
-            self._base = (t_m, vel[0], vel[1], sxm, sym)
-            self._check_t = min(self._check_t, now + gains.position_settle_s)
-            self._apply_xy(pos[0] - xm, pos[1] - ym, vel[0] - vxm, vel[1] - vym, t_m, lag)
-            return
-        T = t_m - self._t_gps_meas
-        if T <= 0.0:
-            return  # not a new fix (or a frozen receiver): does not keep the position
-        nx = pos[0] - xm
-        ny = pos[1] - ym
-        ratio = math.hypot(nx, ny) / gains.gps_gate_m if gains.gps_gate_m > 0.0 else 0.0
-        self._pos_ratio = ratio
-        if not ratio <= 1.0:  # a glitch (NaN too): rejected, the position is not kept
-            return
-        evx = vel[0] - vxm
-        evy = vel[1] - vym
-        if gains.gps_vel_gate_ms > 0.0:
-            self._vel_ratio = math.hypot(evx, evy) / gains.gps_vel_gate_ms
-        self._t_gps = now
-        self._t_gps_meas = t_m
-        T = min(T, 1.0)
-        kp = min(1.0, gains.gps_pos_gain * T)
-        kv = min(1.0, gains.gps_vel_gain * T)
-        kpv = gains.gps_pos_vel_gain * T
-        self._apply_xy(
-            kp * nx, kp * ny, kv * evx + kpv * nx, kv * evy + kpv * ny, t_m, lag,
-        )
-        self._gps_tilt(t_m, vel, sxm, sym)
-
-    def _apply_xy(
-        self, dx: float, dy: float, dvx: float, dvy: float, t_m: float, lag: float
-    ) -> None:
-        """Apply corrections valid at ``t_m`` to the current estimate and to the history
-        entries newer than ``t_m``."""
-        self._x += dx + dvx * lag
-        self._y += dy + dvy * lag
-        self._vx += dvx
-        self._vy += dvy
-        hist = self._hist
-        n = len(hist)
-        j = (self._hi - 1) % n
-        for _ in range(n):
-            tj, xj, yj, vxj, vyj, sxj, syj = hist[j]
-            if tj <= t_m + _EPS_S:
-                break
-            d = tj - t_m
-            hist[j] = (tj, xj + dx + dvx * d, yj + dy + dvy * d, vxj + dvx, vyj + dvy, sxj, syj)
-            j = j - 1 if j > 0 else n - 1
-
-    def _gps_tilt(
-        self, t_m: float, vel: tuple[float, float, float], sxm: float, sym: float
-    ) -> None:
-        """GPS aiding of roll/pitch (see the class docstring): sets the held correction
-        rates and learns the gyro bias from them."""
-        base = self._base
-        self._base = (t_m, vel[0], vel[1], sxm, sym)
-        gains = self.gains
-        if base is None or gains.gps_tilt_gain <= 0.0 or not self._att_init or self._warm:
-            return
-        T = t_m - base[0]
-        if not 0.0 < T <= 1.0:
-            return
-        g = self.gravity_mss
-        # mean acceleration error over the interval → tilt error (earth frame)
-        rx = -((vel[1] - base[2]) - (sym - base[4])) / (T * g)
-        ry = ((vel[0] - base[1]) - (sxm - base[3])) / (T * g)
-        lim = gains.gps_tilt_max_rad
-        rx = min(lim, max(-lim, rx))
-        ry = min(lim, max(-lim, ry))
-        phi, th, psi = self._phi, self._th, self._psi
-        cps, sps = math.cos(psi), math.sin(psi)
-        cth, sth = math.cos(th), math.sin(th)
-        if -1e-3 < cth < 1e-3:
-            return
-        rhx = cps * rx + sps * ry
-        rhy = -sps * rx + cps * ry
-        a = min(1.0, T / gains.align_tau_s) if gains.align_tau_s > 0.0 else 1.0
-        self._rlx += a * (rx - self._rlx)
-        self._rly += a * (ry - self._rly)
-        aligning = self._galign = _aligning(
-            self._galign, math.hypot(self._rlx, self._rly), gains.align_threshold_rad
-        )
-        k = gains.gps_align_gain if aligning else gains.gps_tilt_gain
-        self._gcphi = k * rhx / cth
-        self._gcth = k * rhy
-        self._gps_aid = True
-        if aligning:
-            return
-        # the same rotation in body axes, Cᵀ·ρ (ρ_z = 0), drives the gyro bias
-        cph, sph = math.cos(phi), math.sin(phi)
-        kb = gains.gyro_bias_gain * T
-        self._bias_step(
-            kb * cth * rhx,
-            kb * (sph * sth * rhx + cph * rhy),
-            kb * (cph * sth * rhx - sph * rhy),
-        )
-
-    def _gps_lost(self) -> None:
-        self._pos_ok = False
-        self._pos_ratio = self._vel_ratio = 0.0
-        self._pos_init = False
-        self._gps_aid = False
-        self._gcphi = self._gcth = 0.0
-        self._rlx = self._rly = 0.0
-        self._galign = False
-        self._base = None
-
-    # ------------------------------------------------------------------ health
-    def _check_health(self, t: float) -> None:
-        """Update the *_ok flags; runs only when a deadline (``_check_t``) has passed."""
-        gains = self.gains
-        deadlines = []
-        if self._att_init:
-            if t - self._t_imu > gains.imu_timeout_s:
-                self._att_ok = False
-                self._imu_attn = True
-            elif t - self._t_imu0 >= gains.attitude_settle_s - _EPS_S:
-                self._att_ok = True
-                deadlines.append(self._t_imu + gains.imu_timeout_s)
-            else:
-                deadlines.append(self._t_imu0 + gains.attitude_settle_s)
-        if self._alt_init:
-            if t - self._t_baro > gains.baro_timeout_s:
-                self._alt_ok = False
-                self._alt_init = False
-            elif t - self._t_baro0 >= gains.altitude_settle_s - _EPS_S:
-                self._alt_ok = True
-                deadlines.append(self._t_baro + gains.baro_timeout_s)
-            else:
-                deadlines.append(self._t_baro0 + gains.altitude_settle_s)
-        if self._pos_init:
-            if t - self._t_gps > gains.gps_timeout_s:
-                self._gps_lost()
-            elif t - self._t_gps0 >= gains.position_settle_s - _EPS_S:
-                self._pos_ok = True
-                deadlines.append(self._t_gps + gains.gps_timeout_s)
-            else:
-                deadlines.append(self._t_gps0 + gains.position_settle_s)
-        self._check_t = min(deadlines) if deadlines else math.inf

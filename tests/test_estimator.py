@@ -301,3 +301,36 @@ def test_truth_estimator_passes_the_truth_on(vehicle):
     assert out.accel_nwu_mss == pytest.approx(plant.accel_nwu_mss, abs=0.05)
     with pytest.raises(ValueError):
         est.update(SensorFrame(0.0), DT)
+
+
+@pytest.mark.parametrize("gains", [EstimatorGains(), EstimatorGains(gps_tilt_gain=0.0,
+                                                                    history_len=16)])
+def test_compiled_equals_plain_bit_for_bit(vehicle, gains):
+    """The estimator's arithmetic (flightcore/laws/estimation.py) compiled by numba gives
+    the plain function's numbers exactly: a manoeuvring flight with IMU and GPS gaps (the
+    loss and recovery paths), every field of every tick's estimate and the learned biases
+    and test ratios."""
+    pytest.importorskip("numba")
+    plant = Plant(vehicle)
+    plant.reset(pos_nwu_m=(0.0, 0.0, 10.0))
+    sensors = SensorSuite(vehicle.sensors, seed=4)
+    kw = {"gravity_mss": vehicle.airframe.gravity_mss, "mag_declination_rad": 0.1}
+    plain = ComplementaryEstimator(gains, compiled=False, **kw)
+    comp = ComplementaryEstimator(gains, compiled=True, **kw)
+    assert not plain.compiled and comp.compiled
+    w0 = vehicle.airframe.hover_omega_rads
+    differ = 0
+    for k in range(round(12.0 / DT)):
+        t = k * DT
+        a, b = 3.0 * math.sin(0.7 * t), 2.0 * math.sin(1.3 * t)
+        plant.set_motor_commands((w0 + a, w0 - a + b, w0 + 0.5 * a, w0 - b))
+        plant.step(DT)
+        frame = sensors.sample(plant)
+        if k % 2000 > 1850:  # a gap in the IMU; in its second half no GPS either
+            frame = replace(frame, imu=None, gps=None if k % 2000 > 1920 else frame.gps)
+        differ += plain.update(frame, DT) != comp.update(frame, DT)
+    assert differ == 0
+    for name in ("gyro_bias_flu_rads", "accel_bias_up_mss", "pos_test_ratio",
+                 "vel_test_ratio", "hgt_test_ratio", "mag_test_ratio", "gps_aided"):
+        assert getattr(plain, name) == getattr(comp, name), name
+    assert plain.gps_aided == (gains.gps_tilt_gain > 0.0)

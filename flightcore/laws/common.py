@@ -35,7 +35,7 @@ def make_jitable() -> None:
     code can call it (idempotent; imports the law modules first so all are known)."""
     from numba.extending import register_jitable
 
-    from mavquad.flightcore.laws import backstepping, mixer, pid, smc  # noqa: F401
+    from mavquad.flightcore.laws import backstepping, estimation, mixer, pid, smc  # noqa: F401
 
     if not _REGISTERED:
         _overload_fmod()

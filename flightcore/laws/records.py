@@ -36,6 +36,19 @@ control (0.0: attitude setpoints); then the feed-forward of a shaped attitude se
 (``Reference.roll_rate_rads`` … ``yaw_acc_rads2``)."""
 
 
+N_M = 28
+(M_T, M_IMU, M_GX, M_GY, M_GZ, M_AX, M_AY, M_AZ, M_MAG, M_BX, M_BY, M_BZ, M_BARO, M_ALT,
+ M_PRESS, M_TEMP, M_GPS, M_GPS_T, M_GPS_X, M_GPS_Y, M_GPS_Z, M_GPS_VX, M_GPS_VY, M_GPS_VZ,
+ M_GPS_FIX, M_GPS_SATS, M_GPS_EPH, M_GPS_EPV) = range(N_M)
+"""One tick's sensor samples, what the sensor core (``sim_plant/sensor_core.py``) writes and
+the estimator core (``flightcore/laws/estimation.py``) reads: M_T the tick's time [s]; then
+per sensor a presence flag (1.0: a sample this tick, 0.0: none) and its values, as the
+``flightcore.types`` samples: gyro (p, q, r) FLU [rad/s], accelerometer specific force FLU
+[m/s²]; magnetic field FLU [gauss]; baro altitude above home [m], pressure [Pa],
+temperature [°C]; GPS measurement time [s], position NWU relative to home [m], velocity
+NWU [m/s], fix type, satellites, eph and epv [m]."""
+
+
 _ZPOS, _XYPOS = ZMode.POSITION, XyMode.POSITION
 
 
