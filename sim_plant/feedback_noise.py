@@ -31,10 +31,11 @@ reads the estimate.
 Random numbers: L'Ecuyer's MRG32k3a (combined multiple-recursive generator, period about
 2^191; P. L'Ecuyer, "Good parameters and implementations for combined multiple recursive
 random number generators", Operations Research 47(1), 1999), standard normals by
-Marsaglia's polar method. Written here as plain integer arithmetic (every product below
-2^53) so that the same function runs in CPython and compiled in the batch kernel with the
-same bits, with a state of six integers per vehicle seeded from the flight's sensor seed
-(numpy's SeedSequence): a vehicle's noise
+Marsaglia's polar method, from ``sim_plant/noise_rng.py`` (shared with the noisy sensors'
+core, ``sim_plant/sensor_core.py``). Plain integer arithmetic (every product below 2^53), so
+that the same function runs in CPython and compiled in the batch kernel with the same
+bits, with a state of six integers per vehicle seeded from the flight's sensor seed
+(numpy's SeedSequence, stream key ``0xFB_401``): a vehicle's noise
 depends on its seed alone, not on N, the chunk or the thread. (numpy's generators cannot be
 called per vehicle inside a compiled kernel, and drawing every tick's normals beforehand
 would cost 384 kB a vehicle for a 10 s flight.)
@@ -50,54 +51,29 @@ import numpy as np
 from mavquad.flightcore.estimator import TruthEstimator
 from mavquad.flightcore.laws.common import jitable, wrap_pi
 from mavquad.flightcore.types import SensorFrame, StateEstimate
+from mavquad.sim_plant.noise_rng import M1, NORM, normal_pair
+from mavquad.sim_plant.noise_rng import seed_state as noise_seed_state
+from mavquad.sim_plant.noise_rng import uniform as uniform  # (re-exported)
 from mavquad.sim_plant.vehicle import SensorSpec
 
 N_CH = 12
 """Noise channels: the 12 states of X (x, ẋ, y, ẏ, z, ż, φ, φ̇, ϑ, ϑ̇, ψ, ψ̇)."""
 
-_M1 = 4294967087
-_M2 = 4294944443
-_A12 = 1403580
-_A13N = 810728
-_A21 = 527612
-_A23N = 1370589
-_NORM = 2.328306549295727688e-10  # 1 / (M1 + 1)
-_TWO_PI = 2.0 * math.pi
-
-
-@jitable
-def uniform(st: Any) -> float:
-    """The next MRG32k3a number in (0, 1); ``st`` six integers (a list or an int64
-    array), advanced in place."""
-    p1 = (_A12 * st[1] - _A13N * st[0]) % _M1
-    st[0] = st[1]
-    st[1] = st[2]
-    st[2] = p1
-    p2 = (_A21 * st[5] - _A23N * st[3]) % _M2
-    st[3] = st[4]
-    st[4] = st[5]
-    st[5] = p2
-    if p1 > p2:
-        return (p1 - p2) * _NORM
-    return (p1 - p2 + _M1) * _NORM
+_M1 = M1  # (former names, kept for callers)
+_NORM = NORM
+FB_KEY = 0xFB_401
+"""The feedback noise's stream key (:func:`mavquad.sim_plant.noise_rng.seed_state`)."""
 
 
 @jitable
 def normals(st: Any, out: Any) -> None:
-    """Fill ``out`` (12 floats) with standard normals, in pairs by Marsaglia's polar
-    method (Box–Muller without its sine and cosine: 0.44 µs for the 12 compiled, against
-    0.71 µs with them, measured here)."""
+    """Fill ``out`` (12 floats) with standard normals, six pairs by Marsaglia's polar
+    method (``noise_rng.normal_pair``; Box–Muller without its sine and cosine: 0.44 µs for
+    the 12 compiled, against 0.71 µs with them, measured here)."""
     for i in range(0, N_CH, 2):
-        v1 = 0.0
-        v2 = 0.0
-        r2 = 0.0
-        while r2 <= 0.0 or r2 >= 1.0:
-            v1 = 2.0 * uniform(st) - 1.0
-            v2 = 2.0 * uniform(st) - 1.0
-            r2 = v1 * v1 + v2 * v2
-        f = math.sqrt(-2.0 * math.log(r2) / r2)
-        out[i] = v1 * f
-        out[i + 1] = v2 * f
+        a, b = normal_pair(st)
+        out[i] = a
+        out[i + 1] = b
 
 
 @jitable
@@ -152,11 +128,9 @@ def coefficients(spec: SensorSpec, dt_s: float) -> np.ndarray:
 
 def seed_state(seed: int) -> list[int]:
     """MRG32k3a's six state words for sensor seed ``seed`` (from numpy's SeedSequence,
-    its own stream: other seeded draws of the same flight do not share it)."""
-    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0xFB_401])
-    w = ss.generate_state(6, np.uint32)
-    return [1 + int(w[0]) % (_M1 - 1), int(w[1]) % _M1, int(w[2]) % _M1,
-            1 + int(w[3]) % (_M2 - 1), int(w[4]) % _M2, int(w[5]) % _M2]
+    its own stream, key :data:`FB_KEY`: other seeded draws of the same flight do not share
+    it)."""
+    return noise_seed_state(seed, FB_KEY)
 
 
 class FeedbackNoiseEstimator(TruthEstimator):

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mavquad.flightcore.laws.common import wrap_pi  # (the sensor core wraps with it too)
 from mavquad.flightcore.types import TruthSample, Vec3, Vec4
 from mavquad.sim_plant.battery import Battery
 from mavquad.sim_plant.dynamics import (
@@ -296,10 +297,3 @@ class Plant:
         s = self.state
         return earth_to_body(float(s[IPHI]), float(s[ITH]), float(s[IPSI]), (ax, ay, az))
 
-
-def wrap_pi(a: float) -> float:
-    """Wrap an angle to (−π, π]."""
-    a = math.fmod(a + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi

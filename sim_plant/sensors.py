@@ -6,7 +6,8 @@ models here, chosen where the parts are wired together:
 
 - :class:`SensorSuite`: each sensor at its own rate, with white noise, biases, bias random
   walk and GPS latency, all drawn from one seed (same seed and same ticks ⇒ bit-identical
-  samples);
+  samples); the models themselves are ``mavquad.sim_plant.sensor_core``'s plain functions
+  over arrays, which a compiled batch kernel can call per vehicle too;
 - :class:`PerfectSensing`: noiseless samples of every sensor on every tick plus the true
   state (``frame.truth``), for reproducing the thesis's runs, which feed the controllers the
   true state.
@@ -40,20 +41,64 @@ hold exactly over long runs whatever the loop rate. If the loop is slower than a
 the sensor gives one sample per tick (the newest) and its bias walk still advances with
 time.
 
-Performance: ``sample`` runs every 400 Hz tick. It is scalar Python; the IMU's error
-(bias + white noise) is generated with numpy in blocks of ``_BLOCK`` samples at a time
-(a cumulative sum for the random walk) and read from Python lists, the other sensors read
-pre-drawn standard normals from lists; nothing grows with the number of ticks.
+Random numbers: L'Ecuyer's MRG32k3a with Marsaglia's polar method for the normals
+(``mavquad.sim_plant.noise_rng``, the generator the feedback noise uses), one stream per
+sensor, each seeded from the suite's seed through numpy's SeedSequence with its own key: the
+initial biases, the IMU (bias walk and white noise), the barometer, the magnetometer and the
+GPS (``sensor_core.STREAM_KEYS``). So a sensor's noise depends on the seed and on that
+sensor alone: another rate for one sensor leaves the others' samples as they were. A seeded
+noisy flight's numbers changed once when the suite moved from numpy's PCG64
+(``np.random.default_rng``, blocks of normals) to this generator: the same distributions
+(the complementary estimator's worst hover errors over 100-150 seeds: the same mean and
+spread within their sampling error), other values for a given seed. The battery sensor
+(:class:`BatterySensor`) still draws from numpy, from its own stream.
+
+Performance: ``sample`` runs every 400 Hz tick. By default (``compiled=None``: where
+numba is installed, unless ``MAVQUAD_COMPILED=0``) it calls ``sensor_core.sample``
+compiled by numba on numpy arrays and builds the sample objects from its output, about
+2.2 µs a tick (1.8 µs for the numpy-generator version before it; measured on the 2-core
+machine, hovering); the plain function on Python lists (the reference, the same bits)
+costs about 14 µs, mostly the twelve IMU normals' integer arithmetic in CPython. Nothing
+grows with the number of ticks.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from typing import Any
 
 import numpy as np
 
+from mavquad.flightcore.laws.records import (
+    M_ALT,
+    M_AX,
+    M_AY,
+    M_AZ,
+    M_BARO,
+    M_BX,
+    M_BY,
+    M_BZ,
+    M_GPS,
+    M_GPS_EPH,
+    M_GPS_EPV,
+    M_GPS_FIX,
+    M_GPS_SATS,
+    M_GPS_T,
+    M_GPS_VX,
+    M_GPS_VY,
+    M_GPS_VZ,
+    M_GPS_X,
+    M_GPS_Y,
+    M_GPS_Z,
+    M_GX,
+    M_GY,
+    M_GZ,
+    M_IMU,
+    M_MAG,
+    M_PRESS,
+    M_TEMP,
+    N_M,
+)
 from mavquad.flightcore.types import (
     BaroSample,
     BatterySample,
@@ -61,34 +106,25 @@ from mavquad.flightcore.types import (
     ImuSample,
     MagSample,
     SensorFrame,
-    TruthSample,
     Vec3,
 )
+from mavquad.sim_plant import sensor_core as core
 from mavquad.sim_plant.plant import Plant, earth_to_body
+from mavquad.sim_plant.sensor_core import (  # noqa: F401 - the ISA model, re-exported
+    ISA_EXPONENT,
+    ISA_LAPSE_KPM,
+    ISA_P0_PA,
+    ISA_T0_K,
+    isa_pressure_pa,
+    isa_temperature_c,
+)
 from mavquad.sim_plant.vehicle import BatterySpec, SensorSpec
 
 _BLOCK = 4096
-"""Samples of noise generated per numpy call (per sensor)."""
+"""Samples of noise generated per numpy call (the battery sensor's stream)."""
 
-_EPS_S = 1e-6
+_EPS_S = core.EPS_S
 """Tolerance on due times [s]: the plant clock is a sum of steps and drifts by ~1e-12 s."""
-
-# ICAO standard atmosphere, troposphere (valid to 11 km)
-ISA_P0_PA = 101325.0
-ISA_T0_K = 288.15
-ISA_LAPSE_KPM = 0.0065
-ISA_EXPONENT = 5.255877
-"""g·M / (R·L) of the ISA troposphere."""
-
-
-def isa_pressure_pa(alt_amsl_m: float) -> float:
-    """ISA static pressure at geopotential altitude ``alt_amsl_m`` above mean sea level [Pa]."""
-    return ISA_P0_PA * (1.0 - ISA_LAPSE_KPM * alt_amsl_m / ISA_T0_K) ** ISA_EXPONENT
-
-
-def isa_temperature_c(alt_amsl_m: float) -> float:
-    """ISA temperature at ``alt_amsl_m`` [°C]."""
-    return ISA_T0_K - ISA_LAPSE_KPM * alt_amsl_m - 273.15
 
 
 def isa_altitude_m(pressure_pa: float) -> float:
@@ -169,94 +205,66 @@ class SensorSuite:
     every sample reproducible, ``home_alt_amsl_m`` is the home point's altitude above mean
     sea level [m] (sets the barometer's absolute pressure). Call :meth:`sample` once per
     flight-loop tick, after the plant step.
+
+    The samples come from ``sensor_core.sample``: compiled by numba (``compiled=True``) or
+    the plain function on Python lists (``compiled=False``, the reference; the same
+    numbers bit for bit). ``compiled=None`` (the default) follows
+    ``mavquad.flightcore.compiled.use_compiled()`` and falls back to the plain function,
+    with a warning, if the compiled one cannot be built.
     """
 
     __slots__ = (
-        "spec", "seed", "home_alt_amsl_m", "_started",
-        "_imu_s", "_baro_s", "_mag_s", "_gps_s",
-        "_imu_rng", "_imu_cols", "_imu_bias", "_imu_i", "_imu_bias_last",
-        "_imu_white_sigma", "_imu_walk_sigma",
-        "_baro_n", "_baro_bias_m", "_mag_n", "_mag_nwu", "_gps_n", "_gps_queue",
-        "_gps_latency_s", "_gps_eph_m", "_gps_epv_m", "faults", "_battery",
+        "spec", "seed", "home_alt_amsl_m", "compiled", "_started", "_fn",
+        "_sp", "_st", "_rng", "_q", "_out", "faults", "_battery",
     )
 
-    def __init__(self, spec: SensorSpec, seed: int, home_alt_amsl_m: float = 0.0) -> None:
+    def __init__(self, spec: SensorSpec, seed: int, home_alt_amsl_m: float = 0.0,
+                 compiled: bool | None = None) -> None:
         self.spec = spec
         self.seed = int(seed)
         self.home_alt_amsl_m = float(home_alt_amsl_m)
-        self._imu_s = _Schedule(spec.imu_rate_hz)
-        self._baro_s = _Schedule(spec.baro_rate_hz)
-        self._mag_s = _Schedule(spec.mag_rate_hz)
-        self._gps_s = _Schedule(spec.gps_rate_hz)
-        if spec.gps_latency_s < 0.0:
-            raise ValueError("gps_latency_s must be >= 0")
-        self._gps_latency_s = float(spec.gps_latency_s)
-        # a fix waits at most latency; one more slot for the fix measured on the same tick
-        qlen = int(math.ceil(self._gps_latency_s * spec.gps_rate_hz + 1e-9)) + 2
-        self._gps_queue: deque[tuple[float, GpsSample]] = deque(maxlen=qlen)
-        self._gps_eph_m = max(float(spec.gps_noise_m), 0.01)
-        self._gps_epv_m = max(float(spec.gps_noise_vert_m), 0.01)
-        self._mag_nwu = mag_field_nwu_gauss(spec.mag_field_ned_gauss)
+        sp = core.params(spec, self.home_alt_amsl_m)
+        fn = None
+        if compiled is None:
+            from mavquad.flightcore.compiled import use_compiled
+
+            fn = core.compiled_sample_or_none() if use_compiled() else None
+        elif compiled:
+            fn = core.compiled_sample()
+        self._fn = fn
+        self.compiled = fn is not None
+        """Samples come from the numba compilation of ``sensor_core.sample``."""
+        st, rng, q = core.new_state(sp, self.seed)
+        if self.compiled:
+            self._sp, self._st, self._rng, self._q = sp, st, rng, q
+            self._out: Any = np.zeros(N_M)
+        else:
+            self._sp, self._st, self._rng, self._q = (
+                sp.tolist(), st.tolist(), rng.tolist(), q.tolist())
+            self._out = [0.0] * N_M
         self.faults: Any = None
         """A :class:`mavquad.sim_plant.faults.SimFaults` (or None): while its ``active`` is true,
         every tick's samples pass through its ``apply`` (sensor faults, GPS disable and
         glitch, baro drift); otherwise this costs one test per tick."""
-        self._imu_white_sigma = np.array(
-            [spec.gyro_noise_rads] * 3 + [spec.accel_noise_mss] * 3, dtype=float
-        )
-        self._imu_walk_sigma = np.array(
-            [spec.gyro_bias_walk_rads] * 3 + [spec.accel_bias_walk_mss] * 3, dtype=float
-        ) * math.sqrt(self._imu_s.period_s)
         self._battery: BatterySensor | None = None
         self.reset()
 
     # ------------------------------------------------------------------ set-up
     def reset(self) -> None:
         """Back to the state just after construction (same seed ⇒ same samples again)."""
-        spec = self.spec
-        ss = np.random.SeedSequence(self.seed)
-        bias_ss, imu_ss, baro_ss, mag_ss, gps_ss = ss.spawn(5)
-        bias_rng = np.random.default_rng(bias_ss)
-        b0 = bias_rng.standard_normal(7)
-        self._imu_bias_last = np.concatenate(
-            (b0[0:3] * spec.gyro_bias_rads, b0[3:6] * spec.accel_bias_mss)
-        )
-        self._baro_bias_m = float(b0[6]) * spec.baro_bias_m
-        self._imu_rng = np.random.default_rng(imu_ss)
-        self._imu_bias = np.zeros((0, 6))
-        self._imu_i = 0
-        self._refill_imu()
-        self._baro_n = _Normals(np.random.default_rng(baro_ss))
-        self._mag_n = _Normals(np.random.default_rng(mag_ss))
-        self._gps_n = _Normals(np.random.default_rng(gps_ss))
-        self._gps_queue.clear()
+        core.reset(self._sp, self._st, self._rng, self._q, self.seed)
         self._started = False
-        for s in (self._imu_s, self._baro_s, self._mag_s, self._gps_s):
-            s.next_s = math.inf
         self._battery = None
-
-    def _refill_imu(self) -> None:
-        """The next ``_BLOCK`` IMU errors (bias + white noise), gyro xyz then accel xyz."""
-        rng = self._imu_rng
-        walk = rng.standard_normal((_BLOCK, 6)) * self._imu_walk_sigma
-        white = rng.standard_normal((_BLOCK, 6)) * self._imu_white_sigma
-        bias = self._imu_bias_last + np.cumsum(walk, axis=0)
-        self._imu_bias_last = bias[-1].copy()
-        self._imu_bias = bias
-        err = (bias + white).T
-        c = err.tolist()
-        self._imu_cols = (c[0], c[1], c[2], c[3], c[4], c[5])
-        self._imu_i = 0
 
     # ------------------------------------------------------------------ inspection
     @property
     def gps_queue_len(self) -> int:
         """Fixes measured but not yet delivered (bounded by the latency)."""
-        return len(self._gps_queue)
+        return int(self._st[core.S_Q_N])
 
     @property
     def gps_queue_maxlen(self) -> int:
-        return self._gps_queue.maxlen or 0
+        return core.queue_len(self._sp)
 
     @property
     def mag_declination_rad(self) -> float:
@@ -267,18 +275,18 @@ class SensorSuite:
     @property
     def gyro_bias_flu_rads(self) -> Vec3:
         """The gyro's current true bias [rad/s] (for tests and diagnostics)."""
-        b = self._imu_bias[max(self._imu_i - 1, 0)]
-        return (float(b[0]), float(b[1]), float(b[2]))
+        st = self._st
+        return (float(st[core.S_GBX]), float(st[core.S_GBY]), float(st[core.S_GBZ]))
 
     @property
     def accel_bias_flu_mss(self) -> Vec3:
         """The accelerometer's current true bias [m/s²] (for tests and diagnostics)."""
-        b = self._imu_bias[max(self._imu_i - 1, 0)]
-        return (float(b[3]), float(b[4]), float(b[5]))
+        st = self._st
+        return (float(st[core.S_ABX]), float(st[core.S_ABY]), float(st[core.S_ABZ]))
 
     @property
     def baro_bias_m(self) -> float:
-        return self._baro_bias_m
+        return float(self._st[core.S_BARO_BIAS])
 
     # ------------------------------------------------------------------ sampling
     def sample(self, plant: Plant) -> SensorFrame:
@@ -286,80 +294,30 @@ class SensorSuite:
         t = plant.t_s
         if not self._started:
             self._started = True
-            for s in (self._imu_s, self._baro_s, self._mag_s, self._gps_s):
-                s.start(t)
             self._battery = BatterySensor(plant.battery.spec, self.seed, t)
-        te = t + _EPS_S
+        fn = self._fn
+        if fn is not None:
+            out = self._out
+            fn(self._sp, self._st, self._rng, self._q, t, plant.state,
+               plant.body_rate_flu_rads(), plant.specific_force_flu_mss(), out)
+            o = out.tolist()
+        else:
+            o = self._out
+            core.sample(self._sp, self._st, self._rng, self._q, t, plant.state.tolist(),
+                        plant.body_rate_flu_rads(), plant.specific_force_flu_mss(), o)
         imu = baro = mag = gps = None
-
-        imu_s = self._imu_s
-        if te >= imu_s.next_s:
-            # inline of _Schedule.advance for the common case (one interval passed)
-            k = imu_s.k + 1
-            nxt = imu_s.t0_s + k * imu_s.period_s
-            if nxt > te:
-                imu_s.k = k
-                imu_s.next_s = nxt
-                i = self._imu_i
-            else:
-                i = self._imu_i + imu_s.advance(t) - 1
-            if i >= _BLOCK:
-                while i >= _BLOCK:
-                    self._refill_imu()
-                    i -= _BLOCK
-            self._imu_i = i + 1
-            c0, c1, c2, c3, c4, c5 = self._imu_cols
-            p, q, r = plant.body_rate_flu_rads()
-            fx, fy, fz = plant.specific_force_flu_mss()
-            imu = ImuSample(
-                t, (p + c0[i], q + c1[i], r + c2[i]), (fx + c3[i], fy + c4[i], fz + c5[i])
-            )
-
-        truth: TruthSample | None = None
-        if te >= self._baro_s.next_s:
-            self._baro_s.advance(t)
-            truth = plant.truth()
-            alt = truth.pos_nwu_m[2] + self._baro_bias_m
-            alt += self.spec.baro_noise_m * self._baro_n.take(1)[0]
-            amsl = self.home_alt_amsl_m + alt
-            baro = BaroSample(t, isa_pressure_pa(amsl), isa_temperature_c(amsl), alt)
-
-        if te >= self._mag_s.next_s:
-            self._mag_s.advance(t)
-            if truth is None:
-                truth = plant.truth()
-            phi, th, psi = truth.euler_rad
-            bx, by, bz = earth_to_body(phi, th, psi, self._mag_nwu)
-            nx, ny, nz = self._mag_n.take(3)
-            sig = self.spec.mag_noise_gauss
-            mag = MagSample(t, (bx + sig * nx, by + sig * ny, bz + sig * nz))
-
-        queue = self._gps_queue
-        if te >= self._gps_s.next_s:
-            self._gps_s.advance(t)
-            if truth is None:
-                truth = plant.truth()
-            spec = self.spec
-            n = self._gps_n.take(6)
-            x, y, z = truth.pos_nwu_m
-            vx, vy, vz = truth.vel_nwu_ms
-            sh = spec.gps_noise_m
-            sv = spec.gps_vel_noise_ms
-            fix = GpsSample(
-                t,
-                (x + sh * n[0], y + sh * n[1], z + spec.gps_noise_vert_m * n[2]),
-                (vx + sv * n[3], vy + sv * n[4], vz + sv * n[5]),
-                3,
-                spec.gps_num_sats,
-                self._gps_eph_m,
-                self._gps_epv_m,
-            )
-            queue.append((t + self._gps_latency_s, fix))
-        if queue and queue[0][0] <= te:
-            gps = queue.popleft()[1]
-            while queue and queue[0][0] <= te:  # loop slower than the GPS: newest wins
-                gps = queue.popleft()[1]
+        if o[M_IMU]:
+            imu = ImuSample(t, (o[M_GX], o[M_GY], o[M_GZ]), (o[M_AX], o[M_AY], o[M_AZ]))
+        if o[M_BARO]:
+            baro = BaroSample(t, o[M_PRESS], o[M_TEMP], o[M_ALT])
+        if o[M_MAG]:
+            mag = MagSample(t, (o[M_BX], o[M_BY], o[M_BZ]))
+        if o[M_GPS]:
+            gps = GpsSample(o[M_GPS_T], (o[M_GPS_X], o[M_GPS_Y], o[M_GPS_Z]),
+                            (o[M_GPS_VX], o[M_GPS_VY], o[M_GPS_VZ]), int(o[M_GPS_FIX]),
+                            int(o[M_GPS_SATS]), o[M_GPS_EPH], o[M_GPS_EPV])
         batt_s = self._battery
+        te = t + _EPS_S
         batt = batt_s.sample(plant, te) if te >= batt_s.next_s else None  # type: ignore[union-attr]
         faults = self.faults
         if faults is not None and faults.active:

@@ -8,8 +8,9 @@
   package is installed; when it is not (a source checkout whose installed metadata predates
   the entry point, or PYTEST_DISABLE_PLUGIN_AUTOLOAD), it is loaded from here instead, never
   twice.
-- The compiled control laws (flightcore/compiled.py) are loaded, or compiled when a law
-  changed (10-20 s), once before the first test, so that no emulator process a test starts
+- The compiled control laws and estimator (flightcore/compiled.py) and sensor models
+  (sim_plant/sensor_core.py) are loaded, or compiled when one changed (10-20 s), once
+  before the first test, so that no emulator process a test starts
   waits for the compiler before its first HEARTBEAT.
 """
 
@@ -39,6 +40,9 @@ def pytest_sessionstart(session: object) -> None:
 
     if compiled.use_compiled():
         compiled.kernels_or_none()
+        from mavquad.sim_plant import sensor_core
+
+        sensor_core.compiled_sample_or_none()
 
 
 @pytest.fixture

@@ -1,4 +1,5 @@
-"""Sensor models (mavquad.sim_plant.sensors): readings, rates, latency, determinism, memory."""
+"""Sensor models (mavquad.sim_plant.sensors, mavquad.sim_plant.sensor_core): readings, rates,
+latency, determinism, memory, the compiled core against the plain one, the streams."""
 
 from __future__ import annotations
 
@@ -7,8 +8,12 @@ import statistics
 import tracemalloc
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
+from mavquad.flightcore.laws.common import wrap_pi
+from mavquad.sim_plant import sensor_core as core
+from mavquad.sim_plant.dynamics import earth_to_body
 from mavquad.sim_plant.plant import Plant
 from mavquad.sim_plant.sensors import (
     PerfectSensing,
@@ -195,7 +200,7 @@ def test_latency_queue_and_memory_stay_bounded(vehicle):
     tracemalloc.start()
     used = []
     for _ in range(3):
-        for _ in range(8192):  # 20 s: each lap crosses two IMU noise-block refills
+        for _ in range(8192):  # 20 s a lap
             plant.t_s += DT
             suite.sample(plant)
             longest = max(longest, suite.gps_queue_len)
@@ -203,7 +208,7 @@ def test_latency_queue_and_memory_stay_bounded(vehicle):
     tracemalloc.stop()
     grown = used[2] - used[1]
     assert longest <= suite.gps_queue_maxlen
-    assert grown < 20_000  # bytes: noise blocks are replaced, not accumulated
+    assert grown < 20_000  # bytes: nothing accumulates tick by tick
 
 
 # --------------------------------------------------------------------------- determinism
@@ -214,7 +219,7 @@ def test_same_seed_same_samples(vehicle):
         return run(hovering(vehicle), SensorSuite(vehicle.sensors, seed=seed), 12.0)
 
     a, b, c = sequence(42), sequence(42), sequence(43)
-    assert a == b  # bit-identical, across noise-block refills (12 s > 4096 IMU samples)
+    assert a == b  # bit-identical
     assert a != c
     assert a[0].imu.gyro_flu_rads != c[0].imu.gyro_flu_rads
 
@@ -255,3 +260,109 @@ def test_perfect_sensing_every_tick(vehicle):
         assert f.imu.accel_flu_mss == plant.specific_force_flu_mss()
         assert f.gps.t_s == f.t_s and f.gps.pos_nwu_m == plant.truth().pos_nwu_m
         assert f.baro.alt_m == plant.truth().pos_nwu_m[2]
+
+
+# --------------------------------------------------------------------------- the core
+
+
+def tumbling(vehicle, seconds: float, suites, dt: float = DT) -> list[list]:
+    """A flight of ``seconds`` of a plant that tumbles, yaws through ±π and moves: unequal
+    rotor commands that change every 0.5 s, and now and then a long tick (20 plant steps
+    between two samples: the loop slower than every sensor). Every suite in ``suites``
+    samples the same plant each tick; returns each suite's frames."""
+    plant = Plant(vehicle)
+    plant.reset(pos_nwu_m=(3.0, -2.0, 1500.0), vel_nwu_ms=(2.0, -1.0, 0.5),
+                euler_rad=(0.3, -0.2, 3.0), euler_rate_rads=(0.8, -0.6, 2.5))
+    w = vehicle.airframe.hover_omega_rads
+    frames: list[list] = [[] for _ in suites]
+    k = 0
+    while plant.t_s < seconds:
+        if k % 200 == 0:
+            j = k // 200
+            plant.set_motor_commands(tuple(w * (1.0 + 0.08 * math.sin(1.3 * j + i))
+                                           for i in range(4)))
+        for _ in range(20 if k % 97 == 96 else 1):
+            plant.step(dt)
+        for out, suite in zip(frames, suites, strict=True):
+            out.append(suite.sample(plant))
+        k += 1
+    return frames
+
+
+@pytest.mark.parametrize("seed", [4, 1234567])
+def test_compiled_core_equals_the_plain_one_bit_for_bit(vehicle, seed):
+    pytest.importorskip("numba")
+    spec = replace(vehicle.sensors, gps_latency_s=0.23)  # a fix waits over two periods
+    plain = SensorSuite(spec, seed, home_alt_amsl_m=350.0, compiled=False)
+    fast = SensorSuite(spec, seed, home_alt_amsl_m=350.0, compiled=True)
+    assert fast.compiled and not plain.compiled
+    a, b = tumbling(vehicle, 20.0, (plain, fast))
+    assert len(a) > 6000
+    assert sum(f.mag is not None for f in a) > 800
+    for fa, fb in zip(a, b, strict=True):
+        assert fa == fb
+        assert repr(fa) == repr(fb)  # (the bits: repr tells −0.0 from 0.0)
+    for name in ("gyro_bias_flu_rads", "accel_bias_flu_mss", "baro_bias_m", "gps_queue_len"):
+        assert getattr(plain, name) == getattr(fast, name), name
+    # every kind of sample occurred, and long ticks skipped samples
+    assert all(any(getattr(f, k) is not None for f in a) for k in ("imu", "baro", "mag", "gps"))
+    assert any(f.gps is not None and f.t_s - f.gps.t_s > 0.23 + 1e-9 for f in a)
+
+
+def test_a_sensors_rate_leaves_the_other_sensors_numbers_alone(vehicle):
+    """One stream per sensor: the baro at another rate draws another count of baro
+    normals, and no other sensor's sample changes."""
+    spec = vehicle.sensors
+    other = replace(spec, baro_rate_hz=spec.baro_rate_hz * 0.6)
+    a, b = tumbling(vehicle, 5.0, (SensorSuite(spec, 9), SensorSuite(other, 9)))
+    for kind in ("imu", "mag", "gps"):
+        sa = [getattr(f, kind) for f in a]
+        assert sa == [getattr(f, kind) for f in b], kind
+        assert sum(x is not None for x in sa) > 40
+    baro_a = [f.baro for f in a if f.baro]
+    baro_b = [f.baro for f in b if f.baro]
+    assert len(baro_b) < 0.7 * len(baro_a)
+    assert baro_a[0] == baro_b[0]  # the same bias and first normal; then they part
+    assert baro_a[1:] != baro_b[1:len(baro_a)]
+
+
+def test_the_cores_helpers_are_the_plants_and_the_isa_arithmetic(vehicle):
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        phi, th, psi, x, y, z = rng.uniform(-7.0, 7.0, 6).tolist()
+        assert core.earth_to_body(phi, th, psi, x, y, z) == earth_to_body(phi, th, psi,
+                                                                          (x, y, z))
+    # the plant's former wrap (fmod each time) is the laws' wrap_pi, to the bit
+    values = rng.uniform(-50.0, 50.0, 20000).tolist() + [
+        0.0, -0.0, math.pi, -math.pi, 2 * math.pi, -2 * math.pi, 3 * math.pi, -3 * math.pi,
+        math.nextafter(math.pi, 0.0), math.nextafter(-math.pi, 0.0), 1e9, -1e9]
+    for v in values:
+        a = math.fmod(v + math.pi, 2.0 * math.pi)
+        if a <= 0.0:
+            a += 2.0 * math.pi
+        assert repr(wrap_pi(v)) == repr(a - math.pi), v
+    for alt in (-300.0, 0.0, 512.25, 10999.0):
+        assert core.isa_pressure_pa(alt) == 101325.0 * (1.0 - 0.0065 * alt / 288.15) ** 5.255877
+        assert core.isa_temperature_c(alt) == 288.15 - 0.0065 * alt - 273.15
+
+
+def test_the_core_runs_on_lists_and_arrays_alike(vehicle):
+    """The layouts: a fresh state as the arrays say, the plain functions on numpy arrays
+    give the list path's numbers (what a batch kernel's compiled call will compute)."""
+    sp = core.params(vehicle.sensors, 0.0)
+    assert sp.shape == (core.N_P,) and core.queue_len(sp) >= 2
+    st, rng, q = core.new_state(sp, 3)
+    assert st.shape == (core.N_S,) and rng.shape == (core.N_STREAMS, 6)
+    assert q.shape == (core.queue_len(sp) * core.Q_W,)
+    assert st[core.S_IMU_NEXT] == math.inf and st[core.S_Q_N] == 0.0
+    lists = (sp.tolist(), st.tolist(), rng.tolist(), q.tolist())
+    x = [0.5, 0.1, -0.2, 0.0, 12.0, -0.3, 0.1, 0.2, -0.1, 0.0, 4.0, 0.3]
+    out_a, out_l = np.zeros(core.N_M), [0.0] * core.N_M
+    for k in range(900):
+        t = 0.0025 * k
+        core.sample(sp, st, rng, q, t, np.array(x), (0.1, 0.2, 0.3), (0.0, 0.0, 9.8), out_a)
+        core.sample(*lists, t, x, (0.1, 0.2, 0.3), (0.0, 0.0, 9.8), out_l)
+        assert out_a.tolist() == out_l
+    assert st.tolist() == lists[1] and rng.tolist() == lists[2]
+    with pytest.raises(ValueError, match="rate"):
+        core.params(replace(vehicle.sensors, mag_rate_hz=0.0), 0.0)
