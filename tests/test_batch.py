@@ -206,6 +206,46 @@ def test_feedback_noise_flies_in_the_kernel_as_in_the_single_vehicle() -> None:
     assert not np.array_equal(got[0].state, got[1].state)  # seeds 3 and 4
 
 
+def test_noisy_sensors_and_the_estimator_fly_in_the_kernel_as_in_the_single_vehicle(
+) -> None:
+    """sensors="noisy": the sensor models (sim_plant/sensor_core.py) and the estimator
+    (flightcore/laws/estimation.py) fly inside the kernel, pre-roll included, bit for
+    bit as the single vehicle flies them (every controller, wind with turbulence and
+    gusts, a perturbed plant, an initial attitude, a disturbance, the shaped and the
+    unshaped presets); the noise is the vehicle's own (seeds differ)."""
+    from mavquad import batch
+
+    wind = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 200.0, "SIM_WIND_TURB": 0.5}
+    fl = [Flight("pid", "tuned", "x", 3, dict(wind), perturbed(), NOMINAL,
+                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1), sensors="noisy"),
+          Flight("pid", "tuned", "x", 4, dict(wind), perturbed(), NOMINAL,
+                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1), sensors="noisy"),
+          Flight("pid", "thesis", "yaw", 1, sensors="noisy"),
+          Flight("backstepping", "tuned", "z", 2, sensors="noisy"),
+          Flight("smc", "tuned", "roll_dist", 5, sensors="noisy")]
+    got = run_flights(fl, keep=range(len(fl)), plain_fallback=False, **SHORT)
+    assert batch.LAST_LAUNCH["vehicles"] >= 1
+    for f, a in zip(fl, got, strict=True):
+        assert a.sensors == "noisy"
+        assert_same(a, single(f, **SHORT))
+    clean = run_flights([replace(fl[0], sensors="perfect")], keep=[0], **SHORT)[0]
+    d = np.abs(got[0].state - clean.state).max(axis=0)
+    assert 1e-4 < d[0] < 0.5  # x [m]: the estimate's errors moved the flight, a little
+    assert not np.array_equal(got[0].state, got[1].state)  # seeds 3 and 4
+
+
+def test_sensor_faults_with_noisy_sensors_take_the_plain_path() -> None:
+    """The kernel's sensor models have no SIM_* sensor faults: such a flight is refused
+    by the kernel (plain_fallback=False says why) and flown by run_scenario otherwise."""
+    from mavquad.batch.engine import Unsupported
+
+    f = Flight("pid", "tuned", "z", 1, {"SIM_BARO_DRIFT": 0.5}, sensors="noisy")
+    with pytest.raises(Unsupported, match="sensor faults"):
+        run_flights([f], plain_fallback=False, **SHORT)
+    (a,) = run_flights([f], keep=[0], **SHORT)
+    assert_same(a, single(f, **SHORT))
+
+
 def test_a_vehicles_result_does_not_depend_on_n_chunk_or_threads(monkeypatch) -> None:
     fl = flights() * 2
     whole = run_flights(fl, chunk_size=len(fl), **SHORT)

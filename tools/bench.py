@@ -28,8 +28,9 @@
   speed, at ArduCopter's default LOG_BITMASK and with the 400 Hz bits
   (``tools/bench_log.py``).
 - ``batch``: the batch engine's closed-loop vehicle-steps per second with perfect sensing
-  for N = 1, 100, 1,000, 10,000 vehicles (10 s at 400 Hz each), its kernel's cold
-  compile and cache load apart, and one plain flight for comparison
+  for N = 1, 100, 1,000, 10,000 vehicles (10 s at 400 Hz each), with the feedback noise
+  at 1,000 and with the noisy sensors and the estimator at the largest N, its kernel's
+  cold compile and cache load apart, and one plain flight for comparison
   (``tools/bench_batch.py``).
 """
 

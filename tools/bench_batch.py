@@ -12,10 +12,14 @@ the batch engine with perfect sensing, the kernel's cold compile and cache load 
   and of ``mavquad.step``, counted apart).
 - ``feedback_noise``: the same at N = min(largest N, 1000) with ``sensors =
   "feedback-noise"`` (sim_plant/feedback_noise.py), beside perfect sensing at that N.
+- ``noisy``: the same at the largest N with ``sensors = "noisy"`` (the sensor models and
+  the estimator in the kernel); its ``ticks_per_vehicle`` counts the closed-loop ticks
+  only, as for perfect sensing: each vehicle also flies the pre-roll until its estimate
+  is ready (``preroll_ticks``, 1.1 s with the default sensors), which the figure leaves
+  out of the count and keeps in the time.
 - ``plain_vehicle_s``: one such flight through ``mavquad.step.run_scenario`` (the path a
   plug-in controller takes in a batch) against the batch's wall time per vehicle;
-  ``noisy_vehicle_s`` one with the noisy sensors and the estimator (the path noisy
-  sensing takes).
+  ``noisy_vehicle_s`` one with the noisy sensors and the estimator.
 """
 
 from __future__ import annotations
@@ -118,6 +122,11 @@ def batch_figures(sizes: tuple[int, ...] = (1, 100, 1000, 10_000)) -> dict[str, 
             "perfect_vehicle_steps_per_s": pair["perfect"]["vehicle_steps_per_s"],
             "cpu_ns_per_vehicle_step": pair["feedback-noise"]["cpu_ns_per_vehicle_step"],
             "perfect_cpu_ns_per_vehicle_step": pair["perfect"]["cpu_ns_per_vehicle_step"]}
+        from mavquad.batch.engine import _default_vehicle, _noisy_preroll_ticks
+
+        fig["noisy"] = throughput((max(sizes),), sensors="noisy")["runs"][str(max(sizes))]
+        fig["noisy"]["n"] = max(sizes)
+        fig["noisy"]["preroll_ticks"] = _noisy_preroll_ticks(_default_vehicle(), 1 / 400.0)
     plain = plain_figure()
     fig["plain_vehicle_s"] = round(plain, 3)
     fig["noisy_vehicle_s"] = round(plain_figure(sensors="noisy"), 3)

@@ -7,7 +7,8 @@ copied, once per law, into ``<cache>/batch-<hash>/kernel_<law>.py`` and imported
 there, where ``<hash>`` is a SHA-256 over the template and its constants
 (``layout.py``), every ``flightcore/laws`` source, ``sim_plant/fast_dynamics.py``,
 ``sim_plant/dynamics.py`` (the plant kernel and its reference), ``sim_plant/environment.py``
-(whose arithmetic the kernel's world follows), ``sim_plant/feedback_noise.py`` and numba's
+(whose arithmetic the kernel's world follows), ``sim_plant/feedback_noise.py``,
+``sim_plant/noise_rng.py`` and ``sim_plant/sensor_core.py`` (the sensors) and numba's
 version: an edit to any of
 them names a new directory, whose numba cache starts empty. ``<cache>`` is
 ``mavquad.flightcore.compiled.cache_dir()`` (the compiled laws' own): ``$MAVQUAD_CACHE_DIR``, else
@@ -47,7 +48,8 @@ def sources() -> list[Path]:
     plant = Path(plant_pkg.__file__).parent
     return [_TEMPLATE, _TEMPLATE.with_name("layout.py"), *laws,
             plant / "fast_dynamics.py", plant / "dynamics.py",
-            plant / "environment.py", plant / "feedback_noise.py"]
+            plant / "environment.py", plant / "feedback_noise.py", plant / "noise_rng.py",
+            plant / "sensor_core.py"]
 
 
 def source_hash(files: list[Path] | None = None) -> str:

@@ -112,17 +112,19 @@ def _default_vehicle() -> Vehicle:
 
 
 def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
-                      nominal: Vehicle) -> _ControllerSetup:
+                      nominal: Vehicle, n_pre: int = 1) -> _ControllerSetup:
+    """What the flight controller flies with after ``n_pre`` pre-roll ticks (1 with
+    perfect sensing; :func:`_noisy_preroll_ticks` with the noisy sensors)."""
     from mavquad.sim_plant.faults import SIM_PARAM_NAMES
     from mavquad.simulation import SimConfig, Simulation
 
     own = tuple(sorted((k, float(v)) for k, v in overrides.items()
                        if k not in SIM_PARAM_NAMES))
-    fast = (controller, gains, own, id(nominal))
+    fast = (controller, gains, own, id(nominal), n_pre)
     hit = _SETUPS_BY_ID.get(fast)
     if hit is not None and hit[0] is nominal:  # (the same object: skip its repr)
         return hit[1]
-    key = (controller, gains, own, repr(nominal))
+    key = (controller, gains, own, repr(nominal), n_pre)
     got = _SETUPS.get(key)
     if got is not None:
         _SETUPS_BY_ID[fast] = (nominal, got)
@@ -136,14 +138,19 @@ def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
             raise ValueError(r.reason)
     fc = sim.fc
     mx = fc.mixer
-    # run_scenario's pre-roll (perfect sensing: one tick, disarmed, rotors at hover): what
-    # it leaves in the mixer is the first armed tick's anti-windup flag
+    # run_scenario's pre-roll (disarmed, rotors at hover, the plant held; perfect sensing:
+    # one tick): what it leaves in the mixer is the first armed tick's anti-windup flag,
+    # in the step shaper its state (neither depends on the estimate: on the ground at
+    # idle the flight controller commands idle thrust and resets its laws)
     plant = sim.plant
     plant.reset(pos_nwu_m=(0.0, 0.0, 10.0))
+    s_hold = plant.state.copy()
     w_h = nominal.airframe.hover_omega_rads
-    fc.tick(sim.sensors.sample(plant))
-    plant.set_motor_commands((w_h, w_h, w_h, w_h))
-    plant.step(sim.dt_s)
+    for _ in range(n_pre):
+        fc.tick(sim.sensors.sample(plant))
+        plant.set_motor_commands((w_h, w_h, w_h, w_h))
+        plant.step(sim.dt_s)
+        plant.state[:] = s_hold
     got = _ControllerSetup(
         gains=records.gains_dict(controller, sim.params), model=records.model_dict(fc.model),
         dt=fc.dt_s, max_tilt=fc.angle_max_rad,
@@ -157,6 +164,41 @@ def _controller_setup(controller: str, gains: str, overrides: dict[str, float],
     return got
 
 
+_PRE_ROLLS: dict[tuple[str, float], int] = {}
+
+
+def _noisy_preroll_ticks(vehicle: Vehicle, dt: float) -> int:
+    """The ticks ``run_scenario``'s pre-roll takes with the noisy sensors until the
+    estimate is ready (attitude, altitude, position): a matter of the sensors' rates and
+    latency and the estimator's settle times, not of the noise, so flown once per sensor
+    set here (seed 0) and checked per vehicle by the kernel. 0: never ready."""
+    from mavquad.simulation import SimConfig, Simulation
+    from mavquad.step import PREROLL_MAX_S, START_ALT_M
+
+    key = (repr(vehicle.sensors), dt)
+    got = _PRE_ROLLS.get(key)
+    if got is not None:
+        return got
+    sim = Simulation(SimConfig(sensors="noisy", initial_alt_m=START_ALT_M, battery="ideal",
+                               vehicle=vehicle, loop_rate_hz=1.0 / dt))
+    plant, fc = sim.plant, sim.fc
+    plant.reset(pos_nwu_m=(0.0, 0.0, START_ALT_M))
+    s_hold = plant.state.copy()
+    w_h = vehicle.airframe.hover_omega_rads
+    n = 0
+    while not (fc.est.attitude_ok and fc.est.altitude_ok and fc.est.position_ok):
+        if n * dt > PREROLL_MAX_S:
+            n = 0
+            break
+        fc.tick(sim.sensors.sample(plant))
+        plant.set_motor_commands((w_h, w_h, w_h, w_h))
+        plant.step(dt)
+        plant.state[:] = s_hold
+        n += 1
+    _PRE_ROLLS[key] = n
+    return n
+
+
 def ref_row(r: Reference) -> list[float]:
     """A ``Reference`` as the floats of ``records.R_*``."""
     row = [0.0] * records.N_R
@@ -165,20 +207,21 @@ def ref_row(r: Reference) -> list[float]:
 
 
 def shaped_references(shaper: Any, hold: Reference, stepped: Reference, dt: float,
-                      t_step: float, n_ticks: int) -> np.ndarray:
+                      t_step: float, n_ticks: int, n_pre: int = 1) -> np.ndarray:
     """The references the flight controller's step shaper hands its law at each of the
     ``n_ticks`` armed ticks (``records.R_*`` rows): the raw reference is ``hold`` before
     ``t_step`` and ``stepped`` from it on, as ``mavquad.step.run_scenario`` flies them, at
-    the kernel's tick times (1 + k)·dt. The shaper's output depends on time and the raw
-    references only, so one table serves every vehicle of a gain set. A copy of
-    ``shaper`` (as the pre-roll left it; its parameter store shared) runs the ticks."""
+    the kernel's tick times (n_pre + k)·dt after the pre-roll's ``n_pre`` ticks. The
+    shaper's output depends on time and the raw references only, so one table serves
+    every vehicle of a gain set. A copy of ``shaper`` (as the pre-roll left it; its
+    parameter store shared) runs the ticks."""
     import copy
 
     sh = copy.deepcopy(shaper, {id(shaper.params): shaper.params})
     half = 0.5 * dt
     out = np.empty((n_ticks, records.N_R))
     for k in range(n_ticks):
-        t = (1 + k) * dt
+        t = (n_pre + k) * dt
         raw = stepped if t >= t_step - half else hold
         out[k] = ref_row(sh.shape(raw, t, dt, True))
     return out
@@ -202,6 +245,8 @@ class _World:
     gust_dur: float = 1.0
     gusts: list[tuple[float, float, float, float]] = field(default_factory=list)
     gauss: list[float] = field(default_factory=list)
+    sensor_faults: bool = False
+    """SIM_* sensor faults are set (the kernel's sensor models have none)."""
 
 
 @functools.cache
@@ -245,8 +290,10 @@ def _world(f: Flight, vehicle: Vehicle, n_ticks: int, t_end: float, disturbed: b
             faults.on_param(name, float(value))
         for name, value in sim_over:
             faults.on_param(name, float(value))
-    # (else: a fresh calm Environment, which the SIM_* defaults leave calm)
-    w = _World()
+        sensor_faults = faults.active
+    else:  # a fresh calm Environment, which the SIM_* defaults leave calm
+        sensor_faults = False
+    w = _World(sensor_faults=sensor_faults)
     if env.is_calm and not disturbed:
         return w
     eff = list(env.motor_mul)
@@ -316,8 +363,8 @@ def _threads() -> int:
     return numba.config.NUMBA_NUM_THREADS
 
 
-KERNEL_SENSING = ("perfect", "feedback-noise")
-"""The sensor models the kernel flies (noisy sensing needs the estimator)."""
+KERNEL_SENSING = ("perfect", "feedback-noise", "noisy")
+"""The sensor models the kernel flies (all of them)."""
 
 
 def compilable(f: Flight) -> bool:
@@ -402,6 +449,8 @@ class _Chunk:
     axis: int = 0
     outputs: tuple[Any, ...] = ()
     threads: int = 1
+    pre_roll: tuple[Any, ...] = ()
+    """(expected, flown) pre-roll ticks per flown vehicle."""
 
 
 _LAUNCH_LOCK = threading.Lock()
@@ -432,6 +481,32 @@ def _launch(chunk: _Chunk) -> None:
     batch.KERNEL_S[0] += batch.LAST_LAUNCH["kernel_s"]
 
 
+def _noisy_row(vehicle: Vehicle, seed: int, euler0: tuple[float, float, float]
+               ) -> tuple[Any, ...]:
+    """A noisy vehicle's arrays for the kernel: the sensor core's parameters, state and
+    generator (``sim_plant/sensor_core.py``, as ``SensorSuite(vehicle.sensors, seed)``
+    builds them), the estimator's gains (``Simulation``'s ``EstimatorGains()``) and the
+    IMU's first reading: the body rates and specific force of the plant as
+    ``run_scenario`` places it (``Plant.reset``)."""
+    from mavquad.flightcore.estimator import EstimatorGains
+    from mavquad.flightcore.laws import estimation
+    from mavquad.sim_plant import sensor_core
+    from mavquad.sim_plant.plant import Plant
+    from mavquad.sim_plant.sensors import mag_declination_rad
+    from mavquad.step import START_ALT_M
+
+    spec = vehicle.sensors
+    sp = sensor_core.params(spec, 0.0)
+    st, rng, q = sensor_core.new_state(sp, seed)
+    gn = estimation.gains_array(EstimatorGains(), vehicle.airframe.gravity_mss,
+                                mag_declination_rad(spec.mag_field_ned_gauss))
+    plant = Plant(vehicle, compiled=False)
+    plant.reset(pos_nwu_m=(0.0, 0.0, START_ALT_M), euler_rad=euler0)
+    imu0 = (*plant.body_rate_flu_rads(), *plant.specific_force_flu_mss())
+    return (np.asarray(sp, float), np.asarray(st, float), np.asarray(rng, np.int64),
+            np.asarray(q, float), np.asarray(gn, float), np.asarray(imu0, float))
+
+
 def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: float,
                    settle_s: float, keep: list[bool]) -> _Chunk:
     """Set up one kernel launch: every flight's arrays, or why the kernel refuses it."""
@@ -459,6 +534,8 @@ def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s:
     impulse = np.zeros((n, 6))
     fb_seed = np.ones((n, 6), np.int64)
     fb_coef = np.zeros((n, 4, fbn.N_CH))
+    n_pre_of = np.ones(n, np.int64)  # pre-roll ticks (noisy: the kernel checks them)
+    noisy_rows: dict[int, tuple[Any, ...]] = {}  # j → the sensor core's and estimator's
     worlds: list[_World | None] = []
     refused = [""] * n
     hold_r, step_r = ref_row(scn.hold_reference()), ref_row(scn.step_reference())
@@ -472,22 +549,32 @@ def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s:
         vehicle = f.vehicle if f.vehicle is not None else _default_vehicle()
         nominal = f.controller_vehicle if f.controller_vehicle is not None else vehicle
         su = _controller_setup(controller, f.gains, f.overrides, nominal)
+        n_pre = 1  # perfect sensing is ready at once
+        if f.sensors == "noisy":
+            n_pre = _noisy_preroll_ticks(vehicle, su.dt)
+            if n_pre > 0:
+                su = _controller_setup(controller, f.gains, f.overrides, nominal, n_pre)
         setups.append((su, vehicle))
         dt = su.dt
         if dt0 is None:
             dt0 = dt
         n_settle = int(round(settle_s / dt))
         n_meas = int(round(duration_s / dt))
-        t_step = dt + n_settle * dt  # plant.t_s after the one pre-roll step, + the settle
+        # plant.t_s after the pre-roll's steps (perfect sensing: one), + the settle
+        t_step = n_pre * dt + n_settle * dt
+        n_all = n_pre - 1 + n_settle + n_meas  # ticks after the first pre-roll tick
         try:
             if dt != dt0:
                 raise Unsupported("a loop rate unlike the chunk's")
+            if n_pre == 0:
+                raise Unsupported("an estimator that is not ready in the pre-roll")
             phi0, th0, _ = f.initial_euler_rad
             if math.acos(max(-1.0, min(1.0, math.cos(phi0) * math.cos(th0)))) > 0.43:
                 # the arming checks refuse it ("Leaning"): run_scenario says so at once
                 raise Unsupported("a start leaning beyond the arming check")
-            wd = _world(f, vehicle, n_settle + n_meas, (n_settle + n_meas + 1) * dt,
-                        scn.disturbed)
+            wd = _world(f, vehicle, n_all, (n_all + 1) * dt, scn.disturbed)
+            if f.sensors == "noisy" and wd.sensor_faults:
+                raise Unsupported("sensor faults (SIM_*) with the noisy sensors")
         except Unsupported as exc:
             refused[j] = str(exc)
             worlds.append(None)
@@ -507,12 +594,18 @@ def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s:
             world[j] |= L.W_FB_NOISE
             fb_seed[j] = fbn.seed_state(f.seed)
             fb_coef[j] = fbn.coefficients(vehicle.sensors, dt)
+        if f.sensors == "noisy":
+            world[j] |= L.W_NOISY
+            n_pre_of[j] = n_pre
+            noisy_rows[j] = _noisy_row(vehicle, f.seed, f.initial_euler_rad)
         t0 = t_step + DIST_T_S
         impulse[j, :3] = scn.force_nwu_n
         impulse[j, 3:] = scn.torque_n
         tau = mot.time_constant_s if mot.model == "lag" else 0.0
         cfg[j, L.C_DT] = dt
         cfg[j, L.C_HOLD0] = 1.0 if su.hold0 else 0.0
+        cfg[j, L.C_W_HOVER] = min(max(air.hover_omega_rads, mot.omega_min_rads),
+                                  mot.omega_max_rads)
         cfg[j, L.C_MAX_TILT] = su.max_tilt
         cfg[j, L.C_SUP_TILT_COS] = su.sup_tilt_cos
         cfg[j, L.C_SUP_RATE] = su.sup_rate
@@ -542,6 +635,8 @@ def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s:
             rk4_step_fast(coef[j], s_pre, w_pre, np.full(4, w_c), tau, dt, eff[j], ext, out9)
             pre_roll[pre_key] = (w_pre, out9[3:6])
         w0[j], rates0[j] = pre_roll[pre_key]
+        if f.sensors == "noisy":  # (the kernel flies the pre-roll itself, from the reset)
+            w0[j] = w_h
         ref_hold[j] = hold_r
         ref_step[j] = step_r
         if su.shaper is not None:
@@ -549,7 +644,7 @@ def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s:
                 tables[id(su)] = len(tab_rows)
                 tab_rows.append(shaped_references(su.shaper, scn.hold_reference(),
                                                   scn.step_reference(), dt, t_step,
-                                                  n_settle + n_meas))
+                                                  n_settle + n_meas, n_pre))
             tab_of[j] = tables[id(su)]
     ok = [j for j in range(n) if worlds[j] is not None]
     chunk = _Chunk(controller, scn, flights, setups, refused, ok, threads=_threads())
@@ -573,6 +668,30 @@ def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s:
             n_gusts[j] = len(wd.gusts)
         if wd.gauss:
             gauss[j, :len(wd.gauss)] = wd.gauss
+    # the noisy vehicles' sensor models and estimators (zeros elsewhere: never read)
+    from mavquad.flightcore.estimator import EstimatorGains
+    from mavquad.flightcore.laws import estimation
+    from mavquad.sim_plant import sensor_core
+
+    rows = [noisy_rows[j] for j in ok if j in noisy_rows]
+    n_sp = max([1] + [len(r[0]) for r in rows])
+    n_st = max([1] + [len(r[1]) for r in rows])
+    nz_sp = np.zeros((n, n_sp))
+    nz_st = np.zeros((n, n_st))
+    nz_rng = np.ones((n, sensor_core.N_STREAMS, sensor_core.N_WORDS), np.int64)
+    nz_q = np.zeros((n, max([1] + [len(r[3]) for r in rows])))
+    nz_gn = np.zeros((n, estimation.N_G))
+    imu0 = np.zeros((n, 6))
+    for j, (sp, st, rng, q, gn, i0) in noisy_rows.items():
+        nz_sp[j, :len(sp)] = sp
+        nz_st[j, :len(st)] = st
+        nz_rng[j] = rng
+        nz_q[j, :len(q)] = q
+        nz_gn[j] = gn
+        imu0[j] = i0
+    n_hist = EstimatorGains().history_len
+    pre_max = int(n_pre_of.max()) if len(ok) else 1
+    n_pre_out = np.zeros(n, np.int64)
     slot = np.full(n, -1, np.int64)
     kept = [j for j in ok if keep[j]]
     for s_i, j in enumerate(kept):
@@ -586,20 +705,25 @@ def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s:
     if len(ok) < n:  # fly only the accepted ones (compact copies)
         arrays = [a[sel] for a in (coef, cfg, eff, gains, lstate, model, s0, w0, rates0,
                                    ref_hold, ref_step, tab_of, world, gusts, n_gusts, gauss,
-                                   impulse, fb_seed, fb_coef)]
+                                   impulse, fb_seed, fb_coef, nz_sp, nz_st, nz_rng, nz_q,
+                                   nz_gn, imu0)]
         slot_k = slot[sel]
         acc_k, why_k_, whyk_k, whyv_k = acc[sel], why[sel], why_k[sel], why_v[sel]
+        pre_k, pre_out_k = n_pre_of[sel], n_pre_out[sel]
     else:
         arrays = [coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
-                  tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef]
+                  tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, nz_sp,
+                  nz_st, nz_rng, nz_q, nz_gn, imu0]
         slot_k, acc_k, why_k_, whyk_k, whyv_k = slot, acc, why, why_k, why_v
+        pre_k, pre_out_k = n_pre_of, n_pre_out
     axis = _AXIS_INDEX[scn.axis]
     dist_t = DIST_T_S if scn.disturbed else -1.0
     ref_tab = np.stack(tab_rows) if tab_rows else np.zeros((1, 1, records.N_R))
     chunk.kern = kern
-    chunk.args = (*arrays, ref_tab, n_settle, n_meas, axis, float(scn.step),
+    chunk.args = (*arrays, n_hist, pre_max, ref_tab, n_settle, n_meas, axis, float(scn.step),
                   float(scn.pre_step_value), dist_t, n_ss, acc_k, why_k_, whyk_k, whyv_k,
-                  traj, slot_k)
+                  traj, slot_k, pre_out_k)
+    chunk.pre_roll = (pre_k, pre_out_k)
     chunk.dt, chunk.n_settle, chunk.n_meas, chunk.n_ss, chunk.axis = (
         dt, n_settle, n_meas, n_ss, axis)
     chunk.outputs = (acc_k, why_k_, whyk_k, whyv_k, traj, slot_k)
@@ -621,9 +745,18 @@ def _finish_chunk(chunk: _Chunk, launch: Future[None] | None = None
         return results, chunk.refused
     acc_k, why_k_, whyk_k, whyv_k, traj, slot_k = chunk.outputs
     bounds: dict[tuple[int, float], float] = {}
+    from mavquad.batch import layout as L
+
+    expected, flown = chunk.pre_roll
     for pos, j in enumerate(chunk.ok):
         f = chunk.flights[j]
         su, vehicle = chunk.setups[j]
+        if flown[pos] != expected[pos] or why_k_[pos] == L.PRE_ROLL:
+            # this vehicle's estimator was ready at another tick than its sensor set's
+            # (the kernel stopped it there): the plain path flies it
+            chunk.refused[j] = (f"a pre-roll of {int(flown[pos])} ticks, not "
+                                f"{int(expected[pos])}")
+            continue
         res = RunResult(chunk.controller, f.gains, scn.name, f.sensors, f.seed,
                         overrides=dict(f.overrides))
         b_key = (id(vehicle), su.max_tilt)

@@ -84,12 +84,14 @@ from mavquad.batch.layout import (
     C_TURB,
     C_W2MAX,
     C_W2MIN,
+    C_W_HOVER,
     C_WIND_X,
     C_WIND_Y,
     C_WMAX,
     C_WMIN,
     NONFINITE_STATE,
     OK,
+    PRE_ROLL,
     SUP_NONFINITE,
     SUP_RATE,
     SUP_TILT,
@@ -97,16 +99,23 @@ from mavquad.batch.layout import (
     W_FB_NOISE,
     W_GUST,
     W_IMPULSE,
+    W_NOISY,
     W_WIND,
 )
 from mavquad.flightcore.laws import common
+from mavquad.flightcore.laws import estimation as est
 from mavquad.flightcore.laws import pid as law
 from mavquad.flightcore.laws.mixer import mix
-from mavquad.flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ, N_R
+from mavquad.flightcore.laws.records import IPHI, IPSI, ITH, IX, IY, IZ, N_M, N_R
 from mavquad.sim_plant import feedback_noise as fbn
+from mavquad.sim_plant import sensor_core as sens
 from mavquad.sim_plant.environment import WIND_TURB_TC_S as TURB_TC_S
 from mavquad.sim_plant.fast_dynamics import body_rates_fast as plant_body_rates
-from mavquad.sim_plant.fast_dynamics import rk4_advance_lag_fast, rotor_lag_factor_fast
+from mavquad.sim_plant.fast_dynamics import (
+    rk4_advance_lag_fast,
+    rk4_step_fast,
+    rotor_lag_factor_fast,
+)
 
 common.make_jitable()
 
@@ -187,9 +196,9 @@ def body_rates(s, rates):
 
 @njit(cache=True, fastmath=False)
 def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
-            tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, ref_tab,
-            n_settle, n_meas, axis, step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj,
-            traj_slot):
+            tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, nz_sp, nz_st,
+            nz_rng, nz_q, nz_gn, imu0, n_hist, pre_max, ref_tab, n_settle, n_meas, axis, step, pre,
+            dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot, n_pre_out):
     """Fly vehicle ``i`` (arguments: :func:`fly`)."""
     c = coef[i]
     f = cfg[i]
@@ -275,6 +284,52 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
     if noisy:  # FeedbackNoiseEstimator: built (reset), then the pre-roll's update
         fbn.start(fst, fc[2], fc[3], fbias, fn, fw)
         fbn.advance(fst, fa, fb, fn, fw)
+    # ---- noisy sensing: the sensor models and the estimator (run_scenario's pre-roll:
+    # disarmed, the plant held at its start and stepped at the hover speed each tick,
+    # until the estimate is ready)
+    sensed = (wv & W_NOISY) != 0
+    sp = nz_sp[i]
+    gn = nz_gn[i]
+    sst = nz_st[i].copy()
+    srng = nz_rng[i].copy()
+    sq = nz_q[i].copy()
+    es = np.zeros(est.N_E)
+    hist = np.zeros(n_hist * est.N_H)
+    meas = np.zeros(N_M)
+    eo = np.zeros(est.N_O)
+    out9 = np.zeros(9)
+    imu_r = np.zeros(3)
+    imu_f = np.zeros(3)
+    if sensed:
+        est.reset(es, hist)
+        for j in range(3):
+            imu_r[j] = imu0[i, j]
+            imu_f[j] = imu0[i, 3 + j]
+        hover = np.empty(4)
+        hover[:] = f[C_W_HOVER]
+        tau = f[C_TAU]
+        s_hold = s.copy()
+        n_steps = 0
+        while not (eo[est.O_ATT_OK] != 0.0 and eo[est.O_ALT_OK] != 0.0
+                   and eo[est.O_POS_OK] != 0.0):
+            if n_steps >= pre_max:
+                why[i] = PRE_ROLL
+                why_k[i] = -n_settle
+                n_pre_out[i] = n_steps
+                return
+            t = n_steps * h
+            sens.sample(sp, sst, srng, sq, t, s, imu_r, imu_f, meas)
+            est.update(es, hist, gn, meas, dt, eo)
+            if varying:
+                k_gauss = disturbance(f, wv, gs, ng, gv, turb, imp, t, ext, k_gauss)
+            rk4_step_fast(c, s, omega, hover, tau, h, e, ext, out9)
+            for j in range(3):
+                imu_r[j] = out9[3 + j]
+                imu_f[j] = out9[6 + j]
+            for j in range(12):
+                s[j] = s_hold[j]
+            n_steps += 1
+    n_pre_out[i] = n_steps
     n_total = n_settle + n_meas
     for k in range(n_total + 1):
         km = k - n_settle  # measured tick index (0: the state at the step)
@@ -309,16 +364,33 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
                     traj[slot, km, j] = s[j]
         if k == n_total:
             break
-        # ---- 1 estimate (perfect sensing)
-        for j in range(12):
-            x[j] = s[j]
-        x[IPSI] = common.wrap_pi(s[IPSI])
-        ct_est = ct
+        t = n_steps * h
+        # ---- 1 estimate (perfect sensing, or the sensors and the estimator)
+        if sensed:
+            sens.sample(sp, sst, srng, sq, t, s, imu_r, imu_f, meas)
+            est.update(es, hist, gn, meas, dt, eo)
+            x[IX] = eo[est.O_X]
+            x[1] = eo[est.O_VX]
+            x[IY] = eo[est.O_Y]
+            x[3] = eo[est.O_VY]
+            x[IZ] = eo[est.O_Z]
+            x[5] = eo[est.O_VZ]
+            x[IPHI] = eo[est.O_PHI]
+            x[7] = eo[est.O_PHID]
+            x[ITH] = eo[est.O_TH]
+            x[9] = eo[est.O_THD]
+            x[IPSI] = eo[est.O_PSI]
+            x[11] = eo[est.O_PSID]
+            ct_est = math.cos(x[IPHI]) * math.cos(x[ITH])
+        else:
+            for j in range(12):
+                x[j] = s[j]
+            x[IPSI] = common.wrap_pi(s[IPSI])
+            ct_est = ct
         if noisy:
             fbn.advance(fst, fa, fb, fn, fw)
             fbn.apply(x, fbias, fn)
             ct_est = math.cos(x[IPHI]) * math.cos(x[ITH])
-        t = n_steps * h
         # ---- 2 reference, 3 law and mixer
         if tab >= 0:  # a shaped reference (flightcore/step_shaping.py), tick by tick
             for j in range(N_R):
@@ -341,6 +413,11 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
         elif not ct_est >= sup_cos:
             stop = SUP_TILT
             why_v[i, 0] = math.acos(max(-1.0, min(1.0, ct_est)))
+        elif sensed:  # the estimate's body rates (the gyro less its learned bias)
+            rate = max(abs(eo[est.O_P]), abs(eo[est.O_Q]), abs(eo[est.O_R]))
+            if not rate <= sup_rate:
+                stop = SUP_RATE
+                why_v[i, 0] = rate
         else:
             # |p| <= |φ̇| + |ψ̇|, |q|, |r| <= |ϑ̇| + |ψ̇|: the rates proper only near the limit
             if not have_rates and (abs(s[7]) + abs(s[11]) > sup_rate
@@ -372,7 +449,13 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
             cmd[j] = wmin if v < wmin else wmax if v > wmax else v
         if varying:
             k_gauss = disturbance(f, wv, gs, ng, gv, turb, imp, t, ext, k_gauss)
-        rk4_advance_lag_fast(c, s, omega, cmd, kh, h, e, ext)
+        if sensed:  # (with what the IMU reads at the end of the step, as the plant's)
+            rk4_step_fast(c, s, omega, cmd, f[C_TAU], h, e, ext, out9)
+            for j in range(3):
+                imu_r[j] = out9[3 + j]
+                imu_f[j] = out9[6 + j]
+        else:
+            rk4_advance_lag_fast(c, s, omega, cmd, kh, h, e, ext)
         have_rates = False
         if s[IZ] < 0.0:  # Plant._touch_down: the ground stops the vehicle
             s[IZ] = 0.0
@@ -435,8 +518,9 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
 
 @njit(cache=True, fastmath=False, parallel=True, nogil=True)
 def fly(coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step, tab_of,
-        world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, ref_tab, n_settle, n_meas,
-        axis, step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot):
+        world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, nz_sp, nz_st, nz_rng, nz_q,
+        nz_gn, imu0, n_hist, pre_max, ref_tab, n_settle, n_meas, axis, step, pre, dist_t, n_ss, acc,
+        why, why_k, why_v, traj, traj_slot, n_pre_out):
     """Fly every vehicle of a chunk through the settle and the measured ticks.
 
     Per vehicle i: ``coef[i]`` the plant (``fast_dynamics.pack_coefficients``), ``cfg[i]``
@@ -447,11 +531,17 @@ def fly(coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step
     the W_* flags, ``gusts[i, :n_gusts[i]]`` (t0, Fx, Fy, Fz), ``gauss[i]`` its normals,
     ``impulse[i]`` the pulse's force and torque, ``fb_seed[i]`` (6 int64) and
     ``fb_coef[i]`` (4, 12) the feedback noise's generator state and coefficients
-    (``mavquad.sim_plant.feedback_noise``; read where W_FB_NOISE). Outputs: ``acc[i]`` (A_*),
-    ``why[i]``, ``why_k[i]``, ``why_v[i]`` (reason code, tick since the step, values),
-    trajectories in ``traj[traj_slot[i]]`` where ``traj_slot[i] >= 0``."""
+    (``mavquad.sim_plant.feedback_noise``; read where W_FB_NOISE); where W_NOISY the sensor
+    models' parameters, state, generator and GPS queue (``nz_sp[i]``, ``nz_st[i]``,
+    ``nz_rng[i]``, ``nz_q[i]``: ``mavquad.sim_plant.sensor_core``), the estimator's gains
+    ``nz_gn[i]`` (``mavquad.flightcore.laws.estimation``, a history of ``n_hist`` rows), the IMU's
+    first reading ``imu0[i]`` (body rates, specific force of the placed plant) and the
+    pre-roll's limit ``pre_max`` in ticks. Outputs: ``acc[i]`` (A_*), ``why[i]``,
+    ``why_k[i]``, ``why_v[i]`` (reason code, tick since the step, values), trajectories in
+    ``traj[traj_slot[i]]`` where ``traj_slot[i] >= 0``, the pre-roll's ticks
+    ``n_pre_out[i]``."""
     for i in prange(coef.shape[0]):
         fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, ref_step,
-                tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, ref_tab,
-                n_settle, n_meas, axis, step, pre, dist_t, n_ss, acc, why, why_k, why_v, traj,
-                traj_slot)
+                tab_of, world, gusts, n_gusts, gauss, impulse, fb_seed, fb_coef, nz_sp, nz_st,
+                nz_rng, nz_q, nz_gn, imu0, n_hist, pre_max, ref_tab, n_settle, n_meas, axis, step,
+                pre, dist_t, n_ss, acc, why, why_k, why_v, traj, traj_slot, n_pre_out)
