@@ -1,5 +1,6 @@
 """The one place the flight core compiles: ``numba.njit`` of ``mavquad.flightcore.laws``' very
-functions (the three control laws and the mixer), behind one switch.
+functions (the three control laws, the mixer and the complementary estimator,
+``laws/estimation.py``), behind one switch.
 
 The plain-Python laws are the reference (``tests/test_laws.py`` checks the compiled ones
 equal them bit for bit, ``tests/test_laws_integration.py`` flies both). The switch is

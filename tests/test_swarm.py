@@ -36,6 +36,15 @@ from mavquad.swarm import (
 COUNT = 3
 
 
+def shared_port_base(base: int) -> int:
+    """A free pair of ports (out, listen) for the link the swarm shares, outside the plan
+    that starts at ``base`` (two random picks may otherwise meet)."""
+    while True:
+        shared = free_port_base(1)
+        if not base - 2 < shared <= base + COUNT * PORT_STEP:
+            return shared
+
+
 def free_port_base(count: int, step: int = PORT_STEP) -> int:
     """A base port whose whole plan is free now (the plugin's helper)."""
     return plugin_free_port_base(count, step)
@@ -116,7 +125,7 @@ def test_swarm_lockstep_with_files(tmp_path: Path) -> None:
     """Three vehicles, two worker processes, lockstep, --takeoff: every vehicle climbs,
     and each has its own parameter file and tlog."""
     base = free_port_base(COUNT)
-    shared = free_port_base(1)
+    shared = shared_port_base(base)
     r = subprocess.run(
         [sys.executable, "-m", "mavquad.cli", "run", "--count", str(COUNT), "--workers", "2",
          "--speedup", "max", "--duration", "8", "--takeoff", "5", "--quiet",
@@ -430,7 +439,7 @@ def test_a_worker_that_cannot_open_its_port_stops_the_run_with_one_error() -> No
     """Vehicle 2's own listen port is taken: the run ends (no worker left behind) with
     the one-line error of a link that cannot be opened."""
     base = free_port_base(COUNT)
-    shared = free_port_base(1)
+    shared = shared_port_base(base)
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind(("127.0.0.1", base + PORT_STEP + 1))
     try:

@@ -1,22 +1,26 @@
 """The batch engine: N vehicles through the step scenarios at once, without MAVLink.
 
-Each flight is what ``mavquad.step.run_scenario(..., sensors="perfect")`` (or
-``"feedback-noise"``: the true state plus ``mavquad.sim_plant.feedback_noise``'s noise) flies (same
-vehicle, nominal model, gains, world, initial attitude, settle and step), and comes back
-as the same :class:`mavquad.step.RunResult`, its metrics streamed inside the kernel
-(``tools/batch/kernel.py``) rather than computed from kept trajectories. Flights the
-kernel cannot fly go through ``run_scenario`` one by one (the plain path): a plug-in
-controller (plain Python, not compiled), noisy sensing (the estimator is not vectorised
-in this engine; ``"feedback-noise"`` is its stand-in), an environment with impulses of its
-own or motor faults that start later than t = 0, a start leaning beyond the arming check
-(run_scenario refuses it at once).
+Each flight is what ``mavquad.step.run_scenario(..., sensors=...)`` flies with
+``"perfect"``, ``"feedback-noise"`` (the true state plus
+``mavquad.sim_plant.feedback_noise``'s noise) or ``"noisy"`` (the sensor models of
+``mavquad.sim_plant.sensor_core`` and the estimator of ``mavquad.flightcore.laws.estimation``,
+pre-roll included) (same vehicle, nominal model, gains, world, initial attitude, settle
+and step), and comes back as the same :class:`mavquad.step.RunResult`, its metrics
+streamed inside the kernel (``tools/batch/kernel.py``) rather than computed from kept
+trajectories. Flights the kernel cannot fly go through ``run_scenario`` one by one (the
+plain path): a plug-in controller (plain Python, not compiled), an environment with
+impulses of its own or motor faults that start later than t = 0, a start leaning beyond
+the arming check (run_scenario refuses it at once), SIM_* sensor faults with the noisy
+sensors, and a noisy vehicle whose estimate is ready at another tick than its sensor
+set's (never seen: readiness is a matter of the sensors' rates, not of their noise).
 
 What the kernel leaves out, against the single vehicle (all of it inactive in the step
-scenarios with perfect sensing, see tests/test_batch.py): the landing detector (the
+scenarios, see tests/test_batch.py): the landing detector (the
 script mode marks the vehicle flying again before the next control step, so it never
 changes a control output), the battery (``battery="ideal"``), the fence, the EKF check
 and the failsafes (nothing triggers them in a step scenario), the mixer's per-kind
-saturation times (``saturation_kinds_s`` is left empty) and the rotor commands' series.
+saturation times (``saturation_kinds_s`` is left empty) and the rotor commands' series;
+with the noisy sensors, their SIM_* faults (refused, above) and the battery sensor.
 
 Memory is bounded by the chunk size, not by N: per vehicle about 1 kB of records, state
 and metrics, plus, where the vehicle has turbulence, its pre-drawn normals (2 floats a
