@@ -94,23 +94,12 @@ def use_compiled() -> bool:
     return os.environ.get("MAVQUAD_COMPILED", "1") != "0" and have_numba()
 
 
-def laws_key() -> str:
-    """Hash of every ``flightcore/laws`` source file, of numba's version and of the
-    entry points' source (``mavquad.flightcore.jitcache.source_key``)."""
-    import numba
-
-    from mavquad.flightcore.jitcache import source_key
-
-    return source_key(_LAWS_DIR.glob("*.py"), extra=numba.__version__ + _SOURCE)[:16]
-
-
 def cache_dir() -> Path:
-    """Where the generated entry-point modules (and numba's cache beside them) live."""
-    env = os.environ.get("MAVQUAD_CACHE_DIR")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "mavquad"
+    """Where the generated entry-point modules (and numba's cache beside them) live
+    (``mavquad.flightcore.jitcache.cache_dir``)."""
+    from mavquad.flightcore.jitcache import cache_dir as _cache_dir
+
+    return _cache_dir()
 
 
 def kernels() -> ModuleType:
@@ -119,31 +108,14 @@ def kernels() -> ModuleType:
     are unchanged, compiled otherwise."""
     global _kernels
     if _kernels is None:
-        key = laws_key()
-        d = cache_dir()
-        d.mkdir(parents=True, exist_ok=True)
-        path = d / f"laws_{key}.py"
-        from mavquad.flightcore.jitcache import (
-            load_generated,
-            mark_used,
-            on_disk,
-            prune_versions,
-            say_compiling,
-        )
+        from mavquad.flightcore.jitcache import load_entry_points
+        from mavquad.flightcore.laws import common
 
-        module = load_generated(path, _SOURCE.format(key=key), f"_mavquad_laws_{key}")
-        if not on_disk(path, ("pid_update", "backstepping_update", "smc_update", "mix",
-                              "estimator_update")):
-            # compile: the helpers the laws call must be known to numba first
-            say_compiling("the control laws for this machine (once after installing or "
-                          "changing them; 10-20 s)")
-            from mavquad.flightcore.laws import common
-
-            common.make_jitable()
-        _warm_up(module)  # (from numba's disk cache when cached: no compiler set-up)
-        mark_used(path)
-        prune_versions(d, "laws_")
-        _kernels = module
+        _kernels = load_entry_points(
+            "laws", _SOURCE, [*_LAWS_DIR.glob("*.py")],
+            ("pid_update", "backstepping_update", "smc_update", "mix", "estimator_update"),
+            "the control laws and the estimator for this machine (once after installing "
+            "or changing them; 10-20 s)", _warm_up, common.make_jitable)
     return _kernels
 
 

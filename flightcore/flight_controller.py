@@ -6,6 +6,19 @@ It never reads the plant: it receives a :class:`SensorFrame` per tick and comman
 the bridge, a CLI or a test) between ticks, and returns rotor speed commands and, on
 request, a :class:`Telemetry` snapshot. Commands and parameter changes made between two
 ticks take effect at the top of the next one. All time comes from the frames' stamps.
+
+The class holds one vehicle's flight state and runs the tick; its parts live apart, as
+ArduPilot keeps AP_Arming, the land detector, events and AC_Fence apart:
+
+- ``arming.py``: the pre-arm checks, arming and disarming;
+- ``land_detector.py``: landed or flying, and the auto-disarm;
+- ``supervisor.py``: the last word before the motors;
+- ``events.py``: what a battery or fence failsafe does;
+- ``failsafe.py``: the radio, ground-station and crash failsafes' checks, the envelope;
+- ``guided.py``: GUIDED's targets and the commands that set them;
+- ``fence.py``, ``battery.py``, ``ekf_check.py``: the fence, the battery monitor and the
+  EKF check;
+- ``modes.py``: the flight modes, which read and set this class's state.
 """
 
 from __future__ import annotations
@@ -15,9 +28,11 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from mavquad.flightcore import arming, events, guided
 from mavquad.flightcore import controllers as _controllers  # noqa: F401  (registers controllers)
 from mavquad.flightcore import fence as _fence
-from mavquad.flightcore.battery import LOW, BatteryMonitor, battery_param_defs
+from mavquad.flightcore.arming import SKIPCHK_MASK
+from mavquad.flightcore.battery import BatteryMonitor, battery_param_defs
 from mavquad.flightcore.controllers.base import (
     REGISTRY,
     Controller,
@@ -34,18 +49,22 @@ from mavquad.flightcore.failsafe import (
     SUP_RATE_FLOOR_RADS,
     SUP_TILT_MARGIN_RAD,
     Failsafes,
-    envelope_violation,
     failsafe_param_defs,
 )
+from mavquad.flightcore.guided import GuidedState
+from mavquad.flightcore.land_detector import LandDetector
 from mavquad.flightcore.mission import MissionItem, validate_mission
 from mavquad.flightcore.mixer import Mixer
 from mavquad.flightcore.modes import MODE_BY_NUMBER, MODES, Mode, ScriptMode, Shaper
 from mavquad.flightcore.params import ParamDef, ParamStore
 from mavquad.flightcore.setup_params import setup_param_defs
 from mavquad.flightcore.step_shaping import StepShaper, shaping_param_defs
+from mavquad.flightcore.supervisor import supervise
 from mavquad.flightcore.types import (
+    OK,
     BaroSample,
     BatterySample,
+    CommandResult,
     ControlEffort,
     GpsSample,
     ImuSample,
@@ -65,15 +84,6 @@ from mavquad.flightcore.types import (
 PRESETS = ("tuned", "thesis")
 _RATE = XyMode.RATE  # (a module constant: read every tick)
 
-# ARMING_SKIPCHK bits (AP_Arming.h, enum class Check): a set bit skips that check;
-# -1 skips all of them (then only the mode's own refusal stays, as ArduCopter's
-# mandatory checks).
-SKIP_BARO = 1 << 1
-SKIP_GPS = 1 << 3
-SKIP_INS = 1 << 4
-SKIP_RC = 1 << 6
-SKIP_BATTERY = 1 << 8
-SKIPCHK_MASK = (1 << 20) - 1
 
 
 def ctrl_type_def() -> ParamDef:
@@ -165,9 +175,6 @@ def flight_param_defs() -> list[ParamDef]:
     ]
 
 
-GUID_OPTION_THRUST = 8
-"""GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not a climb rate."""
-
 
 def guided_acro_param_defs() -> list[ParamDef]:
     """GUID_OPTIONS and the ACRO parameters: ArduCopter 4.7's names, units, ranges and
@@ -208,16 +215,6 @@ def all_param_defs() -> list[ParamDef]:
     return defs
 
 
-@dataclass(frozen=True, slots=True)
-class CommandResult:
-    ok: bool
-    reason: str = ""
-    in_progress: bool = False
-
-
-OK = CommandResult(True)
-
-
 @dataclass(slots=True)
 class Sticks:
     """Pilot input, normalised: roll/pitch/yaw in [−1, 1] (right, forward, clockwise
@@ -239,28 +236,6 @@ class Sticks:
             return 0.0
         scale = (abs(t) - deadband) / (0.5 - deadband)
         return scale * up if t > 0 else -scale * down
-
-
-@dataclass(slots=True)
-class GuidedState:
-    kind: str = "position"
-    """"position", "velocity", "attitude" or "rate"."""
-    pos_nwu_m: Vec3 = (0.0, 0.0, 0.0)
-    vel_nwu_ms: Vec3 = (0.0, 0.0, 0.0)
-    yaw_rad: float = 0.0
-    yaw_rate_rads: float = 0.0
-    roll_rad: float = 0.0
-    pitch_rad: float = 0.0
-    thrust_frac: float | None = None
-    climb_rate_ms: float = 0.0
-    rate_flu_rads: Vec3 = (0.0, 0.0, 0.0)
-    """Body-rate target (p, q, r) FLU [rad/s] when ``kind`` is "rate"."""
-    taking_off: bool = False
-    takeoff_to_announce: bool = False
-    """A take-off whose "Takeoff complete" event is still due (the vehicle itself, not its
-    reference, within ``modes.TAKEOFF_DONE_M`` of the altitude)."""
-    stamp_s: float = 0.0
-    yaw_target_rad: float | None = None
 
 
 @dataclass(slots=True)
@@ -328,15 +303,17 @@ class FlightController:
         self.fence = _fence.Fence()
         self.rally_points_nwu_m: list[Vec3] = []
         """Rally points, local NWU [m] (z above the local origin)."""
-        self._fence_next_s = 0.0
-        self._fence_acting = False
+        self.fence_next_s = 0.0
+        """When the fence is checked next [s] (``events.fence_check``)."""
+        self.fence_acting = False
+        """True while the fence's action changes the mode."""
         self.reference = Reference()
         self.effort = ControlEffort(0.0, 0.0, 0.0, 0.0)
         self.mix = MixerOutput((0.0, 0.0, 0.0, 0.0))
         self._inputs = ControllerInputs(self.dt_s, 0.0, 0.0, False)
         self.omega_cmd: Vec4 = (0.0, 0.0, 0.0, 0.0)
-        self._landed_since: float | None = 0.0
-        self._low_thrust_since: float | None = None
+        self.land_detector = LandDetector()
+        """ArduCopter's land detector (flightcore/land_detector.py)."""
         self.ekf_check = EkfCheck()
         """ArduCopter's EKF failsafe (flightcore/ekf_check.py)."""
         self.fault_injector: Callable[[float, float, float], tuple[int, str]] | None = None
@@ -387,9 +364,9 @@ class FlightController:
         mix = self.mixer.mix(effort)                                       # 4 mixer
         self.omega_cmd = self._supervise(est, effort, mix)                 # 5 supervisor
         self.reference, self.effort, self.mix = ref, effort, mix
-        self._detect_landing(est, effort)                                  # 6 housekeeping
-        if self.t_s >= self._fence_next_s:
-            self._fence_check()
+        self.land_detector.update(self, est, effort)                       # 6 housekeeping
+        if self.t_s >= self.fence_next_s:
+            events.fence_check(self)
         self.ekf_check.update(self, est)
         self._fs_countdown -= 1
         if self._fs_countdown <= 0:                                        # 7 failsafes
@@ -426,57 +403,17 @@ class FlightController:
             level = m.level_now(self._param_cache, b.t_s)
             if level > m.failsafe:
                 m.failsafe = level
-                self._battery_failsafe(level)
-
-    def _battery_failsafe(self, level: int) -> None:
-        """AP_BattMonitor::check_failsafes' text, then ArduCopter's handle_battery_failsafe
-        and do_failsafe_action (ArduCopter/events.cpp): on the ground disarm, in the air
-        the BATT_FS_*_ACT action (no SmartRTL here: 3 and 6 fly RTL, 4 lands)."""
-        m = self.battery
-        kind = "low" if level == LOW else "critical"
-        self.event(4, f"Battery 1 is {kind} {m.voltage_v:.2f}V used {m.consumed_mah:.0f} mAh")
-        action = int(self.p("BATT_FS_LOW_ACT" if level == LOW else "BATT_FS_CRT_ACT"))
-        if self.landed:
-            self.event(4, "Battery Failsafe - Disarming")
-            self.disarm(force=True, reason="battery failsafe")
-            return
-        self.event(4, "Battery Failsafe")
-        if action in (2, 3, 6):
-            if not self.set_mode("RTL").ok:
-                self.set_mode("LAND")
-        elif action in (1, 4):
-            self.set_mode("LAND")
-        elif action == 7:
-            if not self.set_mode("BRAKE").ok:
-                self.set_mode("LAND")
-        elif action == 5:
-            self.disarm(force=True, reason="battery failsafe terminate")
+                events.battery_failsafe(self, level)  # (flightcore/events.py)
 
     def _supervise(self, est: StateEstimate, effort: ControlEffort, mix: MixerOutput) -> Vec4:
-        """The last word before the motors."""
-        # disarmed means stopped, whatever any stage computed
-        if not self.armed:
-            return (0.0, 0.0, 0.0, 0.0)
-        # a NaN/inf anywhere upstream must never reach an ESC: stop and say why
-        w = mix.omega_cmd_rads
-        # (one isfinite on the sum: any inf or NaN term makes the sum non-finite)
-        if not math.isfinite(w[0] + w[1] + w[2] + w[3] + effort.u1_n + effort.u2_n
-                             + effort.u3_n + effort.u4_nm):
-            self._emergency_stop("non-finite controller output")
-            return (0.0, 0.0, 0.0, 0.0)
-        # a vehicle tumbling or spinning away cannot be saved by more thrust: stop it
-        if not self.landed:
-            phi, th, _ = est.euler_rad
-            cos_tilt = math.cos(phi) * math.cos(th)
-            p, q, r = est.body_rate_flu_rads
-            rate = max(abs(p), abs(q), abs(r))
-            if not cos_tilt >= math.cos(self._param_cache["SUP_TILT_MAX"]):  # (NaN too)
-                tilt = math.acos(max(-1.0, min(1.0, cos_tilt)))
-                self._emergency_stop(f"tilt {tilt:.2f} rad beyond SUP_TILT_MAX")
-                return (0.0, 0.0, 0.0, 0.0)
-            if not rate <= self._param_cache["SUP_RATE_MAX"]:  # (NaN too)
-                self._emergency_stop(f"body rate {rate:.1f} rad/s beyond SUP_RATE_MAX")
-                return (0.0, 0.0, 0.0, 0.0)
+        """The last word before the motors (``flightcore/supervisor.py``); a stop is an
+        emergency stop with the supervisor's reason."""
+        c = self._param_cache
+        w, why = supervise(self.armed, self.landed, est, effort, mix,
+                           math.cos(c["SUP_TILT_MAX"]), c["SUP_RATE_MAX"])
+        if why:
+            self._emergency_stop(why)
+        elif self.armed and not self.landed:
             self.stats.ticks_airborne += 1
             if mix.saturated:
                 self.stats.ticks_saturated += 1
@@ -487,77 +424,16 @@ class FlightController:
         self.event(0, f"Motors stopped: {why}")
         self.armed = False
 
-    def _detect_landing(self, est: StateEstimate, effort: ControlEffort) -> None:
-        """ArduCopter's land detector, simplified: thrust well below hover and no vertical
-        motion for 0.5 s means landed; then landing modes disarm at once and others after
-        DISARM_DELAY."""
-        if not self.armed:
-            return
-        hover = self.model.hover_thrust_n
-        quiet = abs(est.vel_nwu_ms[2]) < 0.25 and effort.u1_n < 0.75 * hover
-        if not self.landed:
-            if quiet:
-                if self._low_thrust_since is None:
-                    self._low_thrust_since = self.t_s
-                elif self.t_s - self._low_thrust_since > 0.5:
-                    self.landed = True
-                    self._landed_since = self.t_s
-                    self.event(6, "Landed")
-                    if self.mode.on_landed(self):
-                        self.disarm(reason="landed")
-            else:
-                self._low_thrust_since = None
-        elif self._landed_since is not None:
-            delay = self.p("DISARM_DELAY")
-            if delay > 0 and self.t_s - self._landed_since > delay and not self.guided.taking_off:
-                self.disarm(reason="landed, auto-disarm")
-
     def fence_config(self) -> _fence.FenceConfig:
         p = self._param_cache
         return _fence.FenceConfig(p["FENCE_ENABLE"] != 0, int(p["FENCE_TYPE"]),
                                   p["FENCE_RADIUS"], p["FENCE_ALT_MAX"], p["FENCE_MARGIN"],
                                   int(p["FENCE_ACTION"]))
 
-    def _fence_check(self) -> None:
-        """ArduCopter's fence_check (ArduCopter/fence.cpp), at CHECK_INTERVAL_S: detect
-        fresh breaches, report them and take FENCE_ACTION while armed; report clearing."""
-        self._fence_next_s = self.t_s + _fence.CHECK_INTERVAL_S
-        f = self.fence
-        if self._param_cache["FENCE_ENABLE"] == 0 and not f.breaches:
-            return  # (cheap when off)
-        before = f.breaches
-        new = f.check(self.fence_config(), self.est.pos_nwu_m, self.home_nwu_m, self.t_s)
-        if not self.armed:
-            return
-        if new:
-            if not self.landed:
-                self.event(5, f"{_fence.fence_names(new)} breached")
-            action = int(self._param_cache["FENCE_ACTION"])
-            if action == _fence.ACTION_REPORT_ONLY:
-                return
-            manual_zero = (self.mode.manual_throttle and self.sticks.present
-                           and self.sticks.throttle < 0.05
-                           and not f.breaches & _fence.TYPE_ALT_MAX)
-            if self.landed or manual_zero:
-                self.disarm(force=True, reason="fence breach")
-                return
-            modes = _fence.ACTION_MODES.get(action, ("RTL", "LAND"))
-            if f.breach_distance(new) > _fence.GIVE_UP_DISTANCE_M:
-                modes = ("LAND",)
-            self._fence_acting = True
-            try:
-                for m in modes:
-                    if self.set_mode(m).ok:
-                        break
-            finally:
-                self._fence_acting = False
-        elif before and not f.breaches and not self.landed:
-            self.event(5, "Fence breach cleared")
-
     def set_fence(self, geometry: _fence.FenceGeometry) -> CommandResult:
         """Replace the uploaded inclusion/exclusion zones (FENCE_TYPE bit 4)."""
         self.fence.geometry = geometry
-        self._fence_next_s = self.t_s  # check at the next tick
+        self.fence_next_s = self.t_s  # check at the next tick
         return OK
 
     def rally_points_outside_fence(self) -> list[int]:
@@ -579,6 +455,11 @@ class FlightController:
         return self._param_cache[name]
 
     @property
+    def param_values(self) -> dict[str, float]:
+        """Every parameter's value by name (the cache :meth:`p` reads; do not write)."""
+        return self._param_cache
+
+    @property
     def idle_thrust_n(self) -> float:
         w = self.p("MOT_SPIN_ARM") * self.model.omega_max_rads
         return 4.0 * self.model.b * w * w
@@ -593,8 +474,7 @@ class FlightController:
     def mark_flying(self) -> None:
         if self.landed and self.armed:
             self.landed = False
-            self._landed_since = None
-            self._low_thrust_since = None
+            self.land_detector.on_flying()
 
     def hold_here(self) -> None:
         """Make the guided target the present position (and yaw)."""
@@ -702,79 +582,17 @@ class FlightController:
 
     # ================================================================== commands
     def arm(self, force: bool = False) -> CommandResult:
-        """Arm with ArduCopter's checks (refused with the reason where one fails)."""
-        if self.armed:
-            return OK
-        if self.failsafes.crashed and not force:
-            reason = "Crashed: reboot the vehicle first"
-            self.event(3, f"Arm: {reason}")
-            return CommandResult(False, reason)
-        if not force:
-            # ARMING_SKIPCHK = -1 skips the checks, never the mode's own refusal
-            reason = self.prearm_failure() if self.p("ARMING_SKIPCHK") != -1 else (
-                "" if self.mode.allows_arming else f"Mode {self.mode.name} not armable")
-            if reason:
-                self.event(3, f"Arm: {reason}")
-                return CommandResult(False, reason)
-        self.armed = True
-        self.landed = True
-        self._landed_since = self.t_s
-        self.failsafe_reason = ""
-        self.stats.ticks_airborne = self.stats.ticks_saturated = 0
-        self.controller.reset()
-        self.rate_loop.reset()
-        self.home_nwu_m = (self.est.pos_nwu_m[0], self.est.pos_nwu_m[1], 0.0)
-        self.shaper.reset(self.est.pos_nwu_m)
-        self.pilot_yaw_rad = self.est.euler_rad[2]
-        self.guided = GuidedState(pos_nwu_m=self.est.pos_nwu_m, yaw_rad=self.est.euler_rad[2],
-                                  stamp_s=self.t_s)
-        self.event(6, "Arming motors")
-        return OK
+        """Arm with ArduCopter's checks (refused with the reason where one fails):
+        ``flightcore/arming.py``."""
+        return arming.arm(self, force)
 
     def prearm_failure(self) -> str:
-        """The first pre-arm check that fails ("" if none), less those ARMING_SKIPCHK
-        skips (its bits as AP_Arming's; the mode and fence checks are never skipped
-        here, -1 skips all in :meth:`arm`)."""
-        e = self.est
-        skip = int(self._param_cache["ARMING_SKIPCHK"]) & SKIPCHK_MASK
-        if not e.attitude_ok and not skip & SKIP_INS:
-            return "AHRS not healthy"
-        if not e.altitude_ok and not skip & SKIP_BARO:
-            return "Altitude estimate not ready"
-        if self.mode.needs_position and not e.position_ok and not skip & SKIP_GPS:
-            return "Need Position Estimate"
-        if not self.mode.allows_arming:
-            return f"Mode {self.mode.name} not armable"
-        if self._param_cache["FENCE_ENABLE"] != 0:
-            why = self.fence.prearm_failure(self.fence_config(),
-                                            e.pos_nwu_m if e.position_ok else None,
-                                            self._home_if_armed_now())
-            if why:
-                return why
-        if self.sticks.present and self.mode.manual_throttle and self.sticks.throttle > 0.1 \
-                and not skip & SKIP_RC:
-            return "Throttle too high"
-        phi, th, _ = e.euler_rad
-        if math.acos(max(-1.0, min(1.0, math.cos(phi) * math.cos(th)))) > 0.43 \
-                and not skip & SKIP_INS:
-            return "Leaning"
-        return "" if skip & SKIP_BATTERY else self.battery.prearm_failure(self._param_cache)
-
-    def _home_if_armed_now(self) -> Vec3:
-        """Home as arming would set it (arming moves home to the vehicle)."""
-        return (self.est.pos_nwu_m[0], self.est.pos_nwu_m[1], 0.0)
+        """The first pre-arm check that fails ("" if none): ``arming.prearm_failure``."""
+        return arming.prearm_failure(self)
 
     def disarm(self, force: bool = False, reason: str = "") -> CommandResult:
         """Disarm; refused in flight unless forced (ArduCopter's 21196 magic)."""
-        if not self.armed:
-            return OK
-        if not self.landed and not force:
-            self.event(3, "Disarm refused: flying")
-            return CommandResult(False, "flying")
-        self.armed = False
-        self.guided.taking_off = self.guided.takeoff_to_announce = False
-        self.event(6, f"Disarming motors{': ' + reason if reason else ''}")
-        return OK
+        return arming.disarm(self, force, reason)
 
     def set_mode(self, mode: str | int | Mode) -> CommandResult:
         """Switch flight mode by ArduCopter name or number (or a Mode instance)."""
@@ -797,7 +615,7 @@ class FlightController:
         self.mode.exit(self)
         self.mode = new
         self.event(6, f"Mode {new.name}")
-        if self.fence.breaches and not self._fence_acting:
+        if self.fence.breaches and not self.fence_acting:
             self.fence.manual_recovery_start(self.t_s)
         if new.needs_pilot:
             # no pilot: the radio failsafe's action now, not a tick of zero throttle
@@ -805,28 +623,9 @@ class FlightController:
         return OK
 
     def takeoff(self, alt_m: float) -> CommandResult:
-        """Take off to ``alt_m`` above home (GUIDED, armed, landed), as NAV_TAKEOFF."""
-        if not math.isfinite(alt_m) or alt_m <= 0.0:
-            return CommandResult(False, "take-off altitude must be positive")
-        out = envelope_violation((math.nan, math.nan, self.home_nwu_m[2] + alt_m),
-                                 self.home_nwu_m)
-        if out:
-            self.event(4, f"Takeoff refused: {out}")
-            return CommandResult(False, out)
-        if self.mode.name != "GUIDED":
-            return CommandResult(False, "take-off needs GUIDED mode")
-        if not self.armed:
-            return CommandResult(False, "not armed")
-        if not self.landed:
-            return CommandResult(False, "already flying")
-        e = self.est
-        self.shaper.reset(e.pos_nwu_m)
-        self.guided = GuidedState(kind="position",
-                                  pos_nwu_m=(e.pos_nwu_m[0], e.pos_nwu_m[1], alt_m),
-                                  yaw_rad=e.euler_rad[2], taking_off=True,
-                                  takeoff_to_announce=True, stamp_s=self.t_s)
-        self.event(6, f"Takeoff to {alt_m:.1f} m")
-        return CommandResult(True, in_progress=True)
+        """Take off to ``alt_m`` above home (GUIDED, armed, landed), as NAV_TAKEOFF
+        (``guided.takeoff``)."""
+        return guided.takeoff(self, alt_m)
 
     def land(self) -> CommandResult:
         return self.set_mode("LAND")
@@ -841,44 +640,8 @@ class FlightController:
         yaw_rad: float | None = None,
         yaw_rate_rads: float | None = None,
     ) -> CommandResult:
-        """Position and/or velocity target (GUIDED). A None part is "not given"; with a
-        position the velocity is ignored (the reference shaper makes its own), with a
-        velocity alone the vehicle flies it until GUID_TIMEOUT passes without a new one."""
-        if "position" not in self.mode.accepts:
-            return CommandResult(False, f"{self.mode.name} takes no position targets")
-        vals = [*(pos_nwu_m or ()), *(vel_nwu_ms or ())]
-        vals += [v for v in (yaw_rad, yaw_rate_rads) if v is not None]
-        if not all(math.isfinite(v) for v in vals):
-            return CommandResult(False, "non-finite setpoint")
-        if pos_nwu_m is None and vel_nwu_ms is None and yaw_rad is None and yaw_rate_rads is None:
-            return CommandResult(False, "empty setpoint")
-        if pos_nwu_m is not None:
-            out = envelope_violation(pos_nwu_m, self.home_nwu_m)
-            if out:
-                return CommandResult(False, f"target outside the envelope: {out}")
-        g = self.guided
-        if g.kind in ("attitude", "rate"):
-            self.hold_here()
-            g = self.guided
-        if pos_nwu_m is not None:
-            g.kind = "position"
-            g.pos_nwu_m = pos_nwu_m
-            g.vel_nwu_ms = (0.0, 0.0, 0.0)
-            g.taking_off = g.takeoff_to_announce = False
-        elif vel_nwu_ms is not None:
-            g.kind = "velocity"
-            g.vel_nwu_ms = vel_nwu_ms
-            g.pos_nwu_m = (math.nan, math.nan, math.nan)
-        if yaw_rad is not None:
-            g.yaw_target_rad = yaw_rad
-            g.yaw_rate_rads = max(abs(yaw_rate_rads or 0.0), 1.0)
-        elif yaw_rate_rads is not None:
-            g.yaw_target_rad = None
-            g.yaw_rate_rads = yaw_rate_rads
-        g.stamp_s = self.t_s
-        if not self.landed:
-            self.mark_flying()
-        return OK
+        """Position and/or velocity target (GUIDED): ``guided.set_guided_target``."""
+        return guided.set_guided_target(self, pos_nwu_m, vel_nwu_ms, yaw_rad, yaw_rate_rads)
 
     def set_attitude_target(
         self,
@@ -890,87 +653,14 @@ class FlightController:
         climb_rate_ms: float = 0.0,
     ) -> CommandResult:
         """Attitude (+ thrust in [0, 1], or None to hold altitude) in GUIDED, STABILIZE or
-        ALT_HOLD; in the latter two it acts as the pilot's sticks would."""
-        vals = [roll_rad, pitch_rad] + [v for v in (yaw_rad, yaw_rate_rads, thrust_frac)
-                                        if v is not None]
-        if not all(math.isfinite(v) for v in vals):
-            return CommandResult(False, "non-finite setpoint")
-        if thrust_frac is not None and not 0.0 <= thrust_frac <= 1.0:
-            return CommandResult(False, "thrust outside [0, 1]")
-        amax = self.angle_max_rad
-        if abs(roll_rad) > amax + 1e-6 or abs(pitch_rad) > amax + 1e-6:
-            return CommandResult(False, f"tilt beyond ATC_ANGLE_MAX "
-                                        f"{self.p('ATC_ANGLE_MAX'):g} deg")
-        if "attitude" not in self.mode.accepts:
-            return CommandResult(False, f"{self.mode.name} takes no attitude targets")
-        if self.mode.name in ("STABILIZE", "ALT_HOLD"):
-            s = self.sticks
-            s.roll, s.pitch = roll_rad / amax, pitch_rad / amax
-            if thrust_frac is not None:
-                s.throttle = thrust_frac
-            s.present = True
-            s.stamp_s = self.t_s
-            self.failsafes.pilot.note(self.t_s, self.wall_clock())
-            if yaw_rad is not None:
-                self.pilot_yaw_rad = yaw_rad
-            return OK
-        g = self.guided
-        if g.kind not in ("attitude", "rate"):
-            self.shaper.reset(self.est.pos_nwu_m, self.est.vel_nwu_ms)
-        g.kind = "attitude"
-        g.roll_rad, g.pitch_rad = roll_rad, pitch_rad
-        g.yaw_rad = yaw_rad if yaw_rad is not None else self.est.euler_rad[2]
-        g.yaw_rate_rads = yaw_rate_rads or 0.0
-        self._guided_thrust(g, thrust_frac, climb_rate_ms)
-        return OK
+        ALT_HOLD: ``guided.set_attitude_target``."""
+        return guided.set_attitude_target(self, roll_rad, pitch_rad, yaw_rad, yaw_rate_rads,
+                                          thrust_frac, climb_rate_ms)
 
     def set_rate_target(self, rate_flu_rads: Vec3, thrust: float | None = None
                         ) -> CommandResult:
-        """Body rates (p, q, r) FLU [rad/s] in GUIDED, flown by the body-rate loop, with
-        SET_ATTITUDE_TARGET's ``thrust`` in [0, 1]: a climb rate (0.5 holds altitude, 1
-        climbs at WP_SPD_UP, 0 sinks at WP_SPD_DN) unless GUID_OPTIONS bit 3 (8)
-        makes it thrust, as ArduCopter (GCS_MAVLink_Copter.cpp,
-        handle_message_set_attitude_target); None holds altitude. Until GUID_TIMEOUT passes
-        without a new one; then level, altitude held (ModeGuided::angle_control_run)."""
-        vals = [*rate_flu_rads] + ([] if thrust is None else [thrust])
-        if not all(math.isfinite(v) for v in vals):
-            return CommandResult(False, "non-finite setpoint")
-        if thrust is not None and not 0.0 <= thrust <= 1.0:
-            return CommandResult(False, "thrust outside [0, 1]")
-        lim = self.p("SUP_RATE_MAX")
-        if max(abs(v) for v in rate_flu_rads) > lim:
-            return CommandResult(False, f"body rate beyond SUP_RATE_MAX {lim:g} rad/s")
-        if "rate" not in self.mode.accepts:
-            return CommandResult(False, f"{self.mode.name} takes no body-rate targets")
-        g = self.guided
-        if g.kind not in ("attitude", "rate"):
-            self.shaper.reset(self.est.pos_nwu_m, self.est.vel_nwu_ms)
-        g.kind = "rate"
-        g.rate_flu_rads = (float(rate_flu_rads[0]), float(rate_flu_rads[1]),
-                           float(rate_flu_rads[2]))
-        g.yaw_rate_rads = 0.0
-        g.yaw_target_rad = None
-        self._guided_thrust(g, thrust, 0.0)
-        return OK
-
-    def _guided_thrust(self, g: GuidedState, thrust: float | None, climb_rate_ms: float
-                       ) -> None:
-        """SET_ATTITUDE_TARGET's thrust for GUIDED: thrust with GUID_OPTIONS bit 3, else
-        ArduCopter's climb rate from it (None: ``climb_rate_ms``); stamps the target and
-        leaves the ground on a climb or thrust (ModeGuided::angle_control_run)."""
-        if thrust is not None and not int(self.p("GUID_OPTIONS")) & GUID_OPTION_THRUST:
-            if thrust > 0.5:
-                climb_rate_ms = (thrust - 0.5) * 2.0 * self.p("WP_SPD_UP")
-            elif thrust < 0.5:
-                climb_rate_ms = (thrust - 0.5) * 2.0 * self.p("WP_SPD_DN")
-            else:
-                climb_rate_ms = 0.0
-            thrust = None
-        g.thrust_frac = thrust
-        g.climb_rate_ms = climb_rate_ms
-        g.stamp_s = self.t_s
-        if (thrust is not None and thrust > 0.3) or (thrust is None and climb_rate_ms > 0.0):
-            self.mark_flying()
+        """Body rates (p, q, r) FLU [rad/s] in GUIDED: ``guided.set_rate_target``."""
+        return guided.set_rate_target(self, rate_flu_rads, thrust)
 
     def set_manual(self, roll: float, pitch: float, yaw: float, throttle: float) -> CommandResult:
         """Pilot sticks (MANUAL_CONTROL, RC override): roll/pitch/yaw in [−1, 1], throttle
@@ -997,35 +687,12 @@ class FlightController:
 
     def condition_yaw(self, yaw_rad: float, rate_rads: float, direction: int,
                       relative: bool) -> CommandResult:
-        """MAV_CMD_CONDITION_YAW: turn to a heading (thesis ψ, counter-clockwise positive)
-        at a rate; ``direction`` +1 counter-clockwise, −1 clockwise, 0 shortest."""
-        if self.mode.name not in ("GUIDED", "AUTO"):
-            return CommandResult(False, f"{self.mode.name} does not take yaw commands")
-        if not (math.isfinite(yaw_rad) and math.isfinite(rate_rads)):
-            return CommandResult(False, "non-finite yaw")
-        g = self.guided
-        target = g.yaw_rad + direction * abs(yaw_rad) if relative else yaw_rad
-        g.yaw_target_rad = math.atan2(math.sin(target), math.cos(target))
-        g.yaw_rate_rads = abs(rate_rads) if rate_rads > 0 else 1.0
-        if hasattr(self.mode, "yaw"):
-            self.mode.yaw = g.yaw_target_rad  # type: ignore[attr-defined]
-        return OK
+        """MAV_CMD_CONDITION_YAW: ``guided.condition_yaw``."""
+        return guided.condition_yaw(self, yaw_rad, rate_rads, direction, relative)
 
     def reposition(self, pos_nwu_m: Vec3) -> CommandResult:
         """MAV_CMD_DO_REPOSITION: go to a point (switching to GUIDED, as ArduCopter)."""
-        if not all(math.isfinite(v) for v in pos_nwu_m):
-            return CommandResult(False, "non-finite position")
-        if not self.armed or self.landed:
-            return CommandResult(False, "not flying")
-        out = envelope_violation(pos_nwu_m, self.home_nwu_m)
-        if out:
-            self.event(4, f"Reposition refused: {out}")
-            return CommandResult(False, f"target outside the envelope: {out}")
-        if self.mode.name != "GUIDED":
-            r = self.set_mode("GUIDED")
-            if not r.ok:
-                return r
-        return self.set_guided_target(pos_nwu_m=pos_nwu_m)
+        return guided.reposition(self, pos_nwu_m)
 
     def set_home(self, pos_nwu_m: Vec3) -> CommandResult:
         """MAV_CMD_DO_SET_HOME: move home (RTL's target, the zero of relative altitude)."""
@@ -1088,7 +755,7 @@ class FlightController:
             self.event(0, f"Crash: {why}")
         self.failsafe_reason = self.failsafe_reason or f"crash: {why}"
         self.landed = True
-        self._landed_since = None
+        self.land_detector.on_crash()
 
     def reboot(self, estimator: Estimator | None = None) -> None:
         """Start afresh as after a power cycle: disarmed, STABILIZE, every controller,

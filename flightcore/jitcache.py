@@ -104,6 +104,48 @@ def load_generated(path: Path, text: str, name: str) -> types.ModuleType:
     return module
 
 
+def cache_dir() -> Path:
+    """Where generated modules (and numba's cache beside them) live:
+    ``$MAVQUAD_CACHE_DIR``, else ``$XDG_CACHE_HOME/mavquad``, else ``~/.cache/mavquad``."""
+    env = os.environ.get("MAVQUAD_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "mavquad"
+
+
+def load_entry_points(prefix: str, template: str, sources: Iterable[Source],
+                      entries: Sequence[str], what: str,
+                      warm_up: Callable[[types.ModuleType], None],
+                      prepare: Callable[[], None]) -> types.ModuleType:
+    """The generated module of compiled entry points ``template`` (with ``{key}``, the
+    hash of ``sources``, numba's version and the template itself), as
+    ``<cache_dir>/<prefix>_<key>.py``: written and imported by :func:`load_generated`;
+    where numba's cache lacks one of ``entries``, :func:`say_compiling` ``what`` and
+    ``prepare()`` (registering the jitable helpers) first; ``warm_up(module)`` calls
+    each entry once (compiling it, or loading it from the cache); then the entry is
+    marked used and older versions pruned. The one scheme of the compiled laws and
+    estimator (``flightcore/compiled.py``) and of the sensor models
+    (``sim_plant/sensor_core.py``)."""
+    assert numba is not None, "numba is not installed"
+    key = source_key(sources, extra=numba.__version__ + template)[:16]
+    d = cache_dir()
+    d.mkdir(parents=True, exist_ok=True)
+    path = d / f"{prefix}_{key}.py"
+    module = load_generated(path, template.format(key=key), f"_mavquad_{prefix}_{key}")
+    if not on_disk(path, entries):
+        say_compiling(what)
+        prepare()
+    try:
+        warm_up(module)
+    except Exception:  # noqa: BLE001 - cached, but not for these types: compile afresh
+        prepare()
+        warm_up(module)
+    mark_used(path)
+    prune_versions(d, f"{prefix}_")
+    return module
+
+
 def on_disk(path: Path, functions: Iterable[str]) -> bool:
     """numba's cache holds an index for each of ``functions`` of the generated module
     ``path`` (``__pycache__`` beside it). False where ``NUMBA_CACHE_DIR`` puts the cache

@@ -211,6 +211,20 @@ class MixerOutput:
     limit_rp: bool = False
 
 
+@dataclass(frozen=True, slots=True)
+class CommandResult:
+    """What a command to the flight controller came to: done (``ok``), or refused with the
+    ``reason``; ``in_progress`` for one that has started and finishes later (a take-off)."""
+
+    ok: bool
+    reason: str = ""
+    in_progress: bool = False
+
+
+OK = CommandResult(True)
+"""The result of a command that was done."""
+
+
 @dataclass(slots=True)
 class StatusEvent:
     """A message for the pilot (becomes STATUSTEXT on the wire)."""

@@ -179,58 +179,34 @@ def test_batch_equals_the_single_vehicle_for_the_model_inversion_laws(law: str) 
         assert_same(a, single(f, **SHORT))
 
 
-def test_feedback_noise_flies_in_the_kernel_as_in_the_single_vehicle() -> None:
-    """sensors="feedback-noise" (sim_plant/feedback_noise.py) is flown by the kernel, not
-    the plain path, bit for bit as the single vehicle flies it; the noise is there (the
-    flight is not the perfect-sensing one) and is the vehicle's own (seeds differ)."""
+@pytest.mark.parametrize(("sensors", "moved_max_m"), [("feedback-noise", 0.2), ("noisy", 0.5)])
+def test_noise_flies_in_the_kernel_as_in_the_single_vehicle(sensors: str,
+                                                            moved_max_m: float) -> None:
+    """sensors="feedback-noise" (sim_plant/feedback_noise.py) and "noisy" (the sensor
+    models of sim_plant/sensor_core.py and the estimator of flightcore/laws/estimation.py,
+    pre-roll included) are flown by the kernel, not the plain path, bit for bit as the
+    single vehicle flies them (every controller, wind with turbulence and gusts, a
+    perturbed plant, an initial attitude, a disturbance, the shaped and the unshaped
+    presets); the noise is there (the flight is not the perfect-sensing one) and is the
+    vehicle's own (seeds differ)."""
     from mavquad import batch
 
     wind = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 200.0, "SIM_WIND_TURB": 0.5}
     fl = [Flight("pid", "tuned", "x", 3, dict(wind), perturbed(), NOMINAL,
-                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1),
-                 sensors="feedback-noise"),
+                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1), sensors=sensors),
           Flight("pid", "tuned", "x", 4, dict(wind), perturbed(), NOMINAL,
-                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1),
-                 sensors="feedback-noise"),
-          Flight("pid", "thesis", "yaw", 1, sensors="feedback-noise"),
-          Flight("backstepping", "tuned", "z", 2, sensors="feedback-noise"),
-          Flight("smc", "tuned", "roll_dist", 5, sensors="feedback-noise")]
+                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1), sensors=sensors),
+          Flight("pid", "thesis", "yaw", 1, sensors=sensors),
+          Flight("backstepping", "tuned", "z", 2, sensors=sensors),
+          Flight("smc", "tuned", "roll_dist", 5, sensors=sensors)]
     got = run_flights(fl, keep=range(len(fl)), plain_fallback=False, **SHORT)
     assert batch.LAST_LAUNCH["vehicles"] >= 1
     for f, a in zip(fl, got, strict=True):
-        assert a.sensors == "feedback-noise"
+        assert a.sensors == sensors
         assert_same(a, single(f, **SHORT))
     clean = run_flights([replace(fl[0], sensors="perfect")], keep=[0], **SHORT)[0]
     d = np.abs(got[0].state - clean.state).max(axis=0)
-    assert 1e-4 < d[0] < 0.2  # x [m]: the noise moved the flight, a little
-    assert not np.array_equal(got[0].state, got[1].state)  # seeds 3 and 4
-
-
-def test_noisy_sensors_and_the_estimator_fly_in_the_kernel_as_in_the_single_vehicle(
-) -> None:
-    """sensors="noisy": the sensor models (sim_plant/sensor_core.py) and the estimator
-    (flightcore/laws/estimation.py) fly inside the kernel, pre-roll included, bit for
-    bit as the single vehicle flies them (every controller, wind with turbulence and
-    gusts, a perturbed plant, an initial attitude, a disturbance, the shaped and the
-    unshaped presets); the noise is the vehicle's own (seeds differ)."""
-    from mavquad import batch
-
-    wind = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 200.0, "SIM_WIND_TURB": 0.5}
-    fl = [Flight("pid", "tuned", "x", 3, dict(wind), perturbed(), NOMINAL,
-                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1), sensors="noisy"),
-          Flight("pid", "tuned", "x", 4, dict(wind), perturbed(), NOMINAL,
-                 Environment(seed=3, gust_peak_n=1.0), (0.02, 0.0, 0.1), sensors="noisy"),
-          Flight("pid", "thesis", "yaw", 1, sensors="noisy"),
-          Flight("backstepping", "tuned", "z", 2, sensors="noisy"),
-          Flight("smc", "tuned", "roll_dist", 5, sensors="noisy")]
-    got = run_flights(fl, keep=range(len(fl)), plain_fallback=False, **SHORT)
-    assert batch.LAST_LAUNCH["vehicles"] >= 1
-    for f, a in zip(fl, got, strict=True):
-        assert a.sensors == "noisy"
-        assert_same(a, single(f, **SHORT))
-    clean = run_flights([replace(fl[0], sensors="perfect")], keep=[0], **SHORT)[0]
-    d = np.abs(got[0].state - clean.state).max(axis=0)
-    assert 1e-4 < d[0] < 0.5  # x [m]: the estimate's errors moved the flight, a little
+    assert 1e-4 < d[0] < moved_max_m  # x [m]: the noise moved the flight, a little
     assert not np.array_equal(got[0].state, got[1].state)  # seeds 3 and 4
 
 
