@@ -458,59 +458,25 @@ def sample(sp, st, rng, q, t, x, rates, sf, out):
 _compiled: Callable[..., None] | None = None
 
 
-def sources_key() -> str:
-    """16 hex digits over every source the compiled :func:`sample` depends on (this file,
-    ``noise_rng.py``, ``dynamics.py``, ``laws/common.py``, ``laws/records.py``), numba's
-    version and the entry point's text."""
-    import numba
-
-    from mavquad.flightcore.jitcache import source_key
-    from mavquad.flightcore.laws import common, records
-    from mavquad.sim_plant import dynamics, noise_rng
-
-    files = [__file__, noise_rng.__file__, dynamics.__file__, common.__file__,
-             records.__file__]
-    return source_key(files, extra=numba.__version__ + _ENTRY)[:16]
-
-
 def compiled_sample() -> Callable[..., None]:
     """numba's compilation of :func:`sample` (same arguments, as numpy arrays: ``sp``,
     ``st``, ``q``, ``out`` float64, ``rng`` int64 (N_STREAMS, 6), ``x`` float64, ``rates``
     and ``sf`` 3-tuples of floats), loaded once per process and warmed up: from numba's
-    disk cache when the sources are unchanged, compiled otherwise."""
+    disk cache when the sources are unchanged (this file, ``noise_rng.py``,
+    ``dynamics.py``, ``laws/common.py``, ``laws/records.py``), compiled otherwise
+    (``mavquad.flightcore.jitcache.load_entry_points``)."""
     global _compiled
     if _compiled is None:
-        from mavquad.flightcore.compiled import cache_dir
-        from mavquad.flightcore.jitcache import (
-            load_generated,
-            mark_used,
-            on_disk,
-            prune_versions,
-            say_compiling,
-        )
+        from mavquad.flightcore.jitcache import load_entry_points
+        from mavquad.flightcore.laws import common, records
+        from mavquad.sim_plant import dynamics, noise_rng
 
-        key = sources_key()
-        d = cache_dir()
-        d.mkdir(parents=True, exist_ok=True)
-        path = d / f"sensors_{key}.py"
-        module = load_generated(path, _ENTRY.format(key=key), f"_mavquad_sensors_{key}")
-        if not on_disk(path, ("sample",)):
-            say_compiling("the sensor models for this machine (once after installing or "
-                          "changing them; a few seconds)")
-            from mavquad.flightcore.laws import common
-
-            common.make_jitable()  # (registers this module's jitable functions too)
-        fn = module.sample
-        try:
-            _warm_up(fn)
-        except Exception:  # noqa: BLE001 - cached, but not for these types: compile
-            from mavquad.flightcore.laws import common
-
-            common.make_jitable()
-            _warm_up(fn)
-        mark_used(path)
-        prune_versions(d, "sensors_")
-        _compiled = fn
+        module = load_entry_points(
+            "sensors", _ENTRY, [__file__, noise_rng.__file__, dynamics.__file__,
+                                common.__file__, records.__file__], ("sample",),
+            "the sensor models for this machine (once after installing or changing them; "
+            "a few seconds)", lambda m: _warm_up(m.sample), common.make_jitable)
+        _compiled = module.sample
     return _compiled
 
 
