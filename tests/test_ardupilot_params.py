@@ -124,7 +124,7 @@ def test_stick_from_pwm_clamps_and_handles_degenerate_calibration() -> None:
 def test_fs_thr_enable_values_mean_what_arducopter_says(fs_thr: int, mode: str) -> None:
     """FS_THR_ENABLE 3 is "always Land" and 4 "SmartRTL or RTL" (no SmartRTL: RTL), not
     FS_GCS_ENABLE's 3 and 4 (ArduCopter/Parameters.cpp, events.cpp)."""
-    from mavquad.cli import AutoTakeoff
+    from mavquad.launch import AutoTakeoff
 
     sim = Simulation(SimConfig(sensors="perfect"))
     assert sim.params.set("FS_THR_ENABLE", fs_thr).ok

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from mavquad.cli import AutoTakeoff
 from mavquad.flightcore.battery import CRITICAL, LOW
+from mavquad.launch import AutoTakeoff
 from mavquad.pytest_plugin import (
     M,
     Vehicle,

@@ -20,7 +20,7 @@ TARGET = (10.0, -5.0, 12.0)
 
 
 def _takeoff(sim: Simulation) -> None:
-    """GUIDED → arm → take off, as ``mavquad run --takeoff`` does (mavquad.cli.AutoTakeoff):
+    """GUIDED → arm → take off, as ``mavquad run --takeoff`` does (mavquad.launch.AutoTakeoff):
     first wait until the estimator has a position and the pre-arm checks pass."""
     fc = sim.fc
     assert sim.run_until(lambda s: s.fc.est.position_ok and not s.fc.prearm_failure(), 10.0)

@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from mavquad.cli import AutoTakeoff
 from mavquad.flightcore.mission import MissionCmd, MissionItem
 from mavquad.flightcore.types import Reference, XyMode, ZMode
+from mavquad.launch import AutoTakeoff
 from mavquad.sim_plant.environment import Environment, MotorFault
 from mavquad.simulation import Runner, SimConfig, Simulation
 

@@ -21,9 +21,9 @@ import control
 import numpy as np
 import pytest
 
-from mavquad.cli import AutoTakeoff
 from mavquad.flightcore.controllers.rate import RATE_TUNED, RateGains, RateState, rate_law
 from mavquad.flightcore.modes import MODE_BY_NUMBER, MODES, input_expo
+from mavquad.launch import AutoTakeoff
 from mavquad.simulation import SimConfig, Simulation
 
 RP_TIME_S = 0.25

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from mavquad.cli import AutoTakeoff
 from mavquad.flightcore.types import StatusEvent
+from mavquad.launch import AutoTakeoff
 from mavquad.report import EventLog, FlightHealth, RunReport, format_event
 from mavquad.sim_plant.environment import Environment, MotorFault
 from mavquad.simulation import SimConfig, Simulation

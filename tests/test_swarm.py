@@ -22,8 +22,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from mavquad.pytest_plugin import REPO, Emulator, M, child_env, wait_for
-from mavquad.pytest_plugin import free_port_base as plugin_free_port_base
+from mavquad.pytest_plugin import REPO, Emulator, M, child_env, free_port_base, wait_for
 from mavquad.swarm import (
     PORT_STEP,
     SwarmError,
@@ -43,11 +42,6 @@ def shared_port_base(base: int) -> int:
         shared = free_port_base(1)
         if not base - 2 < shared <= base + COUNT * PORT_STEP:
             return shared
-
-
-def free_port_base(count: int, step: int = PORT_STEP) -> int:
-    """A base port whose whole plan is free now (the plugin's helper)."""
-    return plugin_free_port_base(count, step)
 
 
 # --------------------------------------------------------------------------- the plan

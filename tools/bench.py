@@ -56,12 +56,24 @@ def _rss_kib() -> int:
 
 def _hovering_sim(bridge: bool = False, sink: socket.socket | None = None,
                   battery: str | None = None, compiled: bool = True):
-    """A vehicle hovering at 10 m after a take-off; ``compiled=False``: the plant runs its
-    plain-Python reference (nothing compiled anywhere)."""
-    from mavquad.cli import AutoTakeoff
+    """A vehicle hovering at 10 m after a take-off; ``compiled=False``: the plant, the
+    sensor models, the estimator, the laws and the mixer run their plain-Python reference
+    (built with ``MAVQUAD_COMPILED=0``: nothing compiled anywhere)."""
+    import os
+
+    from mavquad.launch import AutoTakeoff
     from mavquad.simulation import SimConfig, Simulation
 
-    sim = Simulation(SimConfig(battery=battery))
+    old = os.environ.get("MAVQUAD_COMPILED")
+    if not compiled:
+        os.environ["MAVQUAD_COMPILED"] = "0"
+    try:
+        sim = Simulation(SimConfig(battery=battery))
+    finally:
+        if old is None:
+            os.environ.pop("MAVQUAD_COMPILED", None)
+        else:
+            os.environ["MAVQUAD_COMPILED"] = old
     sim.plant.compiled = compiled and sim.plant.compiled
     if bridge:
         from mavquad.mavlink_bridge.bridge import Bridge

@@ -30,7 +30,7 @@ def onboard_log_figures(seconds: float = 20.0) -> dict[str, Any]:
     ``CHUNK_S`` with the logger in and out of the loop in turn; CPU time of the flight
     loop's thread (``time.thread_time``: the writer thread's is not in it, and another
     process's load does not inflate it as wall time would)."""
-    from mavquad.cli import AutoTakeoff
+    from mavquad.launch import AutoTakeoff
     from mavquad.onboard_log import OnboardLog
     from mavquad.simulation import SimConfig, Simulation
 

@@ -28,14 +28,13 @@ from typing import Any, NoReturn
 from mavquad.flightcore.controllers.base import PluginError
 from mavquad.flightcore.params import ParamFileError, ParamValueError
 from mavquad.flightcore.storage import StoredFileError
+from mavquad.launch import DEFAULT_LISTEN, DEFAULT_OUT, AutoTakeoff, UsageError, link_url
 from mavquad.mavlink_bridge.links import LinkError, check_link_url
 from mavquad.sim_plant.vehicle import SENSOR_MODELS, VehicleFileError
 
 SENSORS_HELP = ("perfect: true state; noisy: IMU/baro/mag/GPS models + estimator; "
                 "feedback-noise: true state + the estimator's measured errors")
 
-DEFAULT_OUT = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]
-DEFAULT_LISTEN = ["udpin:127.0.0.1:14560"]
 
 
 RATE_RANGE_HZ = (10.0, 10000.0)
@@ -44,10 +43,6 @@ at 400 Hz and stay stable across this range (checked down to 10 Hz)."""
 
 TAKEOFF_MAX_M = 1000.0
 """``--takeoff`` ceiling: the same range NAV_TAKEOFF accepts over MAVLink."""
-
-
-class UsageError(Exception):
-    """A bad option value found after parsing; :func:`main` prints it and exits 2."""
 
 
 class OutputError(Exception):
@@ -305,37 +300,6 @@ def version() -> str:
         return "unknown"
 
 
-def link_url(kind: str, text: str) -> str:
-    """Normalise a link option to the bridge's URL form (udpout:, udpin:, serial:, tcpin:)."""
-    if kind == "out":
-        for prefix in ("udpout:", "udp:"):
-            if text.startswith(prefix):
-                return "udpout:" + text[len(prefix):]
-        return "udpout:" + text
-    if kind == "listen":
-        for prefix in ("udpin:", "udp:"):
-            if text.startswith(prefix):
-                return "udpin:" + text[len(prefix):]
-        return "udpin:" + text
-    if kind == "serial":
-        dev, _, baud = _split_serial(text.removeprefix("serial:"))
-        return f"serial:{dev}:{baud or 57600}"
-    if kind == "tcp":
-        for prefix in ("tcpin:", "tcp:"):
-            if text.startswith(prefix):
-                return "tcpin:" + text[len(prefix):]
-        return "tcpin:" + text
-    raise ValueError(kind)
-
-
-def _split_serial(text: str) -> tuple[str, str, str]:
-    if ":" in text:
-        dev, baud = text.rsplit(":", 1)
-        if baud.isdigit():
-            return dev, ":", baud
-    return text, "", ""
-
-
 RUN_DESCRIPTION = """\
 Fly the emulator: a MAVLink vehicle for ground stations and scripts.
 
@@ -585,30 +549,6 @@ def load_plugins(argv: list[str]) -> None:
     pre.add_argument("--plugin", action="append", default=[])
     for spec in pre.parse_known_args(argv)[0].plugin:
         load_plugin(spec)
-
-
-class AutoTakeoff:
-    """``--takeoff ALT``: once the estimator is ready, GUIDED → arm → take off."""
-
-    def __init__(self, alt_m: float, log) -> None:
-        self.alt_m = alt_m
-        self.done = False
-        self.log = log
-
-    def __call__(self, sim) -> None:
-        if self.done:
-            return
-        fc = sim.fc
-        if not fc.est.position_ok or fc.prearm_failure() not in ("", "Mode STABILIZE not armable"):
-            return
-        for step in (lambda: fc.set_mode("GUIDED"), fc.arm, lambda: fc.takeoff(self.alt_m)):
-            r = step()
-            if not r.ok:
-                self.log(f"--takeoff: {r.reason}")
-                self.done = True
-                return
-        self.log(f"taking off to {self.alt_m:g} m")
-        self.done = True
 
 
 def cmd_run(args: argparse.Namespace) -> int:

@@ -30,12 +30,9 @@ from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, TypeVar
 
+from mavquad.launch import DEFAULT_LISTEN, DEFAULT_OUT
 from mavquad.simulation import Runner, SimConfig, Simulation
 
-DEFAULT_OUT = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540")
-"""Where the vehicle sends by default: QGroundControl/MAVProxy (14550) and MAVSDK (14540)."""
-DEFAULT_LISTEN = ("udpin:127.0.0.1:14560",)
-"""Where scripts reach it with ``udpout:127.0.0.1:14560``."""
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 """Latitude [deg], longitude [deg], altitude AMSL [m] of home (ArduPilot/PX4's default)."""
 

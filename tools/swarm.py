@@ -266,7 +266,7 @@ def build_vehicle(args: Any, plan: SwarmPlan, i: int, shared: list[Any],
                   log: Callable[[str], None]) -> Vehicle:
     """Vehicle ``i`` of ``plan``: its simulation with a bridge on ``shared`` (views of the
     shared links) and its own ports, per-vehicle files (:func:`vehicle_path`)."""
-    from mavquad.cli import AutoTakeoff
+    from mavquad.launch import AutoTakeoff
     from mavquad.mavlink_bridge.bridge import Bridge
     from mavquad.mavlink_bridge.signing import Signing, default_state_file, read_key_file
     from mavquad.onboard_log import onboard_log_dir
@@ -382,7 +382,7 @@ class SwarmSim:
 
 def shared_link_urls(args: Any) -> list[str]:
     """The shared links of a run (those ``mavquad run`` gives a single vehicle)."""
-    from mavquad.cli import DEFAULT_LISTEN, DEFAULT_OUT, link_url
+    from mavquad.launch import DEFAULT_LISTEN, DEFAULT_OUT, link_url
 
     urls: dict[str, None] = {}
     for kind, given, default in (("out", args.out, DEFAULT_OUT),

@@ -372,7 +372,7 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
                     mine.append(view)
             vehicles.append(build_vehicle(args, plan, i, mine, log))
     except Exception as exc:  # noqa: BLE001  (told to the main process, which reports it)
-        from mavquad.cli import UsageError
+        from mavquad.launch import UsageError
 
         known = (SwarmError, UsageError, OSError, ValueError)
         text = str(exc) if isinstance(exc, known) else traceback.format_exc()
