@@ -56,13 +56,15 @@ def swarm_run(count: int, workers: int, speedup: str, seconds: float,
         listen = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         listen.bind(("127.0.0.1", 0))
         listen_port = listen.getsockname()[1]
-        listen.close()
         cmd = [sys.executable, "-m", "mavquad.cli", "run", "--speedup", speedup,
                "--duration", f"{seconds:g}", "--takeoff", "5", "--quiet",
                "--listen", f"udp:127.0.0.1:{listen_port}"]
         if count > 1:  # one vehicle: the plain `mavquad run` (no own ports)
+            # (the shared listen port is held while the plan is picked, so the plan
+            # cannot contain it)
             cmd += ["--count", str(count), "--workers", str(workers),
                     "--port-base", str(_free_base(count))]
+        listen.close()
         for s in sinks:
             cmd += ["--out", f"udp:127.0.0.1:{s.getsockname()[1]}"]
         r = subprocess.run(cmd, capture_output=True, text=True, env=_env(),

@@ -91,13 +91,20 @@ def vehicle_path(base: Path | None, sysid: int, count: int) -> Path | None:
 def free_port_base(count: int, step: int = PORT_STEP, tries: int = 500) -> int:
     """A ``--port-base`` whose whole plan (``count`` vehicles ``step`` apart, each with an
     out and a listen port) is free on 127.0.0.1 now (every port is bound once to check):
-    for tests and the bench, which start swarms beside other programs."""
+    for tests and the bench, which start swarms beside other programs. The plan lies
+    below the system's ephemeral range (Linux: ``ip_local_port_range``, 32768-60999 by
+    default) where it fits: a port there that is free now may be taken a moment later by
+    any socket's automatic source port (the bench's 50- and 88-vehicle swarms failed with
+    a listen port of their plan in use, twice, with plans in that range)."""
     import random
     import socket
 
+    lo, hi = 20000, _ephemeral_low() - step * count
+    if hi <= lo:
+        lo, hi = 20000, 60000 - step * count
     rng = random.Random()
     for _ in range(tries):
-        base = rng.randrange(20000, 60000 - step * count, step)
+        base = rng.randrange(lo, hi, step)
         socks: list[socket.socket] = []
         try:
             for i in range(count):
@@ -112,6 +119,16 @@ def free_port_base(count: int, step: int = PORT_STEP, tries: int = 500) -> int:
             for s in socks:
                 s.close()
     raise RuntimeError("no free range of ports for the vehicles' own ports")
+
+
+def _ephemeral_low() -> int:
+    """The lowest port the system hands out as an automatic source port (32768 where it
+    cannot be read)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
 
 
 # --------------------------------------------------------------------------- homes
