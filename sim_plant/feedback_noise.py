@@ -3,9 +3,10 @@
 ``sensors="feedback-noise"`` (``mavquad step --sensors``, sweeps, the batch engine) gives
 the controllers the true state plus noise whose size and colour match what the noisy
 sensors and the complementary estimator (``sensors="noisy"``) leave in the estimate,
-without flying the estimator. It is what the batch engine can fly for noisy Monte Carlo
-(the estimator is not vectorised there), and the single vehicle flies the same numbers bit
-for bit (``tests/test_batch.py``).
+without flying the estimator: a cheaper stand-in for them (the batch engine flies both;
+this one at about 1.3× the noisy sensors' throughput), which the single vehicle flies bit
+for bit as the batch does (``tests/test_batch.py``). Over the noise study's population it
+is optimistic on attitude steps (README, "The thesis's question, at scale").
 
 The model, per state of the thesis's X (eq. 2.53) the laws read, channel j::
 

@@ -27,8 +27,8 @@ Common to all scenarios
   (PerfectSensing + TruthEstimator, as in the thesis); ``--sensors noisy`` the IMU, baro,
   magnetometer and GPS models and the complementary estimator (``--seed``, default 0, the
   same noise for every controller); ``--sensors feedback-noise`` the true state plus the
-  errors those leave in the estimate, as measured (``sim_plant/feedback_noise.py``; what
-  the batch engine flies for noisy Monte Carlo).
+  errors those leave in the estimate, as measured (``sim_plant/feedback_noise.py``; a
+  cheaper stand-in for them, optimistic on attitude steps).
 - **Measured**: the true state of the plant (never the estimate).
 
 The scenarios
