@@ -796,6 +796,10 @@ class FlightController:
         if name == "CTRL_PRESET" and int(value) == PRESETS.index("thesis") \
                 and self.armed and not self.landed:
             return "CTRL_PRESET thesis refused in flight: unstable"
+        if name == "CTRL_TYPE" and int(value) not in self.controllers:
+            # (the range spans the plug-ins' numbers; a number between them is no
+            # controller: refused, so that a listener never sees it accepted)
+            return f"CTRL_TYPE {int(value)}: no such controller"
         return ""
 
     # ================================================================== outputs

@@ -351,7 +351,7 @@ class Bridge:
         self.setpoints = Setpoints(fc, self.origin)
         self.commands = CommandHandler(self)
         self.ftp = FtpServer(fc.params, self.send, self.log, log_dir=log_dir,
-                             banner=self._send_banner, wall_clock=lambda: self.wall_clock())
+                             banner=self.send_banner, wall_clock=lambda: self.wall_clock())
         """MAVFTP (mavlink_bridge/ftp.py); ``ftp.log_dir`` is the log directory served as
         /APM/LOGS (None: none)."""
         self.logs = LogService(self.send, self.statustext,
@@ -1011,9 +1011,10 @@ class Bridge:
         if self._for_us(m.target_system, m.target_component):
             self.ftp.handle(m, src)
 
-    def _send_banner(self, dest: Source) -> None:
+    def send_banner(self, dest: Source) -> None:
         """The version banner to ``dest`` (ArduPilot sends it to whoever downloads the
-        parameters, by PARAM_REQUEST_LIST or @PARAM/param.pck)."""
+        parameters, by PARAM_REQUEST_LIST or @PARAM/param.pck, and on
+        MAV_CMD_DO_SEND_BANNER)."""
         self.statustext(M.MAV_SEVERITY_INFO, banner_text(self.fc, self.seed), dest)
 
     def attach_onboard_log(self, onboard: Any) -> None:

@@ -140,6 +140,7 @@ class CommandHandler:
             M.MAV_CMD_GET_MESSAGE_INTERVAL: self.get_message_interval,
             M.MAV_CMD_REQUEST_MESSAGE: self.request_message,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self.request_capabilities,
+            M.MAV_CMD_DO_SEND_BANNER: self.send_banner,
             M.MAV_CMD_GET_HOME_POSITION: self.get_home,
             M.MAV_CMD_DO_SET_HOME: self.set_home,
             M.MAV_CMD_PREFLIGHT_CALIBRATION: self.calibration,
@@ -402,6 +403,13 @@ class CommandHandler:
                              is_int: bool) -> Result:
         self._after_ack.append(
             lambda: self.b.send_message_now(src, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+        return ACCEPTED
+
+    def send_banner(self, p: tuple[float, ...], frame: int, src: Source, is_int: bool
+                    ) -> Result:
+        """MAV_CMD_DO_SEND_BANNER (ArduPilot's handle_command_do_send_banner): the version
+        banner again, after the ACK (parameter tools read the firmware from it)."""
+        self._after_ack.append(lambda: self.b.send_banner(src))
         return ACCEPTED
 
     def get_home(self, p: tuple[float, ...], frame: int, src: Source, is_int: bool) -> Result:

@@ -288,17 +288,22 @@ class Setpoints:
             if not -1000 <= v <= 1000:
                 return f"MANUAL_CONTROL: axis {'xyzr'[i]} = {v} outside [-1000, 1000]"
         x, y, z, r = vals
+        if z != 32767 and z < 0:
+            return f"MANUAL_CONTROL: throttle z = {z} outside [0, 1000]"
+        # a refused message leaves every stick as it was: checked whole, then stored
+        new = list(s)
         if x != 32767:
-            s[1] = x / 1000.0
+            new[1] = x / 1000.0
         if y != 32767:
-            s[0] = y / 1000.0
+            new[0] = y / 1000.0
         if z != 32767:
-            if z < 0:
-                return f"MANUAL_CONTROL: throttle z = {z} outside [0, 1000]"
-            s[3] = z / 1000.0
+            new[3] = z / 1000.0
         if r != 32767:
-            s[2] = r / 1000.0
-        return self._result(self.fc.set_manual(s[0], s[1], s[2], s[3]))
+            new[2] = r / 1000.0
+        reason = self._result(self.fc.set_manual(new[0], new[1], new[2], new[3]))
+        if not reason:
+            s[:] = new
+        return reason
 
     def rc_channels_override(self, m: Any) -> str:
         """The sticks from the channels RCMAP_ROLL/PITCH/YAW/THROTTLE name, scaled by

@@ -106,6 +106,16 @@ def test_command_ack_addressed_to_requester_and_unknown_unsupported(gcs):
     assert ack.get_srcComponent() == 1
 
 
+def test_do_send_banner_acked_then_the_banner(gcs):
+    """MAV_CMD_DO_SEND_BANNER, as ArduPilot answers it: ACCEPTED, then the version banner
+    (the STATUSTEXT the vehicle sends at start)."""
+    drain(gcs)
+    ack = command(gcs, M.MAV_CMD_DO_SEND_BANNER)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    st = wait_for(gcs, "STATUSTEXT", 2.0, lambda m: m.text.startswith("mavquad "))
+    assert st is not None and st.severity == M.MAV_SEVERITY_INFO
+
+
 def test_command_to_other_system_is_ignored(gcs):
     drain(gcs)
     gcs.mav.command_long_send(42, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)

@@ -98,10 +98,14 @@ def test_switched_to_in_flight_and_presets_it_lacks(pd: type) -> None:
     assert any("Controller: pd" in e.text for e in fc.drain_events())
     err, _ = _hold_errors(sim, 5.0, (0.0, 0.0, 5.0))
     assert err < 0.05
-    # a number inside CTRL_TYPE's range that no controller has: the old one stays
-    params.set("CTRL_TYPE", 5)
+    # a number inside CTRL_TYPE's range that no controller has: refused (PARAM_SET's old
+    # value echoed), so no listener (the onboard log's PARM, say) ever sees it
+    heard: list[tuple[str, float]] = []
+    params.subscribe(lambda n, v: heard.append((n, v)))
+    r = params.set("CTRL_TYPE", 5)
+    assert not r.ok and "no such controller" in r.reason
     assert params["CTRL_TYPE"] == 10 and fc.controller.name == "pd"
-    assert any("no such controller" in e.text for e in fc.drain_events())
+    assert ("CTRL_TYPE", 5.0) not in heard
     # CTRL_PRESET=thesis: built-ins get the thesis's gains, the plug-in keeps its own
     params.set("PD_ATT_P", 80.0)
     assert fc.controller.law_roll.kp == 80.0  # a gain change reaches the law at once
