@@ -142,9 +142,15 @@ def set_attitude_target(fc: FlightController, roll_rad: float, pitch_rad: float,
     g = fc.guided
     if g.kind not in ("attitude", "rate"):
         fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
+    was_attitude = g.kind == "attitude"
     g.kind = "attitude"
     g.roll_rad, g.pitch_rad = roll_rad, pitch_rad
-    g.yaw_rad = yaw_rad if yaw_rad is not None else fc.est.euler_rad[2]
+    if yaw_rad is not None:
+        g.yaw_rad = yaw_rad
+    elif not was_attitude:
+        g.yaw_rad = fc.est.euler_rad[2]
+    # (else the yaw target goes on from where the last target's yaw rate has turned it:
+    # GUIDED integrates a yaw rate, as ArduCopter's ModeGuided::angle_control_run does)
     g.yaw_rate_rads = yaw_rate_rads or 0.0
     _thrust(fc, g, thrust_frac, climb_rate_ms)
     return OK
@@ -203,17 +209,18 @@ def _thrust(fc: FlightController, g: GuidedState, thrust: float | None,
 def condition_yaw(fc: FlightController, yaw_rad: float, rate_rads: float, direction: int,
                   relative: bool) -> CommandResult:
     """MAV_CMD_CONDITION_YAW: turn to a heading (thesis ψ, counter-clockwise positive)
-    at a rate; ``direction`` +1 counter-clockwise, −1 clockwise, 0 shortest."""
+    at ``rate_rads`` (0: 1 rad/s); ``direction`` +1 counter-clockwise, −1 clockwise, 0
+    shortest; ``relative``: ``yaw_rad`` from the present yaw target, GUIDED's or AUTO's
+    own (ArduCopter's auto_yaw.set_fixed_yaw, which both modes fly at the given rate)."""
     if fc.mode.name not in ("GUIDED", "AUTO"):
         return CommandResult(False, f"{fc.mode.name} does not take yaw commands")
     if not (math.isfinite(yaw_rad) and math.isfinite(rate_rads)):
         return CommandResult(False, "non-finite yaw")
     g = fc.guided
-    target = g.yaw_rad + direction * abs(yaw_rad) if relative else yaw_rad
+    base = fc.mode.yaw if fc.mode.name == "AUTO" else g.yaw_rad  # type: ignore[attr-defined]
+    target = base + direction * abs(yaw_rad) if relative else yaw_rad
     g.yaw_target_rad = math.atan2(math.sin(target), math.cos(target))
     g.yaw_rate_rads = abs(rate_rads) if rate_rads > 0 else 1.0
-    if hasattr(fc.mode, "yaw"):
-        fc.mode.yaw = g.yaw_target_rad  # type: ignore[attr-defined]
     return OK
 
 

@@ -311,6 +311,8 @@ class GuidedMode(Mode):
             r = fc.shaper_hold_alt(dt, g.climb_rate_ms)
             r.xy_mode = XyMode.ATTITUDE
             r.roll_rad, r.pitch_rad = g.roll_rad, g.pitch_rad
+            if g.yaw_rate_rads != 0.0:  # a yaw rate turns the target until the next one
+                g.yaw_rad = _wrap(g.yaw_rad + g.yaw_rate_rads * dt)
             r.yaw_rad = g.yaw_rad
             r.yaw_rate_rads = g.yaw_rate_rads
             if g.thrust_frac is not None:
@@ -502,6 +504,9 @@ class AutoMode(Mode):
             return "no mission"
         fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
         self.yaw = fc.est.euler_rad[2]
+        """AUTO's yaw target [rad]: the heading at entry, a waypoint's param4, turned to a
+        CONDITION_YAW heading at its rate (``fc.advance_yaw``, every tick)."""
+        fc.guided.yaw_target_rad = None  # (a turn GUIDED had not finished is not AUTO's)
         self.jumps_done: dict[int, int] = {}
         self.start_item(fc, fc.mission_current)
         return ""
@@ -547,6 +552,7 @@ class AutoMode(Mode):
             self.land_phase = "approach"
         if math.isfinite(self.item.param4) and self.item.cmd == MissionCmd.NAV_WAYPOINT:
             self.yaw = self.item.param4
+            fc.guided.yaw_target_rad = None  # (the waypoint's yaw replaces a CONDITION_YAW)
 
     def on_landed(self, fc: FlightController) -> bool:
         """Landing items end on touchdown: mark them reached and disarm."""
@@ -562,6 +568,8 @@ class AutoMode(Mode):
 
     def run(self, fc: FlightController, est: StateEstimate, dt: float) -> Reference:
         it = self.item
+        if fc.guided.yaw_target_rad is not None:  # a CONDITION_YAW turn, at its rate
+            self.yaw = fc.advance_yaw(self.yaw, 0.0, dt)
         if it is None:
             if fc.landed:
                 return self.idle(fc, est)

@@ -238,3 +238,45 @@ def test_a_stick_flown_stabilize_flight_is_watched() -> None:
             break
     assert sim.plant.truth().pos_nwu_m[2] < 0.2
     assert not sim.fc.armed  # the land detector ran
+
+
+def test_condition_yaw_in_auto_turns_at_its_rate_from_autos_own_yaw() -> None:
+    """MAV_CMD_CONDITION_YAW in AUTO (ArduCopter's auto_yaw.set_fixed_yaw): relative to
+    AUTO's own yaw target, turned at the requested rate, not snapped."""
+    sim = _airborne(5.0, sensors="perfect")
+    fc = sim.fc
+    items = [MissionItem(0, MissionCmd.NAV_WAYPOINT, (0.0, 0.0, 5.0), param1=60.0)]
+    assert fc.set_mission(items).ok and fc.set_mode("AUTO").ok
+    sim.run_for(1.0)
+    yaw0 = fc.mode.yaw
+    rate = math.radians(30.0)
+    assert fc.condition_yaw(math.radians(90.0), rate, +1, True).ok
+    sim.run_for(1.0)
+    turned = math.atan2(math.sin(fc.mode.yaw - yaw0), math.cos(fc.mode.yaw - yaw0))
+    assert turned == pytest.approx(rate * 1.0, abs=math.radians(1.0))
+    assert sim.run_until(lambda s: s.fc.guided.yaw_target_rad is None, 5.0)
+    turned = math.atan2(math.sin(fc.mode.yaw - yaw0), math.cos(fc.mode.yaw - yaw0))
+    assert turned == pytest.approx(math.radians(90.0), abs=1e-9)
+    sim.run_for(2.0)  # the vehicle itself follows
+    psi = sim.plant.truth().euler_rad[2]
+    assert math.atan2(math.sin(psi - fc.mode.yaw), math.cos(psi - fc.mode.yaw)) == \
+        pytest.approx(0.0, abs=math.radians(2.0))
+
+
+def test_one_attitude_target_with_a_yaw_rate_turns_until_the_timeout() -> None:
+    """One SET_ATTITUDE_TARGET with a yaw rate (ArduCopter's ModeGuided::
+    angle_control_run): the yaw target turns at that rate until GUID_TIMEOUT, then the
+    vehicle holds its heading and position; not a bounded offset."""
+    sim = _airborne(5.0, sensors="perfect")
+    fc = sim.fc
+    assert fc.set_mode("GUIDED").ok
+    psi0 = sim.plant.truth().euler_rad[2]
+    rate = 0.5
+    assert fc.set_attitude_target(0.0, 0.0, None, yaw_rate_rads=rate).ok
+    sim.run_for(2.0)  # GUID_TIMEOUT is 3 s
+    psi = sim.plant.truth().euler_rad[2]
+    turned = math.atan2(math.sin(psi - psi0), math.cos(psi - psi0))
+    assert turned == pytest.approx(rate * 2.0, abs=0.15)
+    assert sim.run_until(lambda s: s.fc.guided.kind == "position", 2.0)
+    sim.run_for(3.0)
+    assert abs(sim.plant.truth().euler_rate_rads[2]) < 0.02
