@@ -62,7 +62,10 @@ def prearm_failure(fc: FlightController) -> str:
 
 
 def home_if_armed_now(fc: FlightController) -> tuple[float, float, float]:
-    """Home as arming would set it (arming moves home to the vehicle)."""
+    """Home as arming would set it (arming moves home to the vehicle, unless a ground
+    station locked it)."""
+    if fc.home_locked:
+        return fc.home_nwu_m
     return (fc.est.pos_nwu_m[0], fc.est.pos_nwu_m[1], 0.0)
 
 
@@ -92,7 +95,8 @@ def arm(fc: FlightController, force: bool = False) -> CommandResult:
     fc.controller.reset()
     fc.rate_loop.reset()
     e = fc.est
-    fc.home_nwu_m = (e.pos_nwu_m[0], e.pos_nwu_m[1], 0.0)
+    if not fc.home_locked:  # (a ground station's home stays: ArduCopter's locked home)
+        fc.home_nwu_m = (e.pos_nwu_m[0], e.pos_nwu_m[1], 0.0)
     fc.shaper.reset(e.pos_nwu_m)
     fc.pilot_yaw_rad = e.euler_rad[2]
     fc.guided = GuidedState(pos_nwu_m=e.pos_nwu_m, yaw_rad=e.euler_rad[2], stamp_s=fc.t_s)

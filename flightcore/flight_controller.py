@@ -297,6 +297,11 @@ class FlightController:
         self.shaper = Shaper()
         self.pilot_yaw_rad = 0.0
         self.home_nwu_m: Vec3 = (0.0, 0.0, 0.0)
+        """Home, local NWU [m]: RTL's target and the zero of every relative altitude
+        (take-off, RTL_ALT_M, LAND_ALT_LOW_M, relative-altitude missions and setpoints)."""
+        self.home_locked = False
+        """Home was set by a ground station (DO_SET_HOME): arming leaves it where it is,
+        as ArduCopter's locked home."""
         self.speed_xy = params["WP_SPD"]
         self.mission_items: list[MissionItem] = []
         self.mission_current = 0
@@ -491,7 +496,8 @@ class FlightController:
     def descend(self, xy: tuple[float, float], yaw: float, dt: float) -> Reference:
         """Hold x, y and sink at LAND_SPD_HIGH_MS (0: WP_SPD_DN), then LAND_SPD_MS below
         LAND_ALT_LOW_M."""
-        z = self.est.pos_nwu_m[2]
+        # (the height above home: ArduCopter's without a rangefinder or terrain data)
+        z = self.est.pos_nwu_m[2] - self.home_nwu_m[2]
         rate = self.p("LAND_SPD_MS") if z < self.p("LAND_ALT_LOW_M") else self.land_spd_high_ms
         self.shaper.step((xy[0], xy[1], math.nan), dt, self.speed_xy, self.p("WP_SPD_UP"),
                          max(rate, 0.1), self.p("WP_ACC"), (0.0, 0.0, -rate))
@@ -695,10 +701,12 @@ class FlightController:
         return guided.reposition(self, pos_nwu_m)
 
     def set_home(self, pos_nwu_m: Vec3) -> CommandResult:
-        """MAV_CMD_DO_SET_HOME: move home (RTL's target, the zero of relative altitude)."""
+        """MAV_CMD_DO_SET_HOME: move home (RTL's target, the zero of relative altitude) and
+        lock it there: arming no longer moves it (ArduCopter's AP_AHRS::lock_home)."""
         if not all(math.isfinite(v) and abs(v) < 1e6 for v in pos_nwu_m):
             return CommandResult(False, "home position not finite or too far")
         self.home_nwu_m = (float(pos_nwu_m[0]), float(pos_nwu_m[1]), float(pos_nwu_m[2]))
+        self.home_locked = True
         self.event(6, "Home position set")
         return OK
 

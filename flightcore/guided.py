@@ -46,7 +46,8 @@ class GuidedState:
 
 
 def takeoff(fc: FlightController, alt_m: float) -> CommandResult:
-    """Take off to ``alt_m`` above home (GUIDED, armed, landed), as NAV_TAKEOFF."""
+    """Take off to ``alt_m`` above home (GUIDED, armed, landed), as NAV_TAKEOFF: the
+    target is home's altitude + ``alt_m``."""
     if not math.isfinite(alt_m) or alt_m <= 0.0:
         return CommandResult(False, "take-off altitude must be positive")
     out = envelope_violation((math.nan, math.nan, fc.home_nwu_m[2] + alt_m), fc.home_nwu_m)
@@ -61,7 +62,8 @@ def takeoff(fc: FlightController, alt_m: float) -> CommandResult:
         return CommandResult(False, "already flying")
     e = fc.est
     fc.shaper.reset(e.pos_nwu_m)
-    fc.guided = GuidedState(kind="position", pos_nwu_m=(e.pos_nwu_m[0], e.pos_nwu_m[1], alt_m),
+    z = fc.home_nwu_m[2] + alt_m
+    fc.guided = GuidedState(kind="position", pos_nwu_m=(e.pos_nwu_m[0], e.pos_nwu_m[1], z),
                             yaw_rad=e.euler_rad[2], taking_off=True, takeoff_to_announce=True,
                             stamp_s=fc.t_s)
     fc.event(6, f"Takeoff to {alt_m:.1f} m")

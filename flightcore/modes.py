@@ -464,7 +464,8 @@ class RtlMode(Mode):
     def enter(self, fc: FlightController) -> str:
         fc.shaper.reset(fc.est.pos_nwu_m, fc.est.vel_nwu_ms)
         self.target, rally = rtl_target(fc)
-        self.alt = max(fc.p("RTL_ALT_M"), fc.est.pos_nwu_m[2],
+        # (RTL_ALT_M above home, as ArduCopter's RTL_ALT)
+        self.alt = max(fc.home_nwu_m[2] + fc.p("RTL_ALT_M"), fc.est.pos_nwu_m[2],
                        self.target[2] if rally else -math.inf)
         self.phase = "climb"
         self.yaw = fc.est.euler_rad[2]

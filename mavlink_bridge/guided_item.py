@@ -51,7 +51,7 @@ def guided_request(fc: Any, origin: frames.GeoOrigin, m: Any) -> tuple[int, str]
     or "")."""
     raw = RawItem.from_message(m)
     try:
-        item = flight_item(0, raw, origin)  # decode as a mission command
+        item = flight_item(0, raw, origin, fc.home_nwu_m[2])  # decode as a mission command
     except ItemError as exc:
         return exc.result, exc.reason.replace("item 1: ", "")
     if int(m.current) == CHANGE_ALTITUDE:

@@ -178,8 +178,10 @@ def _param(raw: RawItem, i: int, default: float, mav_seq: int,
 
 
 def _position(raw: RawItem, origin: frames.GeoOrigin, mav_seq: int, need_xy: bool,
-              need_z: bool) -> tuple[float, float, float]:
-    """The item's position in local NWU [m]; NaN where not given and not needed."""
+              need_z: bool, home_z: float = 0.0) -> tuple[float, float, float]:
+    """The item's position in local NWU [m]; NaN where not given and not needed. A
+    relative altitude is above home (``home_z``, home's local altitude [m]), as
+    ArduCopter's; an AMSL one above mean sea level."""
     f = raw.frame
     if f not in POSITION_FRAMES:
         if need_xy or need_z:
@@ -209,7 +211,7 @@ def _position(raw: RawItem, origin: frames.GeoOrigin, mav_seq: int, need_xy: boo
             raise ItemError(M.MAV_MISSION_INVALID_PARAM5_X,
                             f"item {mav_seq}: needs latitude/longitude")
         if math.isfinite(raw.z):
-            z = raw.z - origin.alt_m if f in AMSL_FRAMES else raw.z
+            z = raw.z - origin.alt_m if f in AMSL_FRAMES else raw.z + home_z
     if need_z and not (math.isfinite(z) and abs(z) < 1e5):
         raise ItemError(M.MAV_MISSION_INVALID_PARAM7, f"item {mav_seq}: bad altitude")
     if math.isfinite(x) and max(abs(x), abs(y)) > 1e6:
@@ -217,8 +219,12 @@ def _position(raw: RawItem, origin: frames.GeoOrigin, mav_seq: int, need_xy: boo
     return (x, y, z)
 
 
-def flight_item(fc_seq: int, raw: RawItem, origin: frames.GeoOrigin) -> MissionItem:
-    """Convert MAVLink item ``fc_seq + 1`` to the flight core's item (ItemError if not)."""
+def flight_item(fc_seq: int, raw: RawItem, origin: frames.GeoOrigin, home_z: float = 0.0
+                ) -> MissionItem:
+    """Convert MAVLink item ``fc_seq + 1`` to the flight core's item (ItemError if not);
+    relative altitudes above ``home_z`` (home's local altitude [m]), as the flight core
+    flies them: home's altitude when the mission is installed (ArduCopter resolves them
+    as it flies, so a home moved later moves them too; here it does not)."""
     s = fc_seq + 1
     cmd = raw.command
     if cmd not in SUPPORTED:
@@ -230,20 +236,20 @@ def flight_item(fc_seq: int, raw: RawItem, origin: frames.GeoOrigin) -> MissionI
         radius = _param(raw, 2, 0.0, s, 0.0, 1e4)
         yaw_deg = _param(raw, 4, nan, s, -3600.0, 3600.0)
         psi = nan if math.isnan(yaw_deg) else frames.thesis_yaw_from_mav(math.radians(yaw_deg))
-        pos = _position(raw, origin, s, True, True)
+        pos = _position(raw, origin, s, True, True, home_z)
         return MissionItem(fc_seq, c, pos, hold, radius, 0.0, psi)
     if c == MissionCmd.NAV_LOITER_TIME:
         t = _param(raw, 1, 0.0, s, 0.0, 86400.0)
-        pos = _position(raw, origin, s, True, True)
+        pos = _position(raw, origin, s, True, True, home_z)
         return MissionItem(fc_seq, c, pos, t)
     if c == MissionCmd.NAV_TAKEOFF:
-        pos = _position(raw, origin, s, False, True)
+        pos = _position(raw, origin, s, False, True, home_z)
         if not pos[2] > 0.0:
             raise ItemError(M.MAV_MISSION_INVALID_PARAM7,
                             f"item {s}: take-off altitude must be > 0")
         return MissionItem(fc_seq, c, (nan, nan, pos[2]))
     if c == MissionCmd.NAV_LAND:
-        pos = _position(raw, origin, s, False, False)
+        pos = _position(raw, origin, s, False, False, home_z)
         return MissionItem(fc_seq, c, (pos[0], pos[1], nan))
     if c == MissionCmd.NAV_RETURN_TO_LAUNCH:
         return MissionItem(fc_seq, c)
@@ -279,9 +285,10 @@ def _result_for_reason(reason: str) -> int:
     return M.MAV_MISSION_INVALID
 
 
-def flight_items(raws: list[RawItem], origin: frames.GeoOrigin) -> list[MissionItem]:
+def flight_items(raws: list[RawItem], origin: frames.GeoOrigin, home_z: float = 0.0
+                 ) -> list[MissionItem]:
     """Convert a whole mission (without home); ItemError at the first bad item."""
-    return [flight_item(i, r, origin) for i, r in enumerate(raws)]
+    return [flight_item(i, r, origin, home_z) for i, r in enumerate(raws)]
 
 
 @dataclass(slots=True)
@@ -366,7 +373,7 @@ class MissionService:
             raise MissionFileError(f"mission file {path}: not a mission file (bad or "
                                    f"missing {exc})") from None
         try:
-            fitems = flight_items(raws, self.origin)
+            fitems = flight_items(raws, self.origin, self.fc.home_nwu_m[2])
         except ItemError as exc:
             raise MissionFileError(f"mission file {path}: {exc.reason}") from None
         r = self.fc.set_mission(fitems)
@@ -502,7 +509,7 @@ class MissionService:
             fitems = converted
         else:
             try:
-                fitems = flight_items(raws, self.origin)
+                fitems = flight_items(raws, self.origin, self.fc.home_nwu_m[2])
             except ItemError as exc:
                 done(exc.result, exc.reason)
                 return
@@ -663,7 +670,7 @@ class MissionService:
             return
         if mtype == M.MAV_MISSION_TYPE_MISSION and seq > 0:
             try:
-                item = flight_item(seq - 1, raw, self.origin)
+                item = flight_item(seq - 1, raw, self.origin, self.fc.home_nwu_m[2])
             except ItemError as exc:
                 self._finish(up, exc.result, exc.reason)
                 return

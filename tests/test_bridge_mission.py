@@ -226,3 +226,58 @@ def test_mission_survives_restart(store, vehicle):
         assert len(got) == len(items)
         for sent, back in zip(items[1:], got[1:], strict=True):
             assert _same(sent, back)
+
+
+@pytest.mark.slow
+def test_home_set_above_the_takeoff_point_is_the_zero_of_take_off_mission_and_rtl():
+    """ArduCopter's home over MAVLink: DO_SET_HOME 30 m above the take-off point and 10 m
+    north of it, before arming; arming keeps it; NAV_TAKEOFF 10 climbs to 10 m above
+    home, a relative-altitude waypoint at 10 m is flown 10 m above home
+    (GLOBAL_POSITION_INT.relative_alt 10 m, LOCAL_POSITION_NED 40 m up), and RTL flies
+    back over home and lands on the ground below it."""
+    with Vehicle(speedup="8") as v:
+        c = v.connect()
+        assert wait_armable(c)
+        lat_h, lon_h = _north_east(10.0, 0.0)
+        ack = command(c, M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat_h * 1e-7, lon_h * 1e-7,
+                      HOME[2] + 30.0)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, ack
+        lat_w, lon_w = _north_east(10.0, 15.0)
+        items = [_item(0, M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL, x=lat_h, y=lon_h,
+                       z=HOME[2] + 30.0),  # (item 0: home)
+                 _item(1, M.MAV_CMD_NAV_TAKEOFF, z=10.0),
+                 _item(2, M.MAV_CMD_NAV_WAYPOINT, p=(30, 0, 0, 0), x=lat_w, y=lon_w, z=10.0),
+                 _item(3, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)]
+        ack = upload(c, items)
+        assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED, ack
+        assert set_mode(c, "GUIDED").result == M.MAV_RESULT_ACCEPTED
+        ack = command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, ack
+        ack = command(c, M.MAV_CMD_GET_HOME_POSITION)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, ack
+        hp = wait_for(c, "HOME_POSITION", 5.0)
+        assert hp is not None and hp.altitude == pytest.approx((HOME[2] + 30.0) * 1000, abs=50)
+        # (arming kept it: the vehicle stands 10 m = 900e-7 deg south of it)
+        assert abs(hp.latitude - lat_h) < 20 and abs(hp.longitude - lon_h) < 20
+        ack = command(c, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, 10.0)
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, ack
+        lp = wait_for(c, "LOCAL_POSITION_NED", 60.0, lambda m: m.z < -39.7)
+        assert lp is not None, v.log_text()
+        assert set_mode(c, "AUTO").result == M.MAV_RESULT_ACCEPTED
+        at_wp = wait_for(c, "GLOBAL_POSITION_INT", 60.0,
+                         lambda m: abs(m.lat - lat_w) < 30 and abs(m.lon - lon_w) < 30)
+        assert at_wp is not None, v.log_text()
+        assert at_wp.relative_alt == pytest.approx(10_000, abs=500)
+        lp = wait_for(c, "LOCAL_POSITION_NED", 5.0)
+        assert lp is not None and lp.z == pytest.approx(-40.0, abs=0.5)
+        # the waypoint's 30 s hold, then RTL: back over home, down to the ground, disarmed
+        hb = wait_for(c, "HEARTBEAT", 400.0,
+                      lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb is not None, v.log_text()
+        lp = _latest_local(c)
+        assert math.hypot(lp.x - 10.0, lp.y) < 1.0 and lp.z == pytest.approx(0.0, abs=0.1)
+
+
+def _latest_local(c):
+    drain(c)
+    return wait_for(c, "LOCAL_POSITION_NED", 5.0)

@@ -280,3 +280,34 @@ def test_one_attitude_target_with_a_yaw_rate_turns_until_the_timeout() -> None:
     assert sim.run_until(lambda s: s.fc.guided.kind == "position", 2.0)
     sim.run_for(3.0)
     assert abs(sim.plant.truth().euler_rate_rads[2]) < 0.02
+
+
+def test_a_ground_station_home_above_the_takeoff_point_is_kept_and_is_the_zero() -> None:
+    """Home set by a ground station 50 m above the ground and 20 m off (DO_SET_HOME before
+    arming) stays home when arming, as ArduCopter's locked home; every relative altitude
+    counts from it: the take-off climbs to home + 10 m, RTL to home + RTL_ALT_M before it
+    flies back, and the landing slows at LAND_ALT_LOW_M above home and ends on the
+    ground."""
+    sim = Simulation(SimConfig(sensors="perfect"))
+    fc = sim.fc
+    assert sim.run_until(lambda s: s.fc.est.position_ok, 10.0)
+    home = (20.0, -10.0, 50.0)
+    assert fc.set_home(home).ok
+    assert fc.set_mode("GUIDED").ok and fc.arm().ok
+    assert fc.home_nwu_m == home
+    assert fc.takeoff(10.0).ok
+    assert sim.run_until(lambda s: s.plant.truth().pos_nwu_m[2] > 59.9, 60.0)
+    sim.run_for(5.0)
+    assert sim.plant.truth().pos_nwu_m[2] == pytest.approx(60.0, abs=0.05)
+    assert fc.rtl().ok
+    top = [0.0]
+
+    def back_over_home(s: Simulation) -> bool:
+        x, y, z = s.plant.truth().pos_nwu_m
+        top[0] = max(top[0], z)
+        return math.hypot(x - home[0], y - home[1]) < 0.5
+
+    assert sim.run_until(back_over_home, 60.0)
+    assert top[0] == pytest.approx(50.0 + fc.p("RTL_ALT_M"), abs=0.3)
+    assert sim.run_until(lambda s: not s.fc.armed, 300.0), fc.drain_events()
+    assert sim.plant.truth().pos_nwu_m[2] == 0.0 and sim.plant.crashed is False
