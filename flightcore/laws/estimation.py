@@ -281,6 +281,24 @@ def update(es: Any, hist: Any, gn: Any, m: Any, dt_s: float, out: Any) -> None:
 
 
 @jitable
+def to_state(out: Any, x: Any) -> None:
+    """The estimate ``out`` as the laws read it: ``x`` in the thesis's state layout X
+    (eq. 2.53; ``records.IX`` …), what ``LawController`` builds from a ``StateEstimate``."""
+    x[0] = out[O_X]
+    x[1] = out[O_VX]
+    x[2] = out[O_Y]
+    x[3] = out[O_VY]
+    x[4] = out[O_Z]
+    x[5] = out[O_VZ]
+    x[6] = out[O_PHI]
+    x[7] = out[O_PHID]
+    x[8] = out[O_TH]
+    x[9] = out[O_THD]
+    x[10] = out[O_PSI]
+    x[11] = out[O_PSID]
+
+
+@jitable
 def _rows(hist: Any) -> int:
     """Rows of the history ring."""
     return len(hist) // N_H

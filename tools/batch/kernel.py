@@ -369,18 +369,7 @@ def fly_one(i, coef, cfg, eff, gains, lstate, model, s0, w0, rates0, ref_hold, r
         if sensed:
             sens.sample(sp, sst, srng, sq, t, s, imu_r, imu_f, meas)
             est.update(es, hist, gn, meas, dt, eo)
-            x[IX] = eo[est.O_X]
-            x[1] = eo[est.O_VX]
-            x[IY] = eo[est.O_Y]
-            x[3] = eo[est.O_VY]
-            x[IZ] = eo[est.O_Z]
-            x[5] = eo[est.O_VZ]
-            x[IPHI] = eo[est.O_PHI]
-            x[7] = eo[est.O_PHID]
-            x[ITH] = eo[est.O_TH]
-            x[9] = eo[est.O_THD]
-            x[IPSI] = eo[est.O_PSI]
-            x[11] = eo[est.O_PSID]
+            est.to_state(eo, x)
             ct_est = math.cos(x[IPHI]) * math.cos(x[ITH])
         else:
             for j in range(12):
