@@ -11,7 +11,7 @@ from mavquad.flightcore.battery import CRITICAL, LOW
 from mavquad.launch import AutoTakeoff
 from mavquad.pytest_plugin import (
     M,
-    Vehicle,
+    VehicleProcess,
     arm_and_takeoff,
     command,
     drain,
@@ -144,7 +144,7 @@ def _texts_until(c, pattern: str, timeout: float) -> list[str]:
 
 
 def test_udp_telemetry_and_failsafe():
-    with Vehicle(speedup="4") as v:
+    with VehicleProcess(speedup="4") as v:
         c = v.connect(timeout=90.0)
         st = wait_for(c, "SYS_STATUS", 10.0, lambda m: m.voltage_battery != 65535)
         assert st is not None and 12.0 < st.voltage_battery / 1000 < 12.7

@@ -9,12 +9,12 @@ import time
 
 import pytest
 
-from mavquad.pytest_plugin import M, Vehicle, command, drain, set_mode, wait_for
+from mavquad.pytest_plugin import M, VehicleProcess, command, drain, set_mode, wait_for
 
 
 @pytest.fixture(scope="module")
 def vehicle():
-    with Vehicle(speedup="1") as v:
+    with VehicleProcess(speedup="1") as v:
         yield v
 
 

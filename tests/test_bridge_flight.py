@@ -9,7 +9,15 @@ import time
 import pytest
 
 from mavquad.mavlink_bridge import frames
-from mavquad.pytest_plugin import M, Vehicle, arm_and_takeoff, command, drain, set_mode, wait_for
+from mavquad.pytest_plugin import (
+    M,
+    VehicleProcess,
+    arm_and_takeoff,
+    command,
+    drain,
+    set_mode,
+    wait_for,
+)
 
 SPEEDUP = "4"
 
@@ -17,7 +25,7 @@ SPEEDUP = "4"
 @pytest.fixture(scope="module")
 def flying():
     """A vehicle hovering at 5 m in GUIDED, and a client."""
-    with Vehicle(speedup=SPEEDUP) as v:
+    with VehicleProcess(speedup=SPEEDUP) as v:
         c = v.connect()
         imu = wait_for(c, "SCALED_IMU", 5.0)
         pos = arm_and_takeoff(c, 5.0)

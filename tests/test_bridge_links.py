@@ -13,7 +13,7 @@ import time
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from mavquad.pytest_plugin import REPO, M, Vehicle, command, wait_for
+from mavquad.pytest_plugin import REPO, M, VehicleProcess, command, wait_for
 
 
 def _free_tcp_port() -> int:
@@ -43,7 +43,7 @@ def test_serial_tcp_and_tlog(tmp_path):
     tcp_port = _free_tcp_port()
     try:
         dev = os.ttyname(slave)
-        with Vehicle("--serial", f"{dev}:115200", "--tcp", f"127.0.0.1:{tcp_port}",
+        with VehicleProcess("--serial", f"{dev}:115200", "--tcp", f"127.0.0.1:{tcp_port}",
                      "--tlog", str(tlog), speedup="1") as v:
             udp = v.connect()
             # serial: telemetry arrives and a command is answered on the same line

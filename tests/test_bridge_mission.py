@@ -8,7 +8,15 @@ import time
 
 import pytest
 
-from mavquad.pytest_plugin import M, Vehicle, command, drain, set_mode, wait_armable, wait_for
+from mavquad.pytest_plugin import (
+    M,
+    VehicleProcess,
+    command,
+    drain,
+    set_mode,
+    wait_armable,
+    wait_for,
+)
 
 HOME = (47.397742, 8.545594, 488.0)
 M_PER_DEG_LAT = 111319.49
@@ -103,7 +111,7 @@ def store(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def vehicle(store):
-    with Vehicle("--mission-file", str(store), speedup="8") as v:
+    with VehicleProcess("--mission-file", str(store), speedup="8") as v:
         yield v
 
 
@@ -220,7 +228,7 @@ def test_auto_flies_the_mission(vehicle, gcs):
 
 def test_mission_survives_restart(store, vehicle):
     items = mission_items()
-    with Vehicle("--mission-file", str(store), speedup="8") as v2:
+    with VehicleProcess("--mission-file", str(store), speedup="8") as v2:
         c = v2.connect()
         got = download(c)
         assert len(got) == len(items)
@@ -235,7 +243,7 @@ def test_home_set_above_the_takeoff_point_is_the_zero_of_take_off_mission_and_rt
     home, a relative-altitude waypoint at 10 m is flown 10 m above home
     (GLOBAL_POSITION_INT.relative_alt 10 m, LOCAL_POSITION_NED 40 m up), and RTL flies
     back over home and lands on the ground below it."""
-    with Vehicle(speedup="8") as v:
+    with VehicleProcess(speedup="8") as v:
         c = v.connect()
         assert wait_armable(c)
         lat_h, lon_h = _north_east(10.0, 0.0)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from mavquad.pytest_plugin import M, Vehicle, free_udp_port, wait_for
+from mavquad.pytest_plugin import M, VehicleProcess, free_udp_port, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -306,7 +306,7 @@ def test_overrides_are_not_saved_but_a_ground_station_set_is(tmp_path) -> None:
     p = tmp_path / "p.json"
     p.write_text(json.dumps({"CTRL_TYPE": 1, "WP_SPD": 4.0}) + "\n")
     before = p.read_text()
-    with Vehicle("--params", str(p), "--gains", "thesis", "--controller", "smc",
+    with VehicleProcess("--params", str(p), "--gains", "thesis", "--controller", "smc",
                  "--param", "WP_SPD=3", "--param", "LAND_SPD_MS=0.8",
                  workdir=tmp_path) as v:
         c = v.connect()

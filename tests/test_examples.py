@@ -22,7 +22,7 @@ import pytest
 
 from mavquad.pytest_plugin import (
     EXAMPLES,
-    Emulator,
+    EmulatorProcess,
     M,
     child_env,
     command,
@@ -46,7 +46,7 @@ def _run_example(name: str, timeout_s: float = 150.0) -> tuple[subprocess.Comple
     The script is started once the vehicle is ready for GUIDED (pre-arm and GPS health
     bits, seen by a listener on the --out port): started earlier, every example trips
     over the wait_ready() race of test_example_started_before_the_emulator."""
-    with Emulator(speedup=EXAMPLE_SPEEDUP) as emu:
+    with EmulatorProcess(speedup=EXAMPLE_SPEEDUP) as emu:
         assert wait_armable(emu.listener(0)), "never ready:\n" + emu.log_tail()
         t0 = time.monotonic()
         try:
@@ -147,7 +147,7 @@ def test_example_started_before_the_emulator() -> None:
         stderr=subprocess.STDOUT, text=True)
     try:
         time.sleep(1.0)  # the script is already calling for a vehicle
-        with Emulator(speedup=1, out_ports=[out_port],
+        with EmulatorProcess(speedup=1, out_ports=[out_port],
                       listen_ports=[listen_port]) as emu:
             out, _ = proc.communicate(timeout=90)
             log = emu.log_tail()
@@ -164,7 +164,7 @@ def test_two_ground_stations_on_two_out_ports() -> None:
     """Ground stations listening on their own --out ports (as QGC and MAVProxy would):
     every one gets heartbeats and telemetry; an answer goes only to the one that asked,
     even to one of two that use the same MAVLink ids (replies follow link and address)."""
-    with Emulator(speedup=1, n_out=3) as emu:
+    with EmulatorProcess(speedup=1, n_out=3) as emu:
         a = emu.listener(0, source_system=255, source_component=190)
         b = emu.listener(1, source_system=255, source_component=191)
         twin = emu.listener(2, source_system=255, source_component=190)  # a's ids
@@ -268,7 +268,7 @@ def test_frames_pinned_by_motion_facing_east() -> None:
     right → east, clockwise yaw → heading grows). This pins the body-to-earth rotation
     too: turned clockwise to 090 (heading growing through 45, r > 0), nose down must move
     the vehicle east and right side down must move it south."""
-    with Emulator(speedup=2) as emu:
+    with EmulatorProcess(speedup=2) as emu:
         c = emu.script_client()
         assert guided_takeoff(c, 8.0) is not None, emu.log_tail()
         hud = wait_for(c, "VFR_HUD", 5.0)

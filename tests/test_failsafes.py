@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from mavquad.pytest_plugin import M, Vehicle, arm_and_takeoff, command, set_mode, wait_for
+from mavquad.pytest_plugin import M, VehicleProcess, arm_and_takeoff, command, set_mode, wait_for
 from mavquad.simulation import SimConfig, Simulation
 
 LAND, RTL, GUIDED = 9, 6, 4
@@ -51,7 +51,7 @@ def _is_mode(number: int):
 
 
 def test_gcs_failsafe_trips_within_timeout_and_lands():
-    with Vehicle(speedup="4") as v:
+    with VehicleProcess(speedup="4") as v:
         c = v.connect(timeout=40.0)
         assert arm_and_takeoff(c, 4.0) is not None, v.log_text()
         c.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -75,7 +75,7 @@ def test_gcs_failsafe_trips_within_timeout_and_lands():
 
 @pytest.mark.parametrize("speedup", ["10", "max"])
 def test_gcs_with_1hz_wall_heartbeats_never_trips(speedup):
-    with Vehicle(speedup=speedup) as v:
+    with VehicleProcess(speedup=speedup) as v:
         c = v.connect(timeout=40.0)
         assert arm_and_takeoff(c, 4.0, timeout=60.0) is not None, v.log_text()
         c.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
@@ -91,7 +91,7 @@ def test_gcs_with_1hz_wall_heartbeats_never_trips(speedup):
 
 
 def test_stabilize_without_rc_takes_radio_failsafe_action():
-    with Vehicle(speedup="4") as v:
+    with VehicleProcess(speedup="4") as v:
         c = v.connect(timeout=40.0)
         assert arm_and_takeoff(c, 5.0) is not None, v.log_text()
         ack = set_mode(c, "STABILIZE")
@@ -109,7 +109,7 @@ def test_stabilize_without_rc_takes_radio_failsafe_action():
 
 
 def test_impact_is_a_crash_then_reboot_restores_a_flyable_vehicle():
-    with Vehicle(speedup="4") as v:
+    with VehicleProcess(speedup="4") as v:
         c = v.connect(timeout=40.0)
         assert arm_and_takeoff(c, 12.0, timeout=60.0) is not None, v.log_text()
         ack = command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)  # motors off in flight
@@ -181,7 +181,7 @@ def test_crash_check_disarms_a_vehicle_that_cannot_follow_its_attitude():
 
 
 def test_contradicting_settings_are_refused_with_the_old_value_echoed():
-    with Vehicle(speedup="4") as v:
+    with VehicleProcess(speedup="4") as v:
         c = v.connect(timeout=40.0)
         for name, bad, old in (("SUP_TILT_MAX", 0.7, 1.4), ("ATC_ANGLE_MAX", 70.0, 35.0),
                                ("SUP_RATE_MAX", 1.0, 20.0)):
@@ -216,7 +216,7 @@ def test_supervisor_at_its_floor_lets_a_full_stick_flight_through():
 
 
 def test_envelope_refusals():
-    with Vehicle(speedup="4") as v:
+    with VehicleProcess(speedup="4") as v:
         c = v.connect(timeout=40.0)
         assert arm_and_takeoff(c, 4.0) is not None, v.log_text()
         ack = command(c, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, 5000.0)

@@ -21,7 +21,7 @@ from typing import Any
 
 import pytest
 
-from mavquad.pytest_plugin import M, Vehicle, command, set_mode, wait_for
+from mavquad.pytest_plugin import M, VehicleProcess, command, set_mode, wait_for
 from mavquad.simulation import SimConfig, Simulation
 
 SPEEDUP = "2"
@@ -76,7 +76,7 @@ def mode_is(c: Any, number: int, timeout: float) -> bool:
 
 
 def test_inject_refused_then_gps_off_failsafe_and_recovery() -> None:
-    with Vehicle(speedup=SPEEDUP) as v:
+    with VehicleProcess(speedup=SPEEDUP) as v:
         c = v.connect()
         seen: list[str] = []
         ack = command(c, INJECT, 4, 1, 0)  # GPS off, while SYS_FAILURE_EN is 0
@@ -118,7 +118,7 @@ def test_inject_refused_then_gps_off_failsafe_and_recovery() -> None:
 
 
 def test_wind_pushes_and_is_held_then_sim_gps1_enable_0_is_gps_loss() -> None:
-    with Vehicle(speedup=SPEEDUP) as v:
+    with VehicleProcess(speedup=SPEEDUP) as v:
         c = v.connect()
         takeoff(c, 6.0)
         start = wait_for(c, "LOCAL_POSITION_NED", 5.0)
@@ -146,7 +146,7 @@ def test_wind_pushes_and_is_held_then_sim_gps1_enable_0_is_gps_loss() -> None:
 
 
 def test_motor_off_loses_altitude_and_is_reported() -> None:
-    with Vehicle(speedup=SPEEDUP) as v:
+    with VehicleProcess(speedup=SPEEDUP) as v:
         c = v.connect()
         assert param_set(c, "SYS_FAILURE_EN", 1) is not None
         takeoff(c, 6.0)
@@ -169,7 +169,7 @@ def test_motor_off_loses_altitude_and_is_reported() -> None:
 
 
 def test_gyro_garbage_makes_it_unstable_and_the_supervisor_stops_it() -> None:
-    with Vehicle(speedup=SPEEDUP) as v:
+    with VehicleProcess(speedup=SPEEDUP) as v:
         c = v.connect()
         assert param_set(c, "SYS_FAILURE_EN", 1) is not None
         takeoff(c, 6.0)
@@ -195,9 +195,9 @@ def test_mavsdk_failure_plugin_gps_off_lands() -> None:
     from mavsdk.asyncio.plugins.failure import FailureAsync, FailureType, FailureUnit
     from mavsdk.asyncio.plugins.param import ParamAsync
 
-    from mavquad.pytest_plugin import Emulator, Monitor
+    from mavquad.pytest_plugin import EmulatorProcess, Monitor
 
-    emu = Emulator(speedup=SPEEDUP, n_out=2)
+    emu = EmulatorProcess(speedup=SPEEDUP, n_out=2)
     emu.start()
     mon = Monitor(emu.out_ports[1])
     loop = asyncio.new_event_loop()
@@ -246,12 +246,12 @@ def test_mavsdk_failure_plugin_gps_off_lands() -> None:
 def test_mavproxy_sets_sim_parameters() -> None:
     import tempfile
 
-    from mavquad.pytest_plugin import Emulator, LineProcess, Monitor, child_env, which
+    from mavquad.pytest_plugin import EmulatorProcess, LineProcess, Monitor, child_env, which
 
     mavproxy = which("mavproxy.py")
     if mavproxy is None:
         pytest.skip("mavproxy.py not installed")
-    emu = Emulator(speedup=SPEEDUP, n_out=2)
+    emu = EmulatorProcess(speedup=SPEEDUP, n_out=2)
     emu.start()
     mon = Monitor(emu.out_ports[1])
     tmp = tempfile.TemporaryDirectory(prefix="mavproxy-")

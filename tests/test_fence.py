@@ -11,7 +11,7 @@ import pytest
 from mavquad.flightcore import fence as F
 from mavquad.pytest_plugin import (
     M,
-    Vehicle,
+    VehicleProcess,
     arm_and_takeoff,
     command,
     drain,
@@ -168,7 +168,7 @@ def store(tmp_path_factory):
 
 
 def test_upload_download_store_and_refusals(store):
-    with Vehicle("--mission-file", str(store), speedup="4") as v:
+    with VehicleProcess("--mission-file", str(store), speedup="4") as v:
         c = v.connect()
         ack = upload(c, M.MAV_MISSION_TYPE_FENCE, FENCE)
         assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED, ack
@@ -211,7 +211,7 @@ def test_upload_download_store_and_refusals(store):
         assert len(download(c, M.MAV_MISSION_TYPE_RALLY)) == 2
     assert store.with_name("v.fence.json").exists() and store.with_name("v.rally.json").exists()
     # a restart loads them
-    with Vehicle("--mission-file", str(store), speedup="4") as v2:
+    with VehicleProcess("--mission-file", str(store), speedup="4") as v2:
         c2 = v2.connect()
         assert len(download(c2, M.MAV_MISSION_TYPE_FENCE)) == len(FENCE)
         assert len(download(c2, M.MAV_MISSION_TYPE_RALLY)) == 2
@@ -225,7 +225,7 @@ def test_upload_download_store_and_refusals(store):
 
 
 def test_arming_refused_outside_inclusion_fence():
-    with Vehicle(speedup="4") as v:
+    with VehicleProcess(speedup="4") as v:
         c = v.connect()
         ack = upload(c, M.MAV_MISSION_TYPE_FENCE, polygon(200.0, 0.0, 50.0))
         assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED
@@ -253,7 +253,7 @@ def test_arming_refused_outside_inclusion_fence():
 
 
 def test_breach_rtls_to_nearest_rally_point():
-    with Vehicle(speedup="4") as v:
+    with VehicleProcess(speedup="4") as v:
         c = v.connect()
         ack = upload(c, M.MAV_MISSION_TYPE_RALLY, RALLY)
         assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED

@@ -14,10 +14,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavquad.mavlink_bridge import links
 from mavquad.mavlink_bridge.links import open_link
-from mavquad.pytest_plugin import M, Vehicle, wait_for
+from mavquad.pytest_plugin import M, VehicleProcess, wait_for
 
 
-def _client(v: Vehicle, sysid: int, timeout: float = 90.0) -> Any:
+def _client(v: VehicleProcess, sysid: int, timeout: float = 90.0) -> Any:
     return v.connect(source_system=sysid, timeout=timeout)
 
 
@@ -37,7 +37,7 @@ def _count(c: Any, kind: str, seconds: float) -> list[int]:
     return per_s
 
 
-def _summary(v: Vehicle) -> dict[str, Any]:
+def _summary(v: VehicleProcess) -> dict[str, Any]:
     assert v.proc is not None
     v.proc.terminate()
     out, _ = v.proc.communicate(timeout=60)
@@ -48,7 +48,7 @@ def _summary(v: Vehicle) -> dict[str, Any]:
 
 @pytest.mark.quiet
 def test_command_long_flood_keeps_telemetry_and_clock() -> None:
-    with Vehicle() as v:
+    with VehicleProcess() as v:
         watcher = v.listen(timeout=90)
         mav = mavlink.MAVLink(None, srcSystem=200, srcComponent=190)
         pkts = [mav.command_long_encode(1, 1, 31999, 0, float(i), 0, 0, 0, 0, 0, 0).pack(mav)
@@ -86,7 +86,7 @@ def test_command_long_flood_keeps_telemetry_and_clock() -> None:
 
 
 def test_forged_peers_and_per_peer_rates() -> None:
-    with Vehicle("--listen", "udpin:0.0.0.0:38417") as v:
+    with VehicleProcess("--listen", "udpin:0.0.0.0:38417") as v:
         a = _client(v, 250)
         b = _client(v, 251)
         time.sleep(1.0)

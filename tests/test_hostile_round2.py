@@ -22,7 +22,7 @@ from mavquad.mavlink_bridge import ftp as F
 from mavquad.mavlink_bridge.signing import MAX_TIMESTAMP, wall_timestamp
 from mavquad.pytest_plugin import (
     M,
-    Vehicle,
+    VehicleProcess,
     arm_and_takeoff,
     child_env,
     drain,
@@ -49,7 +49,7 @@ def _signed(msg_encode: Any, timestamp: int, link_id: int = 5, sysid: int = 250)
     return msg_encode(mav).pack(mav)
 
 
-def _summary(v: Vehicle) -> dict[str, Any]:
+def _summary(v: VehicleProcess) -> dict[str, Any]:
     s = v.stop()
     assert s is not None, v.log_tail()
     return s
@@ -65,7 +65,7 @@ def test_setup_signing_with_a_timestamp_the_protocol_cannot_carry_is_refused(
     start is a normal one."""
     params = tmp_path / "params.json"
     state = tmp_path / "params.signing.json"
-    with Vehicle("--params", str(params), workdir=tmp_path) as v:
+    with VehicleProcess("--params", str(params), workdir=tmp_path) as v:
         c = v.connect()
         for ts in (2**64 - 1, MAX_TIMESTAMP + 1, MAX_TIMESTAMP,
                    wall_timestamp() + 3600 * 100_000):
@@ -87,7 +87,7 @@ def test_setup_signing_with_a_timestamp_the_protocol_cannot_carry_is_refused(
     assert summary["mavlink"]["refused_setup_signing"] == 5
     stored = json.loads(state.read_text())
     assert 0 < stored["timestamp"] <= MAX_TIMESTAMP
-    with Vehicle("--params", str(params), workdir=tmp_path) as v:  # starts as usual
+    with VehicleProcess("--params", str(params), workdir=tmp_path) as v:  # starts as usual
         good = v.connect(signing_key=KEY)
         assert param_value(good, "WP_SPD") is not None
 
@@ -117,7 +117,7 @@ def test_a_stored_timestamp_far_ahead_is_brought_back_to_the_clock(tmp_path: Pat
     params = tmp_path / "params.json"
     state = tmp_path / "params.signing.json"
     state.write_text(json.dumps({"secret_key": KEY.hex(), "timestamp": MAX_TIMESTAMP - 100_000}))
-    with Vehicle("--params", str(params), workdir=tmp_path) as v:
+    with VehicleProcess("--params", str(params), workdir=tmp_path) as v:
         good = v.connect(signing_key=KEY)
         assert param_value(good, "WP_SPD") is not None, v.log_tail()
         assert v.wait_log("ahead of the clock", 5.0)
@@ -129,7 +129,7 @@ def test_a_far_future_signed_packet_locks_nobody_out(tmp_path: Path) -> None:
     key_file = tmp_path / "key.txt"
     key_file.write_text(KEY.hex())
     params = tmp_path / "params.json"
-    with Vehicle("--signing-key", str(key_file), "--params", str(params),
+    with VehicleProcess("--signing-key", str(key_file), "--params", str(params),
                  workdir=tmp_path) as v:
         first = v.connect(signing_key=KEY)
         before = float(param_value(first, "WP_SPD").param_value)
@@ -151,7 +151,7 @@ def test_a_far_future_signed_packet_locks_nobody_out(tmp_path: Path) -> None:
 def test_a_re_key_with_the_same_key_keeps_replays_out(tmp_path: Path) -> None:
     key_file = tmp_path / "key.txt"
     key_file.write_text(KEY.hex())
-    with Vehicle("--signing-key", str(key_file), workdir=tmp_path) as v:
+    with VehicleProcess("--signing-key", str(key_file), workdir=tmp_path) as v:
         c = v.connect(signing_key=KEY)
         pkt = _signed(lambda m: m.param_set_encode(1, 1, b"WP_SPD", 7.25,
                                                    M.MAV_PARAM_TYPE_REAL32), wall_timestamp())
@@ -220,7 +220,7 @@ class FtpClient:
         return bytes(out)
 
 
-def _fds(v: Vehicle) -> int:
+def _fds(v: VehicleProcess) -> int:
     assert v.proc is not None
     return len(os.listdir(f"/proc/{v.proc.pid}/fd"))
 
@@ -231,7 +231,7 @@ def logged_vehicle(tmp_path: Path):
     logs.mkdir()
     big = bytes((i * 31 + 7) & 0xFF for i in range(1 << 16)) * 64  # 4 MiB
     (logs / "00000042.BIN").write_bytes(big)
-    with Vehicle("--log-dir", str(logs), workdir=tmp_path) as v:
+    with VehicleProcess("--log-dir", str(logs), workdir=tmp_path) as v:
         yield v, big
 
 
@@ -385,7 +385,7 @@ def test_an_unreadable_lastlog_never_truncates_an_existing_log(tmp_path: Path) -
     (logs / "LASTLOG.TXT").mkdir()
     keep = b"an existing log" * 100
     (logs / "00000001.BIN").write_bytes(keep)
-    with Vehicle("--log-dir", str(logs), workdir=tmp_path, speedup="max") as v:
+    with VehicleProcess("--log-dir", str(logs), workdir=tmp_path, speedup="max") as v:
         c = v.connect()
         assert arm_and_takeoff(c, 2.0) is not None
         assert v.wait_log("no log started", 10.0), v.log_tail()
@@ -427,7 +427,7 @@ def _north(lat_e7: int, metres: float) -> int:
 
 
 def test_mission_clear_all_during_auto_is_refused_and_the_vehicle_flies_on() -> None:
-    with Vehicle(speedup="max") as v:
+    with VehicleProcess(speedup="max") as v:
         c = v.connect()
         lat, lon = _home(c)
         rel = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
@@ -463,7 +463,7 @@ def test_one_upload_lock_per_type_and_a_silent_peer_loses_it() -> None:
     """A MISSION_COUNT of 1,000 then silence holds the mission upload only: another
     client uploads a fence and rally points meanwhile; the silent one, sending its count
     again every 6 simulated seconds, still loses the lock 8 s after its first count."""
-    with Vehicle(speedup="4") as v:
+    with VehicleProcess(speedup="4") as v:
         squatter = v.connect(source_system=230)
         other = v.connect(source_system=231)
         lat, lon = _home(other)
@@ -502,7 +502,7 @@ def test_one_upload_lock_per_type_and_a_silent_peer_loses_it() -> None:
 def test_a_fence_breach_rtl_ignores_a_rally_point_outside_the_fence() -> None:
     """Circle fence of 40 m, a rally point 80 m out: the upload is flagged, the breach's
     RTL goes home (AP_Rally_Copter::is_valid) and lands inside the fence."""
-    with Vehicle(speedup="max") as v:
+    with VehicleProcess(speedup="max") as v:
         c = v.connect()
         lat, lon = _home(c)
         for name, value in (("FENCE_TYPE", 2), ("FENCE_RADIUS", 40), ("FENCE_ENABLE", 1)):

@@ -33,7 +33,7 @@ from typing import Any
 
 import pytest
 
-from mavquad.pytest_plugin import Emulator, Monitor
+from mavquad.pytest_plugin import EmulatorProcess, Monitor
 
 if not hasattr(collections, "MutableMapping"):  # DroneKit 2.9.2 on Python >= 3.10
     collections.MutableMapping = collections.abc.MutableMapping  # type: ignore[attr-defined]
@@ -85,8 +85,8 @@ class SimTime:
             _wall.sleep(0.02)
 
 
-def _new_emulator() -> Emulator:
-    emu = Emulator("--home=" + ",".join(str(v) for v in CMAC), speedup=SPEEDUP, n_out=2)
+def _new_emulator() -> EmulatorProcess:
+    emu = EmulatorProcess("--home=" + ",".join(str(v) for v in CMAC), speedup=SPEEDUP, n_out=2)
     emu.start()
     return emu
 
@@ -96,9 +96,9 @@ def spares(request):
     """A fresh vehicle for every example, the next one started while the present one
     flies (a start takes seconds on a loaded machine)."""
     wanted = [sum(1 for it in request.session.items if it.module is request.module)]
-    pool: list[Emulator] = []
+    pool: list[EmulatorProcess] = []
 
-    def take() -> Emulator:
+    def take() -> EmulatorProcess:
         emu = pool.pop(0) if pool else _new_emulator()
         wanted[0] -= 1
         if wanted[0] > 0 and not pool:
@@ -136,7 +136,7 @@ def _history(mon: Monitor, mtype: str) -> list[Any]:
         return [m for _, m in mon.history if m.get_type() == mtype]
 
 
-def _explain(emu: Emulator, mon: Monitor, out: str = "") -> str:
+def _explain(emu: EmulatorProcess, mon: Monitor, out: str = "") -> str:
     return (f"\n--- example output (tail):\n{out[-3000:]}\n--- custom modes: "
             f"{mon.custom_modes()}\n--- texts: {mon.texts()[-10:]}\n--- emulator log:\n"
             f"{emu.log_tail(20)}")

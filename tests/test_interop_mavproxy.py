@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from mavquad.pytest_plugin import (
-    Emulator,
+    EmulatorProcess,
     LineProcess,
     M,
     Monitor,
@@ -41,7 +41,7 @@ FIGURES: dict[str, float] = {}
 
 class Session:
     def __init__(self) -> None:
-        self.emu = Emulator(speedup=SPEEDUP, n_out=2)
+        self.emu = EmulatorProcess(speedup=SPEEDUP, n_out=2)
         self.monitor: Monitor | None = None
         self.mp: LineProcess | None = None
         self.script = None

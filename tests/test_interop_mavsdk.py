@@ -30,7 +30,7 @@ from typing import Any
 
 import pytest
 
-from mavquad.pytest_plugin import Emulator, M, Monitor
+from mavquad.pytest_plugin import EmulatorProcess, M, Monitor
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4.0")
 
@@ -63,7 +63,7 @@ class Flight:
     """One emulator, one Monitor, one Mavsdk and its plugins, one asyncio loop."""
 
     def __init__(self) -> None:
-        self.emu = Emulator(speedup=SPEEDUP, n_out=2)
+        self.emu = EmulatorProcess(speedup=SPEEDUP, n_out=2)
         self.loop = asyncio.new_event_loop()
         self.monitor: Monitor | None = None
         self.sdk: Any = None

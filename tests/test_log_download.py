@@ -17,8 +17,7 @@ import pytest
 from pymavlink import DFReader, mavutil
 
 from mavquad.emulator import Emulator
-from mavquad.pytest_plugin import Emulator as EmulatorProcess
-from mavquad.pytest_plugin import LineProcess, child_env, free_udp_port, which
+from mavquad.pytest_plugin import EmulatorProcess, LineProcess, child_env, free_udp_port, which
 from mavquad.simulation import SimConfig, Simulation
 
 M = mavutil.mavlink

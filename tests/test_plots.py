@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mavquad.plot import plot, read_flight, title_of
-from mavquad.pytest_plugin import REPO, Vehicle, set_mode, wait_armable, wait_for
+from mavquad.pytest_plugin import REPO, VehicleProcess, set_mode, wait_armable, wait_for
 from mavquad.simulation import Runner, SimConfig, Simulation
 from mavquad.step import (
     DURATION_S,
@@ -133,7 +133,7 @@ def test_banner_motor_record_and_flight_plot(tmp_path: Path) -> None:
     parameters; the tlog holds motor outputs at ≥ 25 Hz; `mavquad plot` titles the figure
     with the banner and marks the mode change."""
     tlog = tmp_path / "flight.tlog"
-    with Vehicle("--tlog", str(tlog), "--seed", "3", "--controller", "smc",
+    with VehicleProcess("--tlog", str(tlog), "--seed", "3", "--controller", "smc",
                  speedup="4") as v:
         c = v.connect()
         c.mav.param_request_list_send(1, 1)

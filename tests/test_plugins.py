@@ -286,9 +286,9 @@ def test_entry_point_plugins_load_at_start(tmp_path: Path) -> None:
 
 
 def test_plugin_parameters_over_mavlink() -> None:
-    from mavquad.pytest_plugin import M, Vehicle, drain, wait_for
+    from mavquad.pytest_plugin import M, VehicleProcess, drain, wait_for
 
-    with Vehicle("--plugin", "examples/pd_controller.py", "--controller", "pd") as v:
+    with VehicleProcess("--plugin", "examples/pd_controller.py", "--controller", "pd") as v:
         gcs = v.connect()
         drain(gcs)
         gcs.mav.param_request_list_send(1, 1)

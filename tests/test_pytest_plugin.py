@@ -159,9 +159,9 @@ def test_a_port_taken_before_the_vehicle_binds_it_is_picked_anew() -> None:
     fresh ports and starts it again, and the client connects."""
     import socket
 
-    from mavquad.pytest_plugin import Vehicle
+    from mavquad.pytest_plugin import VehicleProcess
 
-    v = Vehicle(speedup="max")
+    v = VehicleProcess(speedup="max")
     taken = v.listen_port
     squatter = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     squatter.bind(("127.0.0.1", taken))

@@ -75,7 +75,7 @@ import pytest
 from pymavlink import mavutil
 
 from mavquad.mavlink_bridge import ftp as F
-from mavquad.pytest_plugin import M, Vehicle, free_udp_port
+from mavquad.pytest_plugin import M, VehicleProcess, free_udp_port
 
 QGC_SYSID, QGC_COMPID = 255, M.MAV_COMP_ID_MISSIONPLANNER  # MAVLinkProtocol's defaults
 COMPONENT_METADATA_ID = 397
@@ -540,7 +540,7 @@ def _setup_incomplete(params: dict[str, float]) -> list[str]:
 def connected():
     """The emulator sending to QGroundControl's UDP port; QGC listens there."""
     port = free_udp_port()
-    with Vehicle(out_port=port) as v:
+    with VehicleProcess(out_port=port) as v:
         qgc = Qgc(port)
         try:
             yield v, qgc

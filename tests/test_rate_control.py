@@ -299,9 +299,9 @@ def test_pymavlink_rate_stream_and_acro_rc_override() -> None:
     0.1 s to the times). Bad rates are refused with a STATUSTEXT and it keeps flying.
     Then ACRO (custom_mode 1) with RC_CHANNELS_OVERRIDE sticks: mid throttle hovers, roll
     stick 0.2 gives ACRO_RP_RATE·expo(0.2)."""
-    from mavquad.pytest_plugin import Emulator, M, Monitor, command, guided_takeoff, wait_for
+    from mavquad.pytest_plugin import EmulatorProcess, M, Monitor, command, guided_takeoff, wait_for
 
-    with Emulator(speedup=SPEEDUP, n_out=1) as emu:
+    with EmulatorProcess(speedup=SPEEDUP, n_out=1) as emu:
         c = emu.script_client()
         mon = Monitor(emu.out_port, keep=("ATTITUDE", "ATTITUDE_TARGET"))
         try:
@@ -370,9 +370,9 @@ def test_mavsdk_offboard_attitude_rate() -> None:
     from mavsdk.asyncio.plugins.offboard import AttitudeRate, OffboardAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    from mavquad.pytest_plugin import Emulator, Monitor
+    from mavquad.pytest_plugin import EmulatorProcess, Monitor
 
-    emu = Emulator(speedup=SPEEDUP, n_out=2)
+    emu = EmulatorProcess(speedup=SPEEDUP, n_out=2)
     emu.start()
     mon = Monitor(emu.out_ports[1], keep=("ATTITUDE",))
     loop = asyncio.new_event_loop()

@@ -181,9 +181,9 @@ def test_health_verdict_with_nothing_armed() -> None:
 
 
 def test_the_same_events_reach_a_ground_station_as_statustext() -> None:
-    from mavquad.pytest_plugin import Vehicle, wait_for
+    from mavquad.pytest_plugin import VehicleProcess, wait_for
 
-    with Vehicle("--gains", "thesis", "--controller", "pid", "--takeoff", "5",
+    with VehicleProcess("--gains", "thesis", "--controller", "pid", "--takeoff", "5",
                  speedup="4") as vehicle:
         gcs = vehicle.listen()
         seen: list[str] = []

@@ -13,7 +13,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavquad.mavlink_bridge.signing import key_from_text, wall_timestamp
-from mavquad.pytest_plugin import M, Vehicle, arm_and_takeoff, drain, wait_for
+from mavquad.pytest_plugin import M, VehicleProcess, arm_and_takeoff, drain, wait_for
 
 PASSPHRASE = "correct horse battery staple"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()
@@ -27,7 +27,7 @@ def test_key_file_text() -> None:
         key_from_text(" \n")
 
 
-def _client(v: Vehicle, key: bytes | None, sysid: int = 255, timeout: float = 90.0) -> Any:
+def _client(v: VehicleProcess, key: bytes | None, sysid: int = 255, timeout: float = 90.0) -> Any:
     """A pymavlink udpout client on the vehicle's listen port, signing with ``key``; it
     waits for the vehicle's HEARTBEAT (which unsigned clients can parse too), and is
     returned after ``timeout`` [s] without one too (a client the vehicle ignores)."""
@@ -43,7 +43,7 @@ def _param(c: Any, name: str, timeout: float = 5.0) -> float | None:
     return None
 
 
-def _stop_and_summary(v: Vehicle) -> dict[str, Any]:
+def _stop_and_summary(v: VehicleProcess) -> dict[str, Any]:
     assert v.proc is not None
     v.proc.terminate()
     out, _ = v.proc.communicate(timeout=60)
@@ -65,7 +65,7 @@ def test_signed_clients_fly_others_change_nothing(tmp_path: Path) -> None:
     key_file = tmp_path / "key.txt"
     key_file.write_text(PASSPHRASE + "\n")
     params = tmp_path / "params.json"
-    with Vehicle("--signing-key", str(key_file), "--params", str(params),
+    with VehicleProcess("--signing-key", str(key_file), "--params", str(params),
                  workdir=tmp_path) as v:
         good = _client(v, KEY)
         assert good.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
@@ -135,7 +135,7 @@ def test_key_and_timestamp_survive_a_restart(tmp_path: Path) -> None:
     and a packet recorded before the restart is refused after it."""
     params = tmp_path / "params.json"
     state = tmp_path / "params.signing.json"
-    with Vehicle("--params", str(params), workdir=tmp_path) as v:
+    with VehicleProcess("--params", str(params), workdir=tmp_path) as v:
         c = _client(v, None)
         assert c.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
         c.mav.setup_signing_send(1, 1, list(KEY), wall_timestamp())
@@ -153,7 +153,7 @@ def test_key_and_timestamp_survive_a_restart(tmp_path: Path) -> None:
     assert stored["secret_key"] == KEY.hex()
     assert stored["timestamp"] >= ts_running
 
-    with Vehicle("--params", str(params), workdir=tmp_path) as v:
+    with VehicleProcess("--params", str(params), workdir=tmp_path) as v:
         good = _client(v, KEY)
         assert _param(good, "WP_SPD") == pytest.approx(7.5)
         good.mav.param_set_send(1, 1, b"WP_SPD", 5.0, M.MAV_PARAM_TYPE_REAL32)

@@ -19,7 +19,7 @@ import pytest
 
 from mavquad.flightcore.failsafe import SUP_TILT_MARGIN_RAD
 from mavquad.flightcore.flight_controller import all_param_defs
-from mavquad.pytest_plugin import M, Vehicle, drain, wait_for
+from mavquad.pytest_plugin import M, VehicleProcess, drain, wait_for
 
 STORM = ("WP_SPD", "LAND_SPD_MS", "PID_RLL_P", "PID_PIT_D", "SMC_X_ETA", "ATC_ANGLE_MAX")
 DEFAULTS = {d.name: d.default for d in all_param_defs()}
@@ -127,7 +127,7 @@ def _read_files(p: Path, mp: Path) -> tuple[tuple, int]:
     return tuple(params[n] for n in STORM), mission
 
 
-def _check_start(v: Vehicle, c, params: tuple, mission_items: int) -> None:
+def _check_start(v: VehicleProcess, c, params: tuple, mission_items: int) -> None:
     for name, want in zip(STORM, params, strict=True):
         drain(c)
         c.mav.param_request_read_send(1, 1, name.encode(), -1)
@@ -147,7 +147,7 @@ def _kill_rounds(tmp: Path, kills: int, seed: int) -> None:
     n_items = 0
     total = [0, 0, 0]  # rounds, rounds whose parameter / mission file changed
     for k in range(kills):
-        v = Vehicle("--params", str(p), speedup="1", workdir=tmp)
+        v = VehicleProcess("--params", str(p), speedup="1", workdir=tmp)
         v.start()
         try:
             c = v.connect(timeout=60)

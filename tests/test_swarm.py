@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from mavquad.pytest_plugin import REPO, Emulator, M, child_env, free_port_base, wait_for
+from mavquad.pytest_plugin import REPO, EmulatorProcess, M, child_env, free_port_base, wait_for
 from mavquad.swarm import (
     PORT_STEP,
     SwarmError,
@@ -203,7 +203,7 @@ class SharedLinkClient:
 @pytest.mark.slow
 def test_one_client_flies_three_vehicles_on_one_link() -> None:
     base = free_port_base(COUNT)
-    with Emulator("--count", str(COUNT), "--port-base", str(base), speedup=2) as emu:
+    with EmulatorProcess("--count", str(COUNT), "--port-base", str(base), speedup=2) as emu:
         gcs = SharedLinkClient(emu.out_port)
         try:
             assert gcs.until(lambda: set(gcs.hb) >= {1, 2, 3}, 90), \
@@ -263,7 +263,7 @@ def test_one_client_flies_three_vehicles_on_one_link() -> None:
 def test_each_vehicle_alone_on_its_own_ports() -> None:
     """A pymavlink script on vehicle 2's own listen port hears only system 2."""
     base = free_port_base(COUNT)
-    with Emulator("--count", str(COUNT), "--port-base", str(base), speedup=2) as emu:
+    with EmulatorProcess("--count", str(COUNT), "--port-base", str(base), speedup=2) as emu:
         c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{base + PORT_STEP + 1}",
                                        source_system=250, dialect="ardupilotmega")
         try:
@@ -301,7 +301,7 @@ def test_three_mavsdk_clients_each_on_its_own_ports() -> None:
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     base = free_port_base(COUNT)
-    with Emulator("--count", str(COUNT), "--port-base", str(base), speedup=2) as emu:
+    with EmulatorProcess("--count", str(COUNT), "--port-base", str(base), speedup=2) as emu:
         gcs = SharedLinkClient(emu.out_port)
         loop = asyncio.new_event_loop()
         sdks: list[Any] = []

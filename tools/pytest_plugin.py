@@ -36,10 +36,10 @@ for the whole process on the first MAVLink 2 packet). A connection you make your
 to MAVLink 2 on the vehicle's first packet). The child processes get ``MAVLINK20=1`` in
 their environment only.
 
-The helpers (:class:`Vehicle`, :class:`Emulator`, :class:`Monitor`, :class:`LineProcess`,
-:func:`wait_for`, :func:`command`, :func:`set_mode`, ...) are the project's own test harness
-and can be imported from here by any test. Every wait is wall-clock and generous: the tests
-must pass on a busy machine.
+The helpers (:class:`VehicleProcess`, :class:`EmulatorProcess`, :class:`Monitor`,
+:class:`LineProcess`, :func:`wait_for`, :func:`command`, :func:`set_mode`, ...) are the
+project's own test harness and can be imported from here by any test. Every wait is
+wall-clock and generous: the tests must pass on a busy machine.
 """
 
 from __future__ import annotations
@@ -165,7 +165,7 @@ def mavlink_connection(url: str, source_system: int = 255, source_component: int
 # --------------------------------------------------------------------------- the vehicle
 
 
-class Vehicle:
+class VehicleProcess:
     """``python -m mavquad.cli run`` in a subprocess on loopback UDP. It listens on every port
     of ``listen_ports`` (``--listen udpin:127.0.0.1:P``, where scripts send: :meth:`connect`)
     and sends to every port of ``out_ports`` (``--out udpout:127.0.0.1:P``, where a ground
@@ -173,7 +173,7 @@ class Vehicle:
     ``n_out`` of them). ``extra`` are more ``mavquad run`` arguments. Its stderr goes to
     ``log_path`` (:meth:`log_text`); its stdout (the JSON summary at the end) is a pipe read
     by :meth:`stop` into :attr:`summary` (or, with ``merge_stdout``, goes to the log too).
-    Use as a context manager (``with Vehicle(...) as v:``)."""
+    Use as a context manager (``with VehicleProcess(...) as v:``)."""
 
     def __init__(self, *extra: str, speedup: str | float | None = 1,
                  workdir: Path | None = None, listen_port: int | None = None,
@@ -275,7 +275,7 @@ class Vehicle:
                 "mavsdk_udpout": self.mavsdk_url(0, "udpout")}
 
     # ------------------------------------------------------------------ process
-    def __enter__(self) -> Vehicle:
+    def __enter__(self) -> VehicleProcess:
         self.start()
         return self
 
@@ -465,9 +465,10 @@ def _sysids(extra: Sequence[str]) -> range | None:
     return range(first, first + n)
 
 
-class Emulator(Vehicle):
-    """:class:`Vehicle` as the interop tests use it: stdout and stderr both go to the log,
-    in a temporary directory removed on exit (read :meth:`log_text` inside the ``with``)."""
+class EmulatorProcess(VehicleProcess):
+    """:class:`VehicleProcess` as the interop tests use it: stdout and stderr both go to the
+    log, in a temporary directory removed on exit (read :meth:`log_text` inside the
+    ``with``)."""
 
     def __init__(self, *extra: str, speedup: str | float | None = 1,
                  out_ports: Sequence[int] = (), listen_ports: Sequence[int] = (),
@@ -794,7 +795,7 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def vehicle_args(options: Mapping[str, Any], workdir: Path) -> tuple[list[str], dict[str, Any]]:
     """``mavquad run`` arguments for ``options`` (:data:`OPTIONS`; files copied into
-    ``workdir``), and the keyword arguments of :class:`Vehicle` they give."""
+    ``workdir``), and the keyword arguments of :class:`VehicleProcess` they give."""
     unknown = set(options) - set(OPTIONS)
     if unknown:
         raise TypeError(f"mavquad: unknown option(s) {', '.join(sorted(unknown))}; "
@@ -829,7 +830,7 @@ class _Factory:
     def __init__(self, request: pytest.FixtureRequest, tmp_path: Path) -> None:
         self.request = request
         self.tmp_path = tmp_path
-        self.vehicles: list[Vehicle] = []
+        self.vehicles: list[VehicleProcess] = []
         marker = request.node.get_closest_marker("mavquad")
         self.defaults: dict[str, Any] = dict(marker.kwargs) if marker is not None else {}
         cli = request.config.getoption("mavquad_speedup", None)
@@ -837,15 +838,15 @@ class _Factory:
             self.defaults["speedup"] = cli
         request.node.stash.setdefault(_VEHICLES, [])
 
-    def __call__(self, **options: Any) -> Vehicle:
+    def __call__(self, **options: Any) -> VehicleProcess:
         """Start a vehicle with ``options`` (over the marker's); return it once
         connected (``.mav``), unless ``connect=False``."""
         o = {**self.defaults, **options}
         workdir = self.tmp_path / f"mavquad-{len(self.vehicles) + 1}"
         args, kw = vehicle_args(o, workdir)
         speedup = kw.pop("speedup")
-        v = Vehicle(*args, speedup=None if speedup == "max" else speedup, workdir=workdir,
-                    cwd=Path.cwd(), **kw)
+        v = VehicleProcess(*args, speedup=None if speedup == "max" else speedup,
+                           workdir=workdir, cwd=Path.cwd(), **kw)
         self.vehicles.append(v)
         self.request.node.stash[_VEHICLES].append(v)
         v.start()
@@ -867,7 +868,7 @@ class _Factory:
                 v.tlog_path.unlink(missing_ok=True)
 
 
-def _wait_all(v: Vehicle, c: Any, timeout: float) -> None:
+def _wait_all(v: VehicleProcess, c: Any, timeout: float) -> None:
     """Wait until a HEARTBEAT from every system id of ``v`` has come in on ``c``."""
     assert v.sysids is not None
     seen: set[int] = set()
@@ -884,9 +885,10 @@ def _wait_all(v: Vehicle, c: Any, timeout: float) -> None:
 
 @pytest.fixture
 def mavquad_factory(request: pytest.FixtureRequest, tmp_path: Path
-                    ) -> Iterator[Callable[..., Vehicle]]:
-    """``mavquad_factory(**options) -> Vehicle``: start vehicles for this test (options:
-    :data:`OPTIONS`, over the test's ``mavquad`` marker); all are stopped after it."""
+                    ) -> Iterator[Callable[..., VehicleProcess]]:
+    """``mavquad_factory(**options) -> VehicleProcess``: start vehicles for this test
+    (options: :data:`OPTIONS`, over the test's ``mavquad`` marker); all are stopped after
+    it."""
     f = _Factory(request, tmp_path)
     try:
         yield f
@@ -895,7 +897,7 @@ def mavquad_factory(request: pytest.FixtureRequest, tmp_path: Path
 
 
 @pytest.fixture
-def mavquad_vehicle(mavquad_factory: Callable[..., Vehicle]) -> Vehicle:
+def mavquad_vehicle(mavquad_factory: Callable[..., VehicleProcess]) -> VehicleProcess:
     """A vehicle for this test with the options of its ``mavquad`` marker, connected:
     ``.mav`` is a pymavlink connection that has heard its HEARTBEAT."""
     return mavquad_factory()

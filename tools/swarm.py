@@ -260,7 +260,7 @@ def make_plan(args: Any, shared_links: Sequence[str]) -> SwarmPlan:
     return SwarmPlan([p.sysid for p in ports], homes, ports, list(shared_links))
 
 
-class Vehicle:
+class SwarmVehicle:
     """One vehicle of a swarm: its simulation, its run report, its system id."""
 
     __slots__ = ("sysid", "sim", "report")
@@ -280,7 +280,7 @@ class Vehicle:
 
 
 def build_vehicle(args: Any, plan: SwarmPlan, i: int, shared: list[Any],
-                  log: Callable[[str], None]) -> Vehicle:
+                  log: Callable[[str], None]) -> SwarmVehicle:
     """Vehicle ``i`` of ``plan``: its simulation with a bridge on ``shared`` (views of the
     shared links) and its own ports, per-vehicle files (:func:`vehicle_path`)."""
     from mavquad.launch import AutoTakeoff
@@ -327,7 +327,7 @@ def build_vehicle(args: Any, plan: SwarmPlan, i: int, shared: list[Any],
     if args.takeoff is not None:
         sim.hooks.append(AutoTakeoff(args.takeoff, vlog))
     report = RunReport(sim, None if args.quiet else vlog)
-    return Vehicle(sysid, sim, report)
+    return SwarmVehicle(sysid, sim, report)
 
 
 class _Overruns:
@@ -350,7 +350,7 @@ class SwarmSim:
 
     bridge = None
 
-    def __init__(self, vehicles: list[Vehicle], router: Any = None,
+    def __init__(self, vehicles: list[SwarmVehicle], router: Any = None,
                  pre_tick: Callable[[], None] | None = None,
                  post_tick: Callable[[], None] | None = None) -> None:
         if not vehicles:
@@ -447,7 +447,7 @@ def _run_in_process(args: Any, plan: SwarmPlan, log: Callable[[str], None]
     from mavquad.simulation import Runner
 
     router = Router(plan.shared_links, log) if plan.shared_links else None
-    vehicles: list[Vehicle] = []
+    vehicles: list[SwarmVehicle] = []
     swarm: SwarmSim | None = None
     try:
         for i in range(plan.count):

@@ -36,7 +36,7 @@ from collections.abc import Callable
 from typing import Any
 
 from mavquad.mavlink_bridge.links import Addr
-from mavquad.swarm import SwarmError, SwarmPlan, SwarmSim, Vehicle, build_vehicle
+from mavquad.swarm import SwarmError, SwarmPlan, SwarmSim, SwarmVehicle, build_vehicle
 
 REC = struct.Struct("<BBBHH")
 """One record: kind, shared link index, system id, address length, data length."""
@@ -358,7 +358,7 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
 
     out = bytearray()
     views: dict[tuple[int, int], RoutedLink] = {}
-    vehicles: list[Vehicle] = []
+    vehicles: list[SwarmVehicle] = []
     try:
         for i in indices:
             sysid = plan.sysids[i]
@@ -456,7 +456,7 @@ def _worker_main(args: Any, plan: SwarmPlan, indices: list[int], router: Any, co
     _finish(conn, swarm, vehicles, runner, time.process_time() - cpu0)
 
 
-def _finish(conn: Any, swarm: SwarmSim, vehicles: list[Vehicle], runner: Any,
+def _finish(conn: Any, swarm: SwarmSim, vehicles: list[SwarmVehicle], runner: Any,
             cpu_s: float) -> None:
     for v in vehicles:
         v.report.finish()
