@@ -254,10 +254,15 @@ def test_home_set_above_the_takeoff_point_is_the_zero_of_take_off_mission_and_rt
         items = [_item(0, M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL, x=lat_h, y=lon_h,
                        z=HOME[2] + 30.0),  # (item 0: home)
                  _item(1, M.MAV_CMD_NAV_TAKEOFF, z=10.0),
-                 _item(2, M.MAV_CMD_NAV_WAYPOINT, p=(30, 0, 0, 0), x=lat_w, y=lon_w, z=10.0),
+                 _item(2, M.MAV_CMD_NAV_WAYPOINT, p=(2, 0, 0, 0), x=lat_w, y=lon_w, z=10.0),
                  _item(3, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)]
         ack = upload(c, items)
         assert ack is not None and ack.type == M.MAV_MISSION_ACCEPTED, ack
+        # (the last 35 m, below LAND_ALT_LOW_M above home, at 2 m/s rather than 0.5: shorter)
+        drain(c)
+        c.mav.param_set_send(1, 1, b"LAND_SPD_MS", 2.0, M.MAV_PARAM_TYPE_REAL32)
+        pv = wait_for(c, "PARAM_VALUE", 5.0, lambda m: m.param_id == "LAND_SPD_MS")
+        assert pv is not None and pv.param_value == pytest.approx(2.0)
         assert set_mode(c, "GUIDED").result == M.MAV_RESULT_ACCEPTED
         ack = command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, ack
@@ -278,7 +283,7 @@ def test_home_set_above_the_takeoff_point_is_the_zero_of_take_off_mission_and_rt
         assert at_wp.relative_alt == pytest.approx(10_000, abs=500)
         lp = wait_for(c, "LOCAL_POSITION_NED", 5.0)
         assert lp is not None and lp.z == pytest.approx(-40.0, abs=0.5)
-        # the waypoint's 30 s hold, then RTL: back over home, down to the ground, disarmed
+        # the waypoint's 2 s hold, then RTL: back over home, down to the ground, disarmed
         hb = wait_for(c, "HEARTBEAT", 400.0,
                       lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         assert hb is not None, v.log_text()
