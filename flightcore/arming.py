@@ -95,8 +95,7 @@ def arm(fc: FlightController, force: bool = False) -> CommandResult:
     fc.controller.reset()
     fc.rate_loop.reset()
     e = fc.est
-    if not fc.home_locked:  # (a ground station's home stays: ArduCopter's locked home)
-        fc.home_nwu_m = (e.pos_nwu_m[0], e.pos_nwu_m[1], 0.0)
+    fc.home_nwu_m = home_if_armed_now(fc)
     fc.shaper.reset(e.pos_nwu_m)
     fc.pilot_yaw_rad = e.euler_rad[2]
     fc.guided = GuidedState(pos_nwu_m=e.pos_nwu_m, yaw_rad=e.euler_rad[2], stamp_s=fc.t_s)

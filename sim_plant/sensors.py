@@ -166,38 +166,6 @@ class _Normals:
         return self._buf[i:j]
 
 
-class _Schedule:
-    """Due times ``t0 + k·period`` of one sensor (see the module docstring)."""
-
-    __slots__ = ("period_s", "t0_s", "k", "next_s")
-
-    def __init__(self, rate_hz: float) -> None:
-        if not rate_hz > 0.0:
-            raise ValueError(f"sensor rate must be > 0 Hz, got {rate_hz}")
-        self.period_s = 1.0 / rate_hz
-        self.t0_s = 0.0
-        self.k = 0
-        self.next_s = math.inf
-
-    def start(self, t_s: float) -> None:
-        self.t0_s = t_s
-        self.k = 0
-        self.next_s = t_s
-
-    def advance(self, t_s: float) -> int:
-        """Called on a tick at which the sensor is due: move to the next due time; returns
-        how many sample intervals have passed since the previous sample (1 normally)."""
-        k_old = self.k
-        k = k_old + 1
-        nxt = self.t0_s + k * self.period_s
-        if nxt <= t_s + _EPS_S:  # the loop is slower than the sensor: skip to now
-            k = int((t_s + _EPS_S - self.t0_s) / self.period_s) + 1
-            nxt = self.t0_s + k * self.period_s
-        self.k = k
-        self.next_s = nxt
-        return k - k_old
-
-
 class SensorSuite:
     """IMU, barometer, magnetometer and GPS with noise, bias, drift and latency.
 
@@ -332,12 +300,16 @@ class BatterySensor:
     the suite's seed, apart from the other sensors' streams, so adding it changed none of
     theirs). Built by :class:`SensorSuite` on its first sample, from the plant's pack."""
 
-    __slots__ = ("spec", "_sched", "_n", "next_s")
+    __slots__ = ("spec", "_period_s", "_sched", "_n", "next_s")
 
     def __init__(self, spec: BatterySpec, seed: int, t0_s: float) -> None:
         self.spec = spec
-        self._sched = _Schedule(spec.sensor_rate_hz)
-        self._sched.start(t0_s)
+        if not spec.sensor_rate_hz > 0.0:
+            raise ValueError(f"sensor rate must be > 0 Hz, got {spec.sensor_rate_hz}")
+        self._period_s = 1.0 / spec.sensor_rate_hz
+        self._sched = [0.0, 0.0, 0.0]
+        """(t0, k, next due time) as the other sensors' schedules (``sensor_core``)."""
+        core.schedule_start(self._sched, 0, t0_s)
         self.next_s = t0_s
         """Due time of the next reading [s]."""
         ss = np.random.SeedSequence(int(seed), spawn_key=(0xBA77,))
@@ -345,8 +317,8 @@ class BatterySensor:
 
     def sample(self, plant: Plant, te: float) -> BatterySample:
         """A reading now (the caller checked that one is due)."""
-        self._sched.advance(plant.t_s)
-        self.next_s = self._sched.next_s
+        core.schedule_advance(self._sched, 0, self._period_s, plant.t_s)
+        self.next_s = self._sched[2]
         nv, ni = self._n.take(2)
         b = plant.battery
         spec = self.spec

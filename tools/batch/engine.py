@@ -485,13 +485,14 @@ def _launch(chunk: _Chunk) -> None:
     batch.KERNEL_S[0] += batch.LAST_LAUNCH["kernel_s"]
 
 
-def _noisy_row(vehicle: Vehicle, seed: int, euler0: tuple[float, float, float]
-               ) -> tuple[Any, ...]:
+def _noisy_row(vehicle: Vehicle, seed: int, euler0: tuple[float, float, float],
+               shared: dict[tuple[int, Any], tuple[Any, ...]]) -> tuple[Any, ...]:
     """A noisy vehicle's arrays for the kernel: the sensor core's parameters, state and
     generator (``sim_plant/sensor_core.py``, as ``SensorSuite(vehicle.sensors, seed)``
     builds them), the estimator's gains (``Simulation``'s ``EstimatorGains()``) and the
     IMU's first reading: the body rates and specific force of the plant as
-    ``run_scenario`` places it (``Plant.reset``)."""
+    ``run_scenario`` places it (``Plant.reset``). What does not depend on the seed is
+    made once per vehicle object and initial attitude, in ``shared``."""
     from mavquad.flightcore.estimator import EstimatorGains
     from mavquad.flightcore.laws import estimation
     from mavquad.sim_plant import sensor_core
@@ -499,16 +500,21 @@ def _noisy_row(vehicle: Vehicle, seed: int, euler0: tuple[float, float, float]
     from mavquad.sim_plant.sensors import mag_declination_rad
     from mavquad.step import START_ALT_M
 
-    spec = vehicle.sensors
-    sp = sensor_core.params(spec, 0.0)
+    key = (id(vehicle), euler0)
+    if key not in shared:
+        spec = vehicle.sensors
+        sp = sensor_core.params(spec, 0.0)
+        gn = estimation.gains_array(EstimatorGains(), vehicle.airframe.gravity_mss,
+                                    mag_declination_rad(spec.mag_field_ned_gauss))
+        plant = Plant(vehicle, compiled=False)
+        plant.reset(pos_nwu_m=(0.0, 0.0, START_ALT_M), euler_rad=euler0)
+        imu0 = (*plant.body_rate_flu_rads(), *plant.specific_force_flu_mss())
+        shared[key] = (np.asarray(sp, float), np.asarray(gn, float),
+                       np.asarray(imu0, float))
+    sp, gn, imu0 = shared[key]
     st, rng, q = sensor_core.new_state(sp, seed)
-    gn = estimation.gains_array(EstimatorGains(), vehicle.airframe.gravity_mss,
-                                mag_declination_rad(spec.mag_field_ned_gauss))
-    plant = Plant(vehicle, compiled=False)
-    plant.reset(pos_nwu_m=(0.0, 0.0, START_ALT_M), euler_rad=euler0)
-    imu0 = (*plant.body_rate_flu_rads(), *plant.specific_force_flu_mss())
-    return (np.asarray(sp, float), np.asarray(st, float), np.asarray(rng, np.int64),
-            np.asarray(q, float), np.asarray(gn, float), np.asarray(imu0, float))
+    return (sp, np.asarray(st, float), np.asarray(rng, np.int64), np.asarray(q, float), gn,
+            imu0)
 
 
 def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s: float,
@@ -540,6 +546,7 @@ def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s:
     fb_coef = np.zeros((n, 4, fbn.N_CH))
     n_pre_of = np.ones(n, np.int64)  # pre-roll ticks (noisy: the kernel checks them)
     noisy_rows: dict[int, tuple[Any, ...]] = {}  # j → the sensor core's and estimator's
+    noisy_shared: dict[tuple[int, Any], tuple[Any, ...]] = {}  # (their seed-free parts)
     worlds: list[_World | None] = []
     refused = [""] * n
     hold_r, step_r = ref_row(scn.hold_reference()), ref_row(scn.step_reference())
@@ -601,7 +608,7 @@ def _prepare_chunk(controller: str, scn: Any, flights: list[Flight], duration_s:
         if f.sensors == "noisy":
             world[j] |= L.W_NOISY
             n_pre_of[j] = n_pre
-            noisy_rows[j] = _noisy_row(vehicle, f.seed, f.initial_euler_rad)
+            noisy_rows[j] = _noisy_row(vehicle, f.seed, f.initial_euler_rad, noisy_shared)
         t0 = t_step + DIST_T_S
         impulse[j, :3] = scn.force_nwu_n
         impulse[j, 3:] = scn.torque_n
