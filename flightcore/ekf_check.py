@@ -65,6 +65,11 @@ class EkfCheck:
         self.aiding = False
         """The estimate is using GPS (its position is absolute), as last announced."""
 
+    @property
+    def next_check_s(self) -> float:
+        """When the next 10 Hz check runs [s] (ticks before it do nothing here)."""
+        return self._next_t
+
     def update(self, fc: FlightController, est: StateEstimate) -> None:
         """One tick: cheap unless a 10 Hz check is due."""
         t = fc.t_s

@@ -53,6 +53,7 @@ from mavquad.flightcore.failsafe import (
 )
 from mavquad.flightcore.guided import GuidedState
 from mavquad.flightcore.land_detector import LandDetector
+from mavquad.flightcore.laws.guidance import advance_yaw
 from mavquad.flightcore.mission import MissionItem, validate_mission
 from mavquad.flightcore.mixer import Mixer
 from mavquad.flightcore.modes import MODE_BY_NUMBER, MODES, Mode, ScriptMode, Shaper
@@ -370,14 +371,21 @@ class FlightController:
         self.omega_cmd = self._supervise(est, effort, mix)                 # 5 supervisor
         self.reference, self.effort, self.mix = ref, effort, mix
         self.land_detector.update(self, est, effort)                       # 6 housekeeping
+        self.checks(est)                                                   # 7 checks
+        return self.omega_cmd
+
+    def checks(self, est: StateEstimate) -> None:
+        """The tick's last stage, after the motor commands are set: the fence check (at
+        its interval), the EKF check (10 Hz), the failsafes (CHECK_RATE_HZ). What they
+        decide acts from the next tick on (the vehicle core runs them after its last
+        coasted tick, ``flightcore/coast.py``)."""
         if self.t_s >= self.fence_next_s:
             events.fence_check(self)
         self.ekf_check.update(self, est)
         self._fs_countdown -= 1
-        if self._fs_countdown <= 0:                                        # 7 failsafes
+        if self._fs_countdown <= 0:
             self._fs_countdown = self._fs_every
             self.failsafes.check(self, self._fs_every * self.dt_s)
-        return self.omega_cmd
 
     def _rate_effort(self, est: StateEstimate, ref: Reference, u1_n: float) -> ControlEffort:
         """Body-rate control (XyMode.RATE): U1 from the active controller (its z loop, or
@@ -504,16 +512,17 @@ class FlightController:
         return self.shaper.reference(yaw)
 
     def advance_yaw(self, yaw: float, rate: float, dt: float) -> float:
+        """The yaw target ``yaw`` [rad] a tick on: toward a CONDITION_YAW heading, else at
+        ``rate`` [rad/s] (``laws.guidance.advance_yaw``, which the vehicle core runs
+        compiled)."""
         g = self.guided
-        if g.yaw_target_rad is not None:
-            err = math.atan2(math.sin(g.yaw_target_rad - yaw), math.cos(g.yaw_target_rad - yaw))
-            step = max(abs(g.yaw_rate_rads), 0.1) * dt
-            if abs(err) <= step:
-                g.yaw_target_rad = None
-                g.yaw_rate_rads = 0.0
-                return yaw + err
-            return yaw + math.copysign(step, err)
-        return yaw + rate * dt
+        target = g.yaw_target_rad
+        yaw, reached = advance_yaw(yaw, rate, math.nan if target is None else target,
+                                   g.yaw_rate_rads, dt)
+        if reached:
+            g.yaw_target_rad = None
+            g.yaw_rate_rads = 0.0
+        return yaw
 
     def event(self, severity: int, text: str) -> None:
         self.stats.events.append(StatusEvent(severity, text[:50]))

@@ -14,6 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar
 
+from mavquad.flightcore.laws.guidance import shaper_step
 from mavquad.flightcore.mission import MissionCmd, MissionItem
 from mavquad.flightcore.types import Reference, StateEstimate, Vec3, XyMode, ZMode
 
@@ -46,50 +47,10 @@ class Shaper:
         self, target: Vec3, dt: float, speed_xy: float, speed_up: float, speed_dn: float,
         accel: float, vel_ff: Vec3 = (0.0, 0.0, 0.0),
     ) -> None:
-        """Move toward ``target`` (or along ``vel_ff`` on axes where the target is NaN)."""
-        pos, vel, acc = self.pos, self.vel, self.acc
-        tx, ty, tz = target
-        isf = math.isfinite
-        # settled on a fixed target: nothing to do (the common case, hover)
-        if (tx == pos[0] and ty == pos[1] and tz == pos[2]
-                and vel[0] == 0.0 and vel[1] == 0.0 and vel[2] == 0.0):
-            acc[0] = acc[1] = acc[2] = 0.0
-            return
-        fin_x, fin_y, fin_z = isf(tx), isf(ty), isf(tz)
-        wx, wy = vel_ff[0], vel_ff[1]
-        # horizontal: the speed that still lets it stop at the target, v = sqrt(2·a·d)
-        dx = tx - pos[0] if fin_x else 0.0
-        dy = ty - pos[1] if fin_y else 0.0
-        dist = math.hypot(dx, dy)
-        if fin_x or fin_y:
-            if dist > 1e-9:
-                v = min(speed_xy, math.sqrt(2.0 * accel * dist), dist / dt)
-                if fin_x:
-                    wx = v * dx / dist
-                if fin_y:
-                    wy = v * dy / dist
-            else:
-                if fin_x:
-                    wx = 0.0
-                if fin_y:
-                    wy = 0.0
-        if fin_z:
-            dz = tz - pos[2]
-            lim = speed_up if dz > 0 else speed_dn
-            wz = math.copysign(min(lim, math.sqrt(2.0 * accel * abs(dz)), abs(dz) / dt), dz)
-        else:
-            wz = max(-speed_dn, min(speed_up, vel_ff[2]))
-        dv_max = accel * dt
-        for i, want in ((0, wx), (1, wy), (2, wz)):
-            dv = max(-dv_max, min(dv_max, want - vel[i]))
-            acc[i] = dv / dt
-            vel[i] += dv
-            pos[i] += vel[i] * dt
-        # land exactly on the target once within a step of it, at rest
-        for i, t in ((0, tx), (1, ty), (2, tz)):
-            if isf(t) and abs(t - pos[i]) < 1e-6 and abs(vel[i]) < dv_max:
-                pos[i] = t
-                vel[i] = 0.0
+        """Move toward ``target`` (or along ``vel_ff`` on axes where the target is NaN):
+        ``laws.guidance.shaper_step``, which the vehicle core runs compiled."""
+        shaper_step(self.pos, self.vel, self.acc, target[0], target[1], target[2], dt,
+                    speed_xy, speed_up, speed_dn, accel, vel_ff[0], vel_ff[1], vel_ff[2])
 
     def reference(self, yaw_rad: float, yaw_rate_rads: float = 0.0) -> Reference:
         return Reference(

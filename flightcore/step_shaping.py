@@ -211,7 +211,7 @@ class StepShaper:
             prev.vel_nwu_ms, prev.acc_nwu_mss = ref.vel_nwu_ms, ref.acc_nwu_mss
             prev.yaw_rate_rads = ref.yaw_rate_rads
             return ref
-        _remember(keep, ref)  # (the raw fields, kept in place: modes may reuse one object)
+        remember(keep, ref)  # (the raw fields, kept in place: modes may reuse one object)
         self.prev, self.spare = keep, prev
         first = not self.seen
         self.seen = True
@@ -345,7 +345,7 @@ def _copy(dst: Reference, src: Reference) -> None:
     dst.yaw_acc_rads2 = src.yaw_acc_rads2
 
 
-def _remember(dst: Reference, src: Reference) -> None:
+def remember(dst: Reference, src: Reference) -> None:
     """Copy the fields the detection reads (tuples and floats: shared, not copied)."""
     dst.xy_mode, dst.z_mode = src.xy_mode, src.z_mode
     dst.pos_nwu_m, dst.vel_nwu_ms, dst.acc_nwu_mss = src.pos_nwu_m, src.vel_nwu_ms, src.acc_nwu_mss

@@ -8,10 +8,11 @@
   package is installed; when it is not (a source checkout whose installed metadata predates
   the entry point, or PYTEST_DISABLE_PLUGIN_AUTOLOAD), it is loaded from here instead, never
   twice.
-- The compiled control laws and estimator (flightcore/compiled.py) and sensor models
-  (sim_plant/sensor_core.py) are loaded, or compiled when one changed (10-20 s), once
-  before the first test, so that no emulator process a test starts
-  waits for the compiler before its first HEARTBEAT.
+- The compiled control laws and estimator (flightcore/compiled.py), sensor models
+  (sim_plant/sensor_core.py) and vehicle cores (tools/vehicle_core.py) are loaded, or
+  compiled when one changed (10-20 s each), once before the first test, so that no
+  emulator process a test starts waits for the compiler (before its first HEARTBEAT, or
+  in its first lockstep second).
 """
 
 from __future__ import annotations
@@ -43,6 +44,9 @@ def pytest_sessionstart(session: object) -> None:
         from mavquad.sim_plant import sensor_core
 
         sensor_core.compiled_sample_or_none()
+        from mavquad import vehicle_core
+
+        vehicle_core.warm_up()
 
 
 @pytest.fixture

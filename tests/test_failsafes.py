@@ -81,6 +81,10 @@ def test_gcs_with_1hz_wall_heartbeats_never_trips(speedup):
         c.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         assert _set_param(c, "FS_GCS_TIMEOUT", 2.0).param_value == 2.0
         assert _set_param(c, "FS_GCS_ENABLE", 1).param_value == 1
+        # (lockstep may fly more than 1,000 simulated seconds in these 8 wall seconds: the
+        # pack's own failsafes, which would change the mode, are not this test's subject)
+        assert _set_param(c, "BATT_FS_LOW_ACT", 0).param_value == 0
+        assert _set_param(c, "BATT_FS_CRT_ACT", 0).param_value == 0
         texts, left = _pump(c, 8.0, 1.0, lambda m: m.get_type() == "HEARTBEAT"
                             and m.get_srcSystem() == 1 and m.custom_mode != GUIDED)
         assert left is None, (left, texts)

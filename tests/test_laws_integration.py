@@ -79,7 +79,7 @@ def test_closed_loop_flight_is_the_law(name: str) -> None:
     independent call of its law on its own law-state, and a gain changed in flight reaches
     the law's gains without clearing its integrators."""
     sim = Simulation(SimConfig(controller=name, gains="tuned", sensors="noisy", seed=5,
-                               initial_alt_m=0.0, battery="ideal"))
+                               initial_alt_m=0.0, battery="ideal", coast=False))
     fc = sim.fc
     ctl = fc.controller
     law = LAWS[name]

@@ -92,7 +92,7 @@ class Emulator:
         self.runner = Runner(self.sim, speedup)
         self._calls: queue.SimpleQueue[tuple[Callable[[Simulation], Any], Future]] = (
             queue.SimpleQueue())
-        self.sim.hooks.append(self._run_calls)
+        self.sim.hooks.append(_BetweenTicks(self._run_calls))
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
 
@@ -184,3 +184,17 @@ class Emulator:
         while not self._calls.empty():
             _fn, fut = self._calls.get_nowait()
             fut.set_exception(exc)
+
+
+class _BetweenTicks:
+    """A simulation hook that may run at the top of the vehicle core's calls in lockstep
+    rather than every tick (``coastable``: ``mavquad.vehicle_core``), so an emulator in
+    lockstep still coasts; ``Emulator.call`` is then served within ``POLL_TICKS`` ticks."""
+
+    coastable = True
+
+    def __init__(self, fn: Callable[[Simulation], None]) -> None:
+        self.fn = fn
+
+    def __call__(self, sim: Simulation) -> None:
+        self.fn(sim)

@@ -331,6 +331,36 @@ class OnboardLog:
                 pass
 
     # ------------------------------------------------------------------ the loop
+    def coast_budget(self) -> int:
+        """Ticks the vehicle core may fly before this log's :meth:`tick` must run again
+        (``mavquad.vehicle_core``): 0 when it has work this tick, a large number when it
+        has none while it does not record; while it records, the ticks up to its next
+        10 Hz or IMU record (the core's last tick then calls :meth:`tick`, after
+        :meth:`coast_skip` of the others)."""
+        fc = self.fc
+        w = self.writer
+        if fc.armed != self._armed or self._disarm_seen:
+            return 0
+        if w.path is None:
+            return 0 if self._restart_pending else 1 << 30
+        if fc.mode.number != self._mode or self._fast or self._imu_fast:
+            return 0
+        return min(self._c10, self._c25) if self._imu else self._c10
+
+    @property
+    def recording(self) -> bool:
+        """A log file is open (a GPS fix is then a record: the core stops on one)."""
+        return self.writer.path is not None
+
+    def coast_skip(self, n: int) -> None:
+        """``n`` ticks in which :meth:`tick` would only have counted (within
+        :meth:`coast_budget`, less the one that calls it)."""
+        if self.writer.path is None:
+            return
+        if self._imu:
+            self._c25 -= n
+        self._c10 -= n
+
     def tick(self) -> None:
         """Once per flight-loop tick, after the flight controller's."""
         fc = self.fc

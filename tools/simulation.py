@@ -28,6 +28,7 @@ from __future__ import annotations
 import copy
 import gc
 import math
+import os
 import sys
 import time
 from array import array
@@ -92,6 +93,12 @@ class SimConfig:
     vehicle: Vehicle | None = None
     """The plant's vehicle as an object (a perturbed one, say); None loads
     ``vehicle_file``."""
+    coast: bool = True
+    """In lockstep (``run_for``, ``Runner`` without a speed-up), fly the ticks in which
+    the flight controller has nothing to decide in the compiled vehicle core
+    (``mavquad.vehicle_core``): the same numbers, several ticks per call. False: every
+    tick is :meth:`Simulation.tick` (a test that watches each tick's calls wants that;
+    ``MAVQUAD_CORE=0`` does the same for every vehicle)."""
     controller_vehicle: Vehicle | None = None
     """The vehicle the flight controller believes it flies: its nominal model (the laws'
     m, I, b, d, l), its mixer and its rotor limits. None: the plant's own (no model
@@ -164,6 +171,7 @@ class Simulation:
         self.fc.wall_clock = time.monotonic
         self.bridge: Any = None
         self.ticks = 0
+        self._core: Any = False
         self.hooks: list[Callable[[Simulation], None]] = []
         self.event_sinks: list[EventSink] = []
         self._fc_events = self.fc.event_queue
@@ -306,13 +314,15 @@ class Simulation:
         for monitor in self.monitors:
             monitor(self)
 
-    def tick(self) -> None:
-        """One flight-loop iteration (see the module docstring)."""
+    def tick(self, top: bool = True) -> None:
+        """One flight-loop iteration (see the module docstring); ``top=False``: the top
+        of the tick (the links' poll, the hooks) ran already (in the vehicle core)."""
         bridge = self.bridge
-        if bridge is not None:
-            bridge.poll()
-        for hook in self.hooks:
-            hook(self)
+        if top:
+            if bridge is not None:
+                bridge.poll()
+            for hook in self.hooks:
+                hook(self)
         frame = self.sensors.sample(self.plant)
         omega = self.fc.tick(frame)
         onboard_log = self.onboard_log
@@ -330,10 +340,38 @@ class Simulation:
 
     def run_for(self, seconds: float) -> None:
         """Lockstep: ``seconds`` of simulated time as fast as the machine goes."""
-        n = int(round(seconds / self.dt_s))
-        tick = self.tick
-        for _ in range(n):
-            tick()
+        self.run_ticks(int(round(seconds / self.dt_s)))
+
+    def run_ticks(self, n: int) -> None:
+        """Lockstep: ``n`` ticks, as many of them as it can in the vehicle core
+        (``mavquad.vehicle_core``: the same numbers as ``n`` calls of :meth:`tick`)."""
+        core = self.core
+        if core is None:
+            tick = self.tick
+            for _ in range(n):
+                tick()
+            return
+        advance = core.advance
+        while n > 0:
+            n -= advance(n)
+
+    @property
+    def core(self) -> Any:
+        """The vehicle core that coasts this simulation in lockstep
+        (``mavquad.vehicle_core.VehicleCore``), or None (``SimConfig.coast`` False,
+        ``MAVQUAD_CORE=0``, or no compiled path)."""
+        core = self._core
+        if core is False:
+            from mavquad.flightcore.compiled import use_compiled
+
+            core = None
+            if (self.cfg.coast and use_compiled()
+                    and os.environ.get("MAVQUAD_CORE", "1") != "0"):
+                from mavquad.vehicle_core import VehicleCore
+
+                core = VehicleCore(self)
+            self._core = core
+        return core
 
     def run_until(self, predicate: Callable[[Simulation], bool], timeout_s: float) -> bool:
         """Lockstep until ``predicate(sim)`` holds (checked after every tick) or
@@ -467,18 +505,14 @@ class Runner:
             gc.freeze()
             self._frozen = True
         if self.speedup is None:
-            tick = sim.tick
             hook = self.on_progress
             if hook is None or not math.isfinite(end):
-                while sim.t_s < end and not self.stop_requested:
-                    tick()
+                self._lockstep(end)
                 return
             # in chunks of progress_every_s simulated seconds: the hook costs nothing per tick
             t_start = sim.t_s
             while sim.t_s < end and not self.stop_requested:
-                chunk_end = min(end, sim.t_s + self.progress_every_s)
-                while sim.t_s < chunk_end and not self.stop_requested:
-                    tick()
+                self._lockstep(min(end, sim.t_s + self.progress_every_s))
                 hook(sim.t_s - t_start)
             return
         period = sim.dt_s / self.speedup
@@ -511,6 +545,25 @@ class Runner:
                 sim.fc.note_overrun()
             sim.tick()
             k += 1
+
+    def _lockstep(self, end: float) -> None:
+        """Lockstep until simulated time ``end`` [s] (or a stop request): through the
+        vehicle core where it can coast (``Simulation.run_ticks``), in runs of at most a
+        second so that a stop request is seen."""
+        sim = self.sim
+        dt = sim.dt_s
+        tick = sim.tick
+        core = sim.core
+        while sim.t_s < end and not self.stop_requested:
+            if core is None:
+                tick()
+                continue
+            left = (end - sim.t_s) / dt
+            n = int(min(left, 400.0)) if left < math.inf else 400
+            if n >= 1:
+                sim.run_ticks(n)
+            else:
+                tick()
 
     def _adapt_spin(self) -> None:
         worst = sorted(self._overshoot)[-3]  # ≈ the 99th percentile of 256

@@ -35,7 +35,14 @@ def make_jitable() -> None:
     code can call it (idempotent; imports the law modules first so all are known)."""
     from numba.extending import register_jitable
 
-    from mavquad.flightcore.laws import backstepping, estimation, mixer, pid, smc  # noqa: F401
+    from mavquad.flightcore.laws import (  # noqa: F401
+        backstepping,
+        estimation,
+        guidance,
+        mixer,
+        pid,
+        smc,
+    )
 
     if not _REGISTERED:
         _overload_fmod()

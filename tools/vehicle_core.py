@@ -1,0 +1,356 @@
+"""The vehicle core: one simulated vehicle's flight loop run several ticks per compiled call
+whenever nothing but the flight core has work to do (lockstep and ``run_for``).
+
+``Simulation.tick`` stays the reference and runs every tick in which anything else must
+happen; :class:`VehicleCore` runs the ticks between in ``core_kernel.coast`` (see its
+docstring for what a coasted tick computes and when a call ends), then leaves the plant,
+the sensors and the flight controller as those ticks would have (bit for bit,
+``tests/test_vehicle_core.py``). Where the shell does its work, beside ArduCopter's
+``scheduler_tasks[]`` (which runs every task at its rate in every 400 Hz loop):
+
+=====================================  ==================  ============================
+work                                   ArduCopter          here, in lockstep
+=====================================  ==================  ============================
+estimator, mode, attitude/position     400 Hz              every tick (core or Python)
+control, motors, land detector
+GCS input (``gcs_check_input``)        400 Hz              every ``POLL_TICKS`` ticks
+                                                           (10 ms simulated), as
+                                                           ``Emulator.call``
+GCS output (streams, queued answers)   400 Hz, at stream   the tick a stream or answer
+                                       rates               is due
+failsafes, EKF check, fence            10 Hz               their ticks, in Python
+battery monitor                        10 Hz               its sensor's ticks, Python
+onboard log                            at its rates        its ticks, Python
+monitors (impact detector)             —                   20 Hz, after their tick
+=====================================  ==================  ============================
+
+So a command or setpoint that arrives in lockstep is read within ``POLL_TICKS`` ticks
+(10 ms of simulated time; in real time and at a speed-up every tick is polled, as
+before), and everything else happens at the tick it happens at today.
+
+The core is compiled per law from ``tools/core_kernel.py`` into the cache directory (as the
+batch kernels: a file named by a hash of every source it depends on, so numba's disk
+cache cannot go stale) on first use; plug-in controllers, the plain path
+(``MAVQUAD_COMPILED=0``), perfect and feedback-noise sensing, faults, wind and every state
+``flightcore/coast.py`` does not coast run ``Simulation.tick`` every tick.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from mavquad.flightcore import coast as fcc
+from mavquad.flightcore.laws.records import (
+    M_ALT,
+    M_AX,
+    M_AY,
+    M_AZ,
+    M_BARO,
+    M_BX,
+    M_BY,
+    M_BZ,
+    M_GPS,
+    M_GPS_EPH,
+    M_GPS_EPV,
+    M_GPS_FIX,
+    M_GPS_SATS,
+    M_GPS_T,
+    M_GPS_VX,
+    M_GPS_VY,
+    M_GPS_VZ,
+    M_GPS_X,
+    M_GPS_Y,
+    M_GPS_Z,
+    M_GX,
+    M_GY,
+    M_GZ,
+    M_IMU,
+    M_MAG,
+    M_PRESS,
+    M_TEMP,
+)
+from mavquad.flightcore.types import BaroSample, GpsSample, ImuSample, MagSample
+
+if TYPE_CHECKING:
+    from mavquad.simulation import Simulation
+
+POLL_TICKS = 4
+"""Ticks between two reads of the MAVLink links while coasting in lockstep (10 ms at
+400 Hz)."""
+
+_TEMPLATE = Path(__file__).with_name("core_kernel.py")
+_TEMPLATE_LINE = "from mavquad.flightcore.laws import pid as law\n"
+_loaded: dict[str, ModuleType] = {}
+
+
+def sources() -> list[Path]:
+    """The files the core's machine code depends on."""
+    import mavquad.flightcore as fc_pkg
+    import mavquad.flightcore.laws as laws_pkg
+    import mavquad.sim_plant as plant_pkg
+
+    plant = Path(plant_pkg.__file__).parent
+    return [_TEMPLATE, Path(fc_pkg.__file__).parent / "coast.py",
+            *sorted(Path(laws_pkg.__file__).parent.glob("*.py")),
+            plant / "fast_dynamics.py", plant / "dynamics.py", plant / "noise_rng.py",
+            plant / "sensor_core.py"]
+
+
+def kernel(law: str) -> ModuleType:
+    """The core of controller ``law`` ("pid", "backstepping", "smc"): generated, imported
+    and its ``coast`` compiled (or loaded from numba's cache) once per process."""
+    mod = _loaded.get(law)
+    if mod is not None:
+        return mod
+    import numba
+
+    from mavquad.flightcore.jitcache import (
+        cache_dir,
+        load_generated,
+        mark_used,
+        on_disk,
+        prune_versions,
+        say_compiling,
+        source_key,
+    )
+    from mavquad.flightcore.laws import common
+
+    text = _TEMPLATE.read_text()
+    if _TEMPLATE_LINE not in text:
+        raise RuntimeError(f"{_TEMPLATE} lost its law import line")
+    text = text.replace(_TEMPLATE_LINE, f"from mavquad.flightcore.laws import {law} as law\n")
+    text += ("\n\nfrom numba import njit  # noqa: E402\n\n_save = njit(_save)\n"
+             "_load = njit(_load)\ncoast = njit(cache=True)(coast)\n")
+    digest = source_key(sources(), extra=numba.__version__ + law)[:16]
+    d = cache_dir() / f"core-{digest}"
+    path = d / f"core_{law}.py"
+    if not on_disk(path, ("coast",)):
+        say_compiling(f"the vehicle core for {law} (once per release and machine; about "
+                      "half a minute)")
+    common.make_jitable()
+    mod = load_generated(path, text, f"_mavquad_core_{law}_{digest}")
+    _warm_up(mod, law)
+    mark_used(d)
+    prune_versions(cache_dir(), "core-")
+    _loaded[law] = mod
+    return mod
+
+
+def _warm_up(mod: ModuleType, law: str) -> None:
+    """Compile (or load from numba's cache) ``coast`` for the argument types the shell
+    passes, by a call that flies no tick."""
+    from mavquad.flightcore.laws import records
+
+    f = np.zeros
+    st = f(1, records.LAW_STATE[law])
+    mod.coast(0, 0, 0, f(1), f(12), f(4), f(4), 0.02, np.ones(4), f(6), f(9), f(1), f(1),
+              f((1, 6), dtype=np.int64), f(1), f(records.N_M), f(1), f(1), f(1), f(1),
+              f(1, records.LAW_GAINS[law]), st, st.view(np.float64),
+              f(1, records.MODEL_DTYPE), f(fcc.N_P), f(fcc.N_IO), f(records.N_M),
+              f(400), f(6, dtype=np.int64))
+
+
+def warm_up(laws: tuple[str, ...] = ("pid", "backstepping", "smc")) -> None:
+    """Load (or compile) the core of each law now (the test suite does, before its
+    first test, so that no vehicle process waits for the compiler mid-test)."""
+    for law in laws:
+        kernel(law)
+
+
+class VehicleCore:
+    """Coasts one :class:`~mavquad.simulation.Simulation` (see the module docstring).
+
+    :meth:`advance` runs at least one tick and at most ``limit``; ticks it cannot coast
+    are ``Simulation.tick``."""
+
+    def __init__(self, sim: Simulation) -> None:
+        self.sim = sim
+        self.p = np.zeros(fcc.N_P)
+        self.io = np.zeros(fcc.N_IO)
+        self._arrays: tuple[Any, ...] | None = None
+        self._key: tuple[int, ...] = ()
+        self._coast: Any = None
+        self.coasted = 0
+        """Ticks flown by the core (the rest were ``Simulation.tick``)."""
+        self.calls = 0
+
+    # ------------------------------------------------------------------ eligibility
+    def _bind(self) -> bool:
+        """Find the arrays of the present plant, sensors, estimator and law (they change
+        on a reboot or a controller change); False where they cannot be coasted."""
+        sim = self.sim
+        fc = sim.fc
+        sensors = sim.sensors
+        est = fc.estimator
+        ctl = fc.controller
+        key = (id(sim.plant), id(sim.plant.state), id(sensors), id(est), id(ctl),
+               id(getattr(ctl, "_s_rec", None)))
+        if key == self._key:
+            return self._arrays is not None
+        self._key = key
+        self._arrays = None
+        from mavquad.sim_plant.sensors import SensorSuite
+
+        law = fcc.law_name(fc)
+        plant = sim.plant
+        if (law is None or not isinstance(sensors, SensorSuite) or not sensors.compiled
+                or not plant.compiled or plant.substeps != 1 or plant.tau_s <= 0.0
+                or not getattr(est, "compiled", False) or not hasattr(est, "_es")):
+            return False
+        try:
+            self._coast = kernel(law).coast
+        except Exception as exc:  # noqa: BLE001 - any failure: fly Simulation.tick
+            import warnings
+
+            warnings.warn(f"vehicle core unavailable, ticking in Python: {exc}",
+                          RuntimeWarning, stacklevel=2)
+            return False
+        n_f = (plant.state.size + 4 + 4 + plant._acc.size + sensors._st.size
+               + sensors._q.size + est._es.size + est._hist.size + est._out.size
+               + fcc.N_P + sensors._out.size)
+        self._last = np.full(sensors._out.size, -1.0)
+        self._arrays = (
+            plant._packed, plant.state, plant.omega_rads, plant._cmd, plant.tau_s,
+            plant._eff, plant._ext, plant._acc,
+            sensors._sp, sensors._st, sensors._rng, sensors._q, sensors._out,
+            est._es, est._hist, est._gn, est._out,
+            ctl._g_rec, ctl._s_rec, ctl._s_rec.view(np.float64), ctl._m_rec,
+            self.p, self.io, self._last,
+            np.zeros(n_f + len(ctl._s_rec.dtype.names)),
+            np.zeros(sensors._rng.size, dtype=sensors._rng.dtype),
+        )
+        return True
+
+    def _budget(self, limit: int) -> int:
+        """Ticks the core may fly now (0: this tick is Python's)."""
+        sim = self.sim
+        paced = sim.bridge is not None
+        for h in sim.hooks:  # (a hook that is done costs nothing; one that is coastable
+            if getattr(h, "coastable", False):  # runs at the top of each call)
+                paced = True
+            elif not getattr(h, "done", False):
+                return 0
+        plant = sim.plant
+        if plant.on_ground or plant.crashed or not plant.environment.is_calm:
+            return 0
+        sensors = sim.sensors
+        if not getattr(sensors, "_started", False) or (
+                sensors.faults is not None and sensors.faults.active):
+            return 0
+        n = min(limit, POLL_TICKS if paced else limit,
+                sim._next_monitor_tick - sim.ticks, sim.fc._fs_countdown)
+        log = sim.onboard_log
+        if log is not None:
+            n = min(n, log.coast_budget())
+        return n
+
+    # ------------------------------------------------------------------ the loop
+    def advance(self, limit: int) -> int:
+        """Fly at least one and at most ``limit`` ticks; returns how many. A call that
+        coasts does the top of its first tick as ``Simulation.tick`` (the links' poll, the
+        hooks), then the ticks, then the bottom of its last (the onboard log, events,
+        monitors, telemetry)."""
+        sim = self.sim
+        n = self._budget(limit)
+        if n <= 0 or not self._bind():
+            sim.tick()
+            return 1
+        bridge = sim.bridge
+        if bridge is not None:
+            bridge.poll()
+        for hook in sim.hooks:
+            hook(sim)
+        fc = sim.fc
+        p = self.p
+        if not fcc.program(fc, p):
+            sim.tick(top=False)
+            return 1
+        plant = sim.plant
+        sensors = sim.sensors
+        p[fcc.P_BATT_NEXT] = sensors._battery.next_s
+        p[fcc.P_SEND_AT] = bridge._next_due if bridge is not None else math.inf
+        log = sim.onboard_log
+        p[fcc.P_STOP_ON_GPS] = 1.0 if log is not None and log.recording else 0.0
+        p[fcc.P_BDT] = plant._battery_dt_s
+        p[fcc.P_WMIN] = plant.omega_min
+        p[fcc.P_WMAX] = plant.omega_max
+        from mavquad.sim_plant.plant import BATTERY_STEP_S
+
+        p[fcc.P_BSTEP] = BATTERY_STEP_S
+        last = self._last
+        last[M_IMU] = last[M_MAG] = last[M_BARO] = last[M_GPS] = -1.0
+        a = self._arrays
+        assert a is not None
+        n0 = plant._n_steps
+        coast = self._coast
+        coast(n0, n, 0, *a)
+        io = self.io
+        why = int(io[fcc.IO_WHY])
+        k = int(io[fcc.IO_K])
+        if why == fcc.WHY_GUARD:
+            coast(n0, k, 1, *a)  # the ticks before the guard, again from the copy
+        self.calls += 1
+        if k:
+            self._take_back(k)
+        if why in (fcc.WHY_DUE, fcc.WHY_GUARD):
+            sim.tick()
+            return k + 1
+        return k
+
+    def _take_back(self, k: int) -> None:
+        """Leave plant, sensors, flight controller and simulation as ``k`` ticks of
+        ``Simulation.tick`` would have."""
+        sim = self.sim
+        plant = sim.plant
+        fc = sim.fc
+        nb = int(self.io[fcc.IO_NB])
+        io = self.io[:fcc.IO_B0 + 5 * nb].tolist()
+        p = self.p.tolist()
+        self.coasted += k
+        # the plant (Plant.step's bookkeeping; the state arrays are written in place)
+        plant._n_steps += k
+        h = sim.dt_s
+        plant.t_s = plant._n_steps * h
+        t_last = (plant._n_steps - 1) * h
+        for j in range(nb):
+            b = fcc.IO_B0 + 5 * j
+            plant.battery.step(io[b], io[b + 1:b + 5])
+        plant._battery_dt_s = float(p[fcc.P_BDT])
+        plant._truth = None
+        ax, ay, az, pr, qr, rr, fx, fy, fz = plant._acc.tolist()
+        plant._accel_nwu = (ax, ay, az)
+        plant._rates = (pr, qr, rr)
+        plant._sf = (fx, fy, fz)
+        c = plant._cmd.tolist()
+        plant.omega_cmd_rads = (c[0], c[1], c[2], c[3])
+        # the sensors' latest samples, as FlightController._keep_samples keeps them
+        o = self._last.tolist()
+        if o[M_IMU] >= 0.0:
+            fc.last_imu = ImuSample(o[M_IMU], (o[M_GX], o[M_GY], o[M_GZ]),
+                                    (o[M_AX], o[M_AY], o[M_AZ]))
+        if o[M_MAG] >= 0.0:
+            fc.last_mag = MagSample(o[M_MAG], (o[M_BX], o[M_BY], o[M_BZ]))
+        if o[M_BARO] >= 0.0:
+            fc.last_baro = BaroSample(o[M_BARO], o[M_PRESS], o[M_TEMP], o[M_ALT])
+        if o[M_GPS] >= 0.0:
+            fc.last_gps = GpsSample(o[M_GPS_T], (o[M_GPS_X], o[M_GPS_Y], o[M_GPS_Z]),
+                                    (o[M_GPS_VX], o[M_GPS_VY], o[M_GPS_VZ]), int(o[M_GPS_FIX]),
+                                    int(o[M_GPS_SATS]), o[M_GPS_EPH], o[M_GPS_EPV])
+        fcc.take_back(fc, p, io, k, t_last, self._arrays[16].tolist())  # type: ignore[index]
+        # the simulation's own per-tick work, for the last tick (Simulation.tick's order)
+        log = sim.onboard_log
+        if log is not None and log.recording:
+            log.coast_skip(k - 1)
+            log.tick()
+        if sim._fc_events and sim.event_sinks:  # (said by the last tick's checks)
+            sim.publish_events()
+        sim.ticks += k
+        if sim.ticks >= sim._next_monitor_tick:
+            sim._run_monitors()
+        if sim.bridge is not None:
+            sim.bridge.send_due()
