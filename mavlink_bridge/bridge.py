@@ -498,6 +498,13 @@ class Bridge:
         return [st.link for st in self._states]
 
     # ================================================================== input
+    def input_pending(self) -> bool:
+        """Whether :meth:`poll` would have anything to do now (bytes on a link, a link it
+        must read without a descriptor to watch, deferred input, a stored write's
+        answer): one epoll call when not."""
+        return bool(self.store.outstanding or self._unwatched or self._backlog
+                    or self._poll_fds())
+
     def poll(self) -> int:
         """Handle all pending input on every link; returns the number of messages
         handled. Never blocks (but in lockstep waits for the store's writes under way);

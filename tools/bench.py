@@ -3,7 +3,8 @@
 - ``lockstep``: simulated seconds per wall second of the full stack at the default rates
   (400 Hz loop, noisy sensors and the estimator on), hovering at 10 m after a take-off;
   measured side by side without MAVLink, and with the bridge streaming its default
-  telemetry to one UDP link (a local socket that drains it).
+  telemetry to one UDP link (a local socket that drains it); ``coasted_share``: the
+  ticks the vehicle core flew (``tools/vehicle_core.py``), the rest ``Simulation.tick``.
 - ``stages_us``: mean cost per call of each stage (plant step, sensors, estimator, flight
   mode, controller, mixer, bridge), timed around each call in a separate lockstep run.
 - ``speed``: the lockstep speed with the default telemetry of the default (compiled) path
@@ -13,7 +14,9 @@
 - ``pacing``: a real-time run at 400 Hz: lateness of each tick against its absolute
   deadline (p50/p99/max), missed deadlines, and drift between wall and simulated time.
 - ``startup_s``: importing the stack and building a vehicle (numba's cache warm), and
-  the same with empty caches (``cold_compile_s``: the first start after installing).
+  the same with empty caches (``cold_compile_s``: the first start after installing;
+  ``core_cold_compile_s``: the vehicle core of one law, compiled on the first lockstep
+  run after installing).
 - ``mavlink``: first heartbeat, COMMAND_ACK latency, parameter download and a packet
   flood against an emulator process (``tools/bench_mavlink.py``).
 - ``memory``: resident memory after the first simulated minute and at the end of a long
@@ -106,6 +109,9 @@ def lockstep_speed(seconds: float) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     out["no_mavlink_x"] = round(seconds / wall, 1)
     out["hover_alt_m"] = round(sim.plant.truth().pos_nwu_m[2], 3)
+    core = sim.core
+    if core is not None:  # (the share of ticks the vehicle core flew, over the whole run)
+        out["coasted_share"] = round(core.coasted / max(1, sim.ticks), 3)
     try:
         sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sink.bind(("127.0.0.1", 0))
@@ -125,6 +131,8 @@ def lockstep_speed(seconds: float) -> dict[str, Any]:
         msgs += _drain(sink)
         out["with_telemetry_x"] = round(done / wall, 1)
         out["telemetry_msgs_per_sim_s"] = round(msgs / done, 1)
+        if sim.core is not None:
+            out["with_telemetry_coasted_share"] = round(sim.core.coasted / max(1, sim.ticks), 3)
         sim.bridge.close()
         sink.close()
     except ImportError as exc:  # the bridge is optional for the flight core
@@ -308,9 +316,14 @@ def startup() -> dict[str, float]:
         # the first start after installing: empty caches for the laws and the plant
         env = dict(os.environ, MAVQUAD_CACHE_DIR=str(Path(cold) / "mavquad"),
                    NUMBA_CACHE_DIR=str(Path(cold) / "numba"))
-        r = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+        core = code + ("; t=time.perf_counter(); from mavquad import vehicle_core;"
+                       " vehicle_core.kernel('pid'); print(time.perf_counter()-t)")
+        r = subprocess.run([sys.executable, "-c", core], check=True, capture_output=True,
                            text=True, env=env)
-        out["cold_compile_s"] = round(float(r.stdout.strip().splitlines()[-1]), 3)
+        lines = r.stdout.strip().splitlines()
+        out["cold_compile_s"] = round(float(lines[-2]), 3)
+        # the vehicle core, compiled on the first lockstep run (one law)
+        out["core_cold_compile_s"] = round(float(lines[-1]), 3)
     return out
 
 

@@ -92,7 +92,8 @@ class Emulator:
         self.runner = Runner(self.sim, speedup)
         self._calls: queue.SimpleQueue[tuple[Callable[[Simulation], Any], Future]] = (
             queue.SimpleQueue())
-        self.sim.hooks.append(_BetweenTicks(self._run_calls))
+        self.sim.hooks.append(_BetweenTicks(self._run_calls,
+                                            lambda: not self._calls.empty()))
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
 
@@ -193,8 +194,11 @@ class _BetweenTicks:
 
     coastable = True
 
-    def __init__(self, fn: Callable[[Simulation], None]) -> None:
+    def __init__(self, fn: Callable[[Simulation], None],
+                 pending: Callable[[], bool]) -> None:
         self.fn = fn
+        self.pending = pending
+        """Whether a call waits (the core then ends its run of ticks at once)."""
 
     def __call__(self, sim: Simulation) -> None:
         self.fn(sim)

@@ -75,6 +75,7 @@ from mavquad.flightcore.laws.records import (
     M_TEMP,
 )
 from mavquad.flightcore.types import BaroSample, GpsSample, ImuSample, MagSample
+from mavquad.sim_plant.plant import BATTERY_STEP_S
 
 if TYPE_CHECKING:
     from mavquad.simulation import Simulation
@@ -130,8 +131,8 @@ def kernel(law: str) -> ModuleType:
     d = cache_dir() / f"core-{digest}"
     path = d / f"core_{law}.py"
     if not on_disk(path, ("coast",)):
-        say_compiling(f"the vehicle core for {law} (once per release and machine; about "
-                      "half a minute)")
+        say_compiling(f"the vehicle core for {law} (once per release and machine; a few "
+                      "seconds)")
     common.make_jitable()
     mod = load_generated(path, text, f"_mavquad_core_{law}_{digest}")
     _warm_up(mod, law)
@@ -162,6 +163,10 @@ def warm_up(laws: tuple[str, ...] = ("pid", "backstepping", "smc")) -> None:
         kernel(law)
 
 
+def _never() -> bool:
+    return False
+
+
 class VehicleCore:
     """Coasts one :class:`~mavquad.simulation.Simulation` (see the module docstring).
 
@@ -177,7 +182,10 @@ class VehicleCore:
         self._coast: Any = None
         self.coasted = 0
         """Ticks flown by the core (the rest were ``Simulation.tick``)."""
+        self._last = np.zeros(0)
         self.calls = 0
+        """Calls of the compiled core."""
+        self._paced = False
 
     # ------------------------------------------------------------------ eligibility
     def _bind(self) -> bool:
@@ -235,6 +243,7 @@ class VehicleCore:
                 paced = True
             elif not getattr(h, "done", False):
                 return 0
+        self._paced = paced
         plant = sim.plant
         if plant.on_ground or plant.crashed or not plant.environment.is_calm:
             return 0
@@ -242,8 +251,7 @@ class VehicleCore:
         if not getattr(sensors, "_started", False) or (
                 sensors.faults is not None and sensors.faults.active):
             return 0
-        n = min(limit, POLL_TICKS if paced else limit,
-                sim._next_monitor_tick - sim.ticks, sim.fc._fs_countdown)
+        n = min(limit, sim._next_monitor_tick - sim.ticks, sim.fc._fs_countdown)
         log = sim.onboard_log
         if log is not None:
             n = min(n, log.coast_budget())
@@ -256,6 +264,10 @@ class VehicleCore:
         hooks), then the ticks, then the bottom of its last (the onboard log, events,
         monitors, telemetry)."""
         sim = self.sim
+        fc = sim.fc
+        if not fc.armed or fc.landed:  # (the commonest state not coasted: at once)
+            sim.tick()
+            return 1
         n = self._budget(limit)
         if n <= 0 or not self._bind():
             sim.tick()
@@ -265,7 +277,6 @@ class VehicleCore:
             bridge.poll()
         for hook in sim.hooks:
             hook(sim)
-        fc = sim.fc
         p = self.p
         if not fcc.program(fc, p):
             sim.tick(top=False)
@@ -279,28 +290,53 @@ class VehicleCore:
         p[fcc.P_BDT] = plant._battery_dt_s
         p[fcc.P_WMIN] = plant.omega_min
         p[fcc.P_WMAX] = plant.omega_max
-        from mavquad.sim_plant.plant import BATTERY_STEP_S
-
         p[fcc.P_BSTEP] = BATTERY_STEP_S
         last = self._last
         last[M_IMU] = last[M_MAG] = last[M_BARO] = last[M_GPS] = -1.0
         a = self._arrays
         assert a is not None
-        n0 = plant._n_steps
         coast = self._coast
-        coast(n0, n, 0, *a)
         io = self.io
-        why = int(io[fcc.IO_WHY])
-        k = int(io[fcc.IO_K])
-        if why == fcc.WHY_GUARD:
-            coast(n0, k, 1, *a)  # the ticks before the guard, again from the copy
-        self.calls += 1
-        if k:
-            self._take_back(k)
+        n0 = plant._n_steps
+        paced = self._paced
+        done = air = sat = 0
+        while True:
+            # in runs of POLL_TICKS where something may arrive: nothing did, on we go
+            # (no Python object needs to see the ticks between)
+            m = min(n - done, POLL_TICKS) if paced else n - done
+            coast(n0 + done, m, 0, *a)
+            why = int(io[fcc.IO_WHY])
+            k = int(io[fcc.IO_K])
+            if why == fcc.WHY_GUARD:
+                coast(n0 + done, k, 1, *a)  # the ticks before the guard, again from the copy
+            self.calls += 1
+            done += k
+            air += int(io[fcc.IO_AIR])
+            sat += int(io[fcc.IO_SAT])
+            nb = int(io[fcc.IO_NB])
+            if nb:  # Plant.step's battery steps, in their order
+                b = io[fcc.IO_B0:fcc.IO_B0 + 5 * nb].tolist()
+                step = plant.battery.step
+                for j in range(0, 5 * nb, 5):
+                    step(b[j], b[j + 1:j + 5])
+            if why != fcc.WHY_BUDGET or done >= n or (paced and self._pending()):
+                break
+        if done:
+            io[fcc.IO_AIR] = air
+            io[fcc.IO_SAT] = sat
+            self._take_back(done)
         if why in (fcc.WHY_DUE, fcc.WHY_GUARD):
             sim.tick()
-            return k + 1
-        return k
+            return done + 1
+        return done
+
+    def _pending(self) -> bool:
+        """Input waits on a link, or a coastable hook has work (``Emulator.call``)."""
+        sim = self.sim
+        bridge = sim.bridge
+        if bridge is not None and bridge.input_pending():
+            return True
+        return any(getattr(h, "pending", _never)() for h in sim.hooks)
 
     def _take_back(self, k: int) -> None:
         """Leave plant, sensors, flight controller and simulation as ``k`` ticks of
@@ -308,8 +344,7 @@ class VehicleCore:
         sim = self.sim
         plant = sim.plant
         fc = sim.fc
-        nb = int(self.io[fcc.IO_NB])
-        io = self.io[:fcc.IO_B0 + 5 * nb].tolist()
+        io = self.io[:fcc.IO_B0].tolist()
         p = self.p.tolist()
         self.coasted += k
         # the plant (Plant.step's bookkeeping; the state arrays are written in place)
@@ -317,9 +352,6 @@ class VehicleCore:
         h = sim.dt_s
         plant.t_s = plant._n_steps * h
         t_last = (plant._n_steps - 1) * h
-        for j in range(nb):
-            b = fcc.IO_B0 + 5 * j
-            plant.battery.step(io[b], io[b + 1:b + 5])
         plant._battery_dt_s = float(p[fcc.P_BDT])
         plant._truth = None
         ax, ay, az, pr, qr, rr, fx, fy, fz = plant._acc.tolist()
