@@ -12,9 +12,10 @@ nothing above it); :func:`take_back` writes what the core computed into the cont
 objects, as ``FlightController.tick`` would have left them.
 
 Coasted: armed and in the air; a built-in law (``LawController``), compiled, on the
-complementary estimator; no step-shaping move under way, no rate control; GUIDED with a position or
-velocity target (not during the take-off climb), and AUTO on a waypoint, a loiter item or
-after the mission's end. Every other state runs ``FlightController.tick`` each tick.
+complementary estimator; no step-shaping move under way, no rate control; GUIDED with a
+position or velocity target (its take-off climb included), AUTO on a take-off, waypoint,
+loiter or landing item or after the mission's end, RTL (climb, return, descent) and LAND
+with a position estimate. Every other state runs ``FlightController.tick`` each tick.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from mavquad.flightcore.land_detector import LAND_CONFIRM_S, LAND_THRUST_FRAC, LAND_VZ_MAX_MS
 from mavquad.flightcore.mission import MissionCmd
+from mavquad.flightcore.modes import TAKEOFF_DONE_M
 from mavquad.flightcore.step_shaping import ANG_JUMP_RAD, POS_JUMP_M, remember
 from mavquad.flightcore.types import ControlEffort, MixerOutput, StateEstimate, XyMode, ZMode
 
@@ -40,8 +42,9 @@ if TYPE_CHECKING:
  P_T_STOP, P_STAMP, P_TIMEOUT, P_BATT_NEXT, P_SEND_AT, P_STOP_ON_GPS,
  P_BDT, P_BSTEP, P_LIMITED, P_WC0, P_WC1, P_WC2, P_WC3,
  P_SS_ON, P_SS_PX, P_SS_PY, P_SS_PZ, P_SS_YAW, P_SS_JUMP_M, P_SS_JUMP_RAD,
- P_T_AFTER) = range(65)
-N_P = 65
+ P_T_AFTER, P_FOLLOW_XY, P_FOLLOW_Z, P_G_SHZ, P_G_HX, P_G_HY, P_G_H2, P_G_POS_OK,
+ P_DESC_ON, P_HOME_Z, P_LAND_LOW, P_DESC_LOW) = range(76)
+N_P = 76
 """P_DT the loop's period [s]; the limits (ATC_ANGLE_MAX [rad], the mixer's b, d and Ω²
 bounds, the motors' Ω bounds [rad/s], cos SUP_TILT_MAX, SUP_RATE_MAX [rad/s]); the land
 detector's thresholds (U1 [N], |vz| [m/s], confirm time [s]) and quiet-since time [s]
@@ -55,7 +58,11 @@ sensor's due time [s], the telemetry's due time [s], stop on a GPS fix); the pac
 since its last step [s] and its period [s]; the mixer's last saturation and the motors'
 last commands [rad/s]; the step shaper's watch (1.0: on), the last reference's position
 [m] and yaw [rad] and its jump thresholds [m, rad]; the time [s] from which a tick is the
-call's last (the fence and EKF checks' next, run after it). Written by :func:`program` and the
+call's last (the fence and EKF checks' next, run after it); the target's x, y (1.0) or
+z (1.0) taken from the moving point each tick; the guards on the moving point's height
+after its step [m], on the horizontal distance to a point (√P_G_H2 [m]) and on the
+position estimate's loss (1.0); the descent's height test (1.0: on; home's height and
+LAND_ALT_LOW_M [m]; 1.0: the descent below it). Written by :func:`program` and the
 shell, carried by the core."""
 
 # the core's outputs (``io``)
@@ -77,6 +84,7 @@ little early and the mode's own test decides."""
 _INF = math.inf
 _NAN = math.nan
 _COASTED_ITEMS = (MissionCmd.NAV_WAYPOINT, MissionCmd.NAV_LOITER_TIME)
+
 
 
 def law_name(fc: FlightController) -> str | None:
@@ -116,74 +124,13 @@ def program(fc: FlightController, p: Any) -> bool:
         p[P_SS_ON] = 0.0
     if not fc.mixer.compiled or not getattr(fc.estimator, "compiled", False):
         return False
-    mode = fc.mode
-    name = mode.name
-    g = fc.guided
-    sh = fc.shaper
-    p[P_YAW_TGT] = _NAN if g.yaw_target_rad is None else g.yaw_target_rad
-    p[P_YAW_TGT_RATE] = g.yaw_rate_rads
-    p[P_G_ZABOVE] = _INF
-    p[P_G_R2] = -1.0
-    p[P_STAMP] = 0.0
-    p[P_TIMEOUT] = _INF
-    t_stop = _INF
-    if name == "GUIDED":
-        if g.taking_off or g.kind not in ("position", "velocity"):
-            return False
-        if g.kind == "position":
-            tx, ty, tz = g.pos_nwu_m
-        else:
-            tx = ty = _NAN
-            tz = g.pos_nwu_m[2] if math.isfinite(g.pos_nwu_m[2]) else _NAN
-            p[P_STAMP] = g.stamp_s
-            p[P_TIMEOUT] = fc._param_cache["GUID_TIMEOUT"]
-        ffx, ffy, ffz = g.vel_nwu_ms
-        if g.takeoff_to_announce:
-            from mavquad.flightcore.modes import TAKEOFF_DONE_M
-
-            p[P_G_ZABOVE] = g.pos_nwu_m[2] - TAKEOFF_DONE_M
-        p[P_YAW] = g.yaw_rad
-        p[P_YAW_RATE] = g.yaw_rate_rads
-        p[P_YAW_ALWAYS] = 1.0
-        p[P_REF_YAW_RATE] = g.yaw_rate_rads
-    elif name == "AUTO":
-        it = mode.item  # type: ignore[attr-defined]
-        if mode.sub is not None:  # type: ignore[attr-defined]
-            return False
-        if it is None:
-            tx, ty, tz = g.pos_nwu_m
-        elif it.cmd in _COASTED_ITEMS:
-            tx, ty, tz = it.pos_nwu_m
-            hold = mode.hold_until  # type: ignore[attr-defined]
-            if hold is None:
-                radius = it.param2 if it.cmd == MissionCmd.NAV_WAYPOINT and it.param2 > 0 \
-                    else fc._param_cache["WP_RADIUS_M"]
-                if not radius >= 0.0 or not all(map(math.isfinite, it.pos_nwu_m)):
-                    return False
-                p[P_G_RX], p[P_G_RY], p[P_G_RZ] = it.pos_nwu_m
-                p[P_G_R2] = (radius * (1.0 + REACH_SLACK) + REACH_SLACK) ** 2
-            else:
-                t_stop = min(t_stop, hold)
-        else:
-            return False
-        ffx = ffy = ffz = 0.0
-        p[P_YAW] = mode.yaw  # type: ignore[attr-defined]
-        p[P_YAW_RATE] = 0.0
-        p[P_YAW_ALWAYS] = 0.0
-        p[P_REF_YAW_RATE] = 0.0
-    else:
+    if not _mode_program(fc, p):
         return False
-    p[P_TX], p[P_TY], p[P_TZ] = tx, ty, tz
-    p[P_FFX], p[P_FFY], p[P_FFZ] = ffx, ffy, ffz
     c = fc._param_cache
-    p[P_SXY] = fc.speed_xy
-    p[P_SUP] = c["WP_SPD_UP"]
-    p[P_SDN] = c["WP_SPD_DN"]
-    p[P_SACC] = c["WP_ACC"]
+    sh = fc.shaper
     p[P_PX], p[P_PY], p[P_PZ] = sh.pos
     p[P_VX], p[P_VY], p[P_VZ] = sh.vel
     p[P_AX], p[P_AY], p[P_AZ] = sh.acc
-    p[P_T_STOP] = t_stop
     p[P_T_AFTER] = min(fc.fence_next_s, fc.ekf_check.next_check_s)
     mixer = fc.mixer
     p[P_DT] = fc.dt_s
@@ -201,6 +148,138 @@ def program(fc: FlightController, p: Any) -> bool:
     p[P_QUIET] = _NAN if q is None else q
     p[P_LIMITED] = 1.0 if fc.mix.saturated else 0.0
     p[P_WC0], p[P_WC1], p[P_WC2], p[P_WC3] = fc.omega_cmd
+    return True
+
+
+def _mode_program(fc: FlightController, p: Any) -> bool:
+    """The mode's part of the program: the moving point's target, speeds and feed-forward,
+    the yaw target, the guards where the mode decides something, as ``modes.py``'s
+    ``run`` of GUIDED, AUTO, RTL and LAND would fly this tick; False where it is not
+    coasted."""
+    mode = fc.mode
+    name = mode.name
+    g = fc.guided
+    c = fc._param_cache
+    tx = ty = tz = _NAN
+    ffx = ffy = ffz = 0.0
+    p[P_SXY] = fc.speed_xy
+    p[P_SUP] = c["WP_SPD_UP"]
+    p[P_SDN] = c["WP_SPD_DN"]
+    p[P_SACC] = c["WP_ACC"]
+    p[P_FOLLOW_XY] = p[P_FOLLOW_Z] = 0.0
+    p[P_G_ZABOVE] = p[P_G_SHZ] = _INF
+    p[P_G_R2] = p[P_G_H2] = -1.0
+    p[P_G_POS_OK] = p[P_DESC_ON] = 0.0
+    p[P_STAMP] = 0.0
+    p[P_TIMEOUT] = p[P_T_STOP] = _INF
+    # the yaw: GUIDED turns its own target every tick; AUTO turns toward a CONDITION_YAW
+    # heading only; RTL and LAND hold theirs
+    p[P_YAW_TGT] = _NAN if g.yaw_target_rad is None else g.yaw_target_rad
+    p[P_YAW_TGT_RATE] = g.yaw_rate_rads
+    p[P_YAW_RATE] = p[P_YAW_ALWAYS] = p[P_REF_YAW_RATE] = 0.0
+    if name == "GUIDED":
+        if g.kind == "position":
+            tx, ty, tz = g.pos_nwu_m
+        elif g.kind == "velocity":
+            tz = g.pos_nwu_m[2] if math.isfinite(g.pos_nwu_m[2]) else _NAN
+            p[P_STAMP] = g.stamp_s
+            p[P_TIMEOUT] = c["GUID_TIMEOUT"]
+        else:
+            return False
+        ffx, ffy, ffz = g.vel_nwu_ms
+        if g.taking_off:  # (the climb ends when the moving point nears the target)
+            p[P_G_SHZ] = g.pos_nwu_m[2] - 0.05
+        if g.takeoff_to_announce:
+            p[P_G_ZABOVE] = g.pos_nwu_m[2] - TAKEOFF_DONE_M
+        p[P_YAW] = g.yaw_rad
+        p[P_YAW_RATE] = p[P_REF_YAW_RATE] = g.yaw_rate_rads
+        p[P_YAW_ALWAYS] = 1.0
+    elif name == "AUTO":
+        it = mode.item  # type: ignore[attr-defined]
+        if mode.sub is not None:  # type: ignore[attr-defined]
+            return False  # (an RTL item: AUTO turns its own yaw beside RTL's)
+        p[P_YAW] = mode.yaw  # type: ignore[attr-defined]
+        if it is None:
+            tx, ty, tz = g.pos_nwu_m
+        elif it.cmd in _COASTED_ITEMS:
+            tx, ty, tz = it.pos_nwu_m
+            hold = mode.hold_until  # type: ignore[attr-defined]
+            if hold is None:
+                radius = it.param2 if it.cmd == MissionCmd.NAV_WAYPOINT and it.param2 > 0 \
+                    else c["WP_RADIUS_M"]
+                if not radius >= 0.0 or not all(map(math.isfinite, it.pos_nwu_m)):
+                    return False
+                p[P_G_RX], p[P_G_RY], p[P_G_RZ] = it.pos_nwu_m
+                p[P_G_R2] = _slack(radius) ** 2
+            else:
+                p[P_T_STOP] = hold
+        elif it.cmd == MissionCmd.NAV_TAKEOFF:
+            tz = it.pos_nwu_m[2]
+            p[P_FOLLOW_XY] = 1.0
+            p[P_G_ZABOVE] = tz - 0.3
+        elif it.cmd == MissionCmd.NAV_LAND:
+            lx, ly = mode.land_xy  # type: ignore[attr-defined]
+            if mode.land_phase == "approach":  # type: ignore[attr-defined]
+                tx, ty = lx, ly
+                p[P_FOLLOW_Z] = 1.0
+                _horizontal_guard(p, lx, ly, 0.5)
+            else:
+                return _descend(fc, p, lx, ly)
+        else:
+            return False
+    elif name == "RTL":
+        p[P_YAW] = mode.yaw  # type: ignore[attr-defined]
+        p[P_YAW_TGT] = _NAN
+        rx, ry = mode.target[0], mode.target[1]  # type: ignore[attr-defined]
+        phase = mode.phase  # type: ignore[attr-defined]
+        if phase == "climb":
+            tz = mode.alt  # type: ignore[attr-defined]
+            p[P_FOLLOW_XY] = 1.0
+            p[P_G_ZABOVE] = tz - 0.3
+        elif phase == "return":
+            tx, ty, tz = rx, ry, mode.alt  # type: ignore[attr-defined]
+            _horizontal_guard(p, rx, ry, 0.5)
+        else:
+            return _descend(fc, p, rx, ry)
+    elif name == "LAND":
+        if mode.no_gps:  # type: ignore[attr-defined]
+            return False
+        p[P_YAW] = mode.yaw  # type: ignore[attr-defined]
+        p[P_YAW_TGT] = _NAN
+        p[P_G_POS_OK] = 1.0
+        x, y = mode.xy  # type: ignore[attr-defined]
+        return _descend(fc, p, x, y)
+    else:
+        return False
+    p[P_TX], p[P_TY], p[P_TZ] = tx, ty, tz
+    p[P_FFX], p[P_FFY], p[P_FFZ] = ffx, ffy, ffz
+    return True
+
+
+def _slack(r: float) -> float:
+    return r * (1.0 + REACH_SLACK) + REACH_SLACK
+
+
+def _horizontal_guard(p: Any, x: float, y: float, r: float) -> None:
+    """Hand the tick to Python where the estimate comes within ``r`` [m] of (x, y)."""
+    p[P_G_HX], p[P_G_HY] = x, y
+    p[P_G_H2] = _slack(r) ** 2
+
+
+def _descend(fc: FlightController, p: Any, x: float, y: float) -> bool:
+    """``FlightController.descend`` toward (x, y): the descent rate of the height band the
+    estimate is in now; the core hands the tick on which it changes band to Python."""
+    c = fc._param_cache
+    low = c["LAND_ALT_LOW_M"]
+    below = fc.est.pos_nwu_m[2] - fc.home_nwu_m[2] < low
+    rate = c["LAND_SPD_MS"] if below else fc.land_spd_high_ms
+    p[P_TX], p[P_TY], p[P_TZ] = x, y, _NAN
+    p[P_SDN] = max(rate, 0.1)
+    p[P_FFX], p[P_FFY], p[P_FFZ] = 0.0, 0.0, -rate
+    p[P_DESC_ON] = 1.0
+    p[P_HOME_Z] = fc.home_nwu_m[2]
+    p[P_LAND_LOW] = low
+    p[P_DESC_LOW] = 1.0 if below else 0.0
     return True
 
 

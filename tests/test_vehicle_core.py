@@ -117,6 +117,38 @@ def test_guided_and_auto_fly_bit_for_bit_through_the_core(controller: str) -> No
     assert core.coasted > 0.3 * pair.sim.ticks, (core.coasted, pair.sim.ticks)
 
 
+def test_rtl_and_an_auto_take_off_fly_bit_for_bit_through_the_core() -> None:
+    """RTL's climb, return and descent; AUTO's take-off item flown from the ground, a
+    waypoint and a landing; LAND from a hover (each phase change is a guard)."""
+    pair = Pair("pid")
+    ready(pair)
+    pair.both(lambda fc: fc.set_guided_target(pos_nwu_m=(12.0, 9.0, 6.0)).ok)
+    pair.fly(10.0)
+    pair.both(lambda fc: fc.rtl().ok)
+    pair.fly(40.0)
+    assert not pair.sim.fc.armed, "RTL ends landed and disarmed"
+    coasted = pair.sim.core.coasted
+    mission = [
+        MissionItem(0, MissionCmd.NAV_TAKEOFF, (math.nan, math.nan, 7.0)),
+        MissionItem(1, MissionCmd.NAV_WAYPOINT, (-6.0, 4.0, 7.0)),
+        MissionItem(2, MissionCmd.NAV_LAND, (-6.0, 8.0, 0.0)),
+    ]
+    pair.both(lambda fc: fc.set_mission(mission).ok)
+    pair.both(lambda fc: fc.set_mode("GUIDED").ok)
+    pair.both(lambda fc: fc.arm().ok)
+    pair.both(lambda fc: fc.set_mode("AUTO").ok)
+    pair.fly(40.0)
+    assert not pair.sim.fc.armed, "the mission ends landed and disarmed"
+    assert pair.sim.core.coasted > coasted + 4000  # (10 s of the mission at least)
+    pair.both(lambda fc: fc.set_mode("GUIDED").ok)
+    pair.both(lambda fc: fc.arm().ok)
+    pair.both(lambda fc: fc.takeoff(4.0).ok)
+    pair.fly(6.0)
+    pair.both(lambda fc: fc.set_mode("LAND").ok)
+    pair.fly(15.0)
+    assert not pair.sim.fc.armed
+
+
 def test_a_reboot_and_a_second_flight_stay_bit_for_bit() -> None:
     """The core finds the new estimator, sensors and law state after a reboot."""
     pair = Pair("pid")

@@ -104,25 +104,28 @@ def lockstep_speed(seconds: float) -> dict[str, Any]:
     from mavquad.simulation import Runner
 
     sim = _hovering_sim()
+    runner = Runner(sim, None)
+    runner.run(sim.dt_s)  # (a runner's first run collects and freezes the heap: untimed)
     t0 = time.perf_counter()
-    Runner(sim, None).run(seconds)  # lockstep, as `mavquad run --speedup max`
+    runner.run(seconds)  # lockstep, as `mavquad run --speedup max`
     wall = time.perf_counter() - t0
     out["no_mavlink_x"] = round(seconds / wall, 1)
     out["hover_alt_m"] = round(sim.plant.truth().pos_nwu_m[2], 3)
     core = sim.core
-    if core is not None:  # (the share of ticks the vehicle core flew, over the whole run)
+    if core is not None:  # (the share of ticks the vehicle core flew, take-off included)
         out["coasted_share"] = round(core.coasted / max(1, sim.ticks), 3)
     try:
         sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sink.bind(("127.0.0.1", 0))
         sink.setblocking(False)
         sim = _hovering_sim(bridge=True, sink=sink)
+        runner = Runner(sim, None)
+        runner.run(sim.dt_s)
         _drain(sink)
         msgs = 0
         t0 = time.perf_counter()
         chunk = max(1.0, seconds / 20)
         done = 0.0
-        runner = Runner(sim, None)
         while done < seconds:
             runner.run(chunk)
             done += chunk

@@ -10,14 +10,15 @@ stays the reference: a coasted tick computes what that tick computes, in its ord
 the same functions, bit for bit (``tests/test_vehicle_core.py`` flies both side by side).
 
 One tick, in ``Simulation.tick``'s order, for a vehicle armed and in the air, flying a
-shaped position reference (``flightcore/modes.py``'s GUIDED and AUTO, and the modes
-built on the same point, through ``FlightController.coast_program``):
+shaped position reference (``flightcore/modes.py``'s GUIDED, AUTO, RTL and LAND, through
+``flightcore/coast.py``'s ``program``):
 
 1. the sensors (``sim_plant/sensor_core.py`` ``sample``), with the IMU reading the plant's
    last step outputs; the latest sample of each sensor is kept in ``last``;
 2. the estimator (``flightcore/laws/estimation.py`` ``update``);
 3. the mode's reference: the moving point (``laws/guidance.py`` ``shaper_step``) toward the
-   program's target, the yaw target (``advance_yaw``); the step shaper's jump test
+   program's target (whose x, y or z may follow the point, as RTL's climb and AUTO's
+   take-off and landing approach do), the yaw target (``advance_yaw``); the step shaper's jump test
    (``flightcore/step_shaping.py``: a reference that moves smoothly passes unshaped);
 4. the law (the template's ``law``) and the mixer (``laws/mixer.py``);
 5. the supervisor's three checks (``flightcore/supervisor.py``), the flight statistics;
@@ -31,10 +32,12 @@ runs that tick in Python:
 - **before a tick** (``WHY_DUE``): a tick whose time reaches the program's stop time (a
   mode's timer), its guided timeout or the battery sensor's next reading;
 - **inside a tick** (``WHY_GUARD``): the estimate reaching a mode's threshold (a waypoint's
-  radius, the take-off height, a yaw target), a supervisor stop, a confirmed landing, a
-  touchdown. The tick's state is then half-written: the shell restores the copy taken
-  when the call began and coasts again the ticks before it (the same arithmetic gives
-  the same numbers), then runs that tick in Python;
+  radius, a take-off or climb height, a landing point, a descent's height band, a yaw
+  target; the moving point the take-off height), the position estimate lost in LAND, a
+  supervisor stop, a confirmed landing, a touchdown. The tick's state is then
+  half-written: the shell restores the copy taken when the call began and coasts again
+  the ticks before it (the same arithmetic gives the same numbers), then runs that tick
+  in Python;
 - **after a tick** (``WHY_AFTER``): its end time reaching the next telemetry due time, its
   time the fence or EKF check's (the shell runs the tick's checks after it,
   ``FlightController.checks``: they act from the next tick on), or a GPS fix the onboard
@@ -74,15 +77,26 @@ from mavquad.flightcore.coast import (
     P_BATT_NEXT,
     P_BDT,
     P_BSTEP,
+    P_DESC_LOW,
+    P_DESC_ON,
     P_DT,
     P_FFX,
     P_FFY,
     P_FFZ,
+    P_FOLLOW_XY,
+    P_FOLLOW_Z,
+    P_G_H2,
+    P_G_HX,
+    P_G_HY,
+    P_G_POS_OK,
     P_G_R2,
     P_G_RX,
     P_G_RY,
     P_G_RZ,
+    P_G_SHZ,
     P_G_ZABOVE,
+    P_HOME_Z,
+    P_LAND_LOW,
     P_LAND_S,
     P_LAND_U1,
     P_LAND_VZ,
@@ -263,6 +277,13 @@ def coast(n0, n_max, restore, c, s, w, cmd, tau, eff, ext, acc, sp, sst, srng, s
     ss_yaw = p[P_SS_YAW]
     ss_jm = p[P_SS_JUMP_M]
     ss_jr = p[P_SS_JUMP_RAD]
+    follow_xy = p[P_FOLLOW_XY] != 0.0
+    follow_z = p[P_FOLLOW_Z] != 0.0
+    pos_ok_guard = p[P_G_POS_OK] != 0.0
+    desc_on = p[P_DESC_ON] != 0.0
+    home_z = p[P_HOME_Z]
+    land_low = p[P_LAND_LOW]
+    desc_low = p[P_DESC_LOW] != 0.0
     pos = p[P_PX:P_PX + 3]
     vel = p[P_VX:P_VX + 3]
     accr = p[P_AX:P_AX + 3]
@@ -324,14 +345,31 @@ def coast(n0, n_max, restore, c, s, w, cmd, tau, eff, ext, acc, sp, sst, srng, s
         if dx * dx + dy * dy + dz * dz <= p[P_G_R2]:
             why = WHY_GUARD
             break
+        dx = eo[est.O_X] - p[P_G_HX]
+        dy = eo[est.O_Y] - p[P_G_HY]
+        if dx * dx + dy * dy <= p[P_G_H2]:
+            why = WHY_GUARD
+            break
+        if pos_ok_guard and eo[est.O_POS_OK] == 0.0:
+            why = WHY_GUARD
+            break
+        if desc_on and (eo[est.O_Z] - home_z < land_low) != desc_low:
+            why = WHY_GUARD
+            break
         if yaw_always or math.isfinite(p[P_YAW_TGT]):
             yaw, reached = guidance.advance_yaw(yaw, p[P_YAW_RATE], p[P_YAW_TGT],
                                                 p[P_YAW_TGT_RATE], dt)
             if reached:
                 why = WHY_GUARD
                 break
-        guidance.shaper_step(pos, vel, accr, p[P_TX], p[P_TY], p[P_TZ], dt, p[P_SXY],
-                             p[P_SUP], p[P_SDN], p[P_SACC], p[P_FFX], p[P_FFY], p[P_FFZ])
+        tx = pos[0] if follow_xy else p[P_TX]
+        ty = pos[1] if follow_xy else p[P_TY]
+        tz = pos[2] if follow_z else p[P_TZ]
+        guidance.shaper_step(pos, vel, accr, tx, ty, tz, dt, p[P_SXY], p[P_SUP], p[P_SDN],
+                             p[P_SACC], p[P_FFX], p[P_FFY], p[P_FFZ])
+        if pos[2] >= p[P_G_SHZ]:
+            why = WHY_GUARD
+            break
         r[R_X] = pos[0]
         r[R_Y] = pos[1]
         r[R_Z] = pos[2]

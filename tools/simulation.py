@@ -553,7 +553,7 @@ class Runner:
         sim = self.sim
         dt = sim.dt_s
         tick = sim.tick
-        core = sim.core
+        core = getattr(sim, "core", None)  # (a swarm's vehicles tick as one, without)
         while sim.t_s < end and not self.stop_requested:
             if core is None:
                 tick()
