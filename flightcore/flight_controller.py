@@ -408,6 +408,11 @@ class FlightController:
         if frame.mag is not None:
             self.last_mag = frame.mag
 
+    def battery_reading(self, b: BatterySample) -> None:
+        """A power-module reading taken ahead of this tick's frame (the vehicle core's;
+        ``FlightController.tick`` takes the frame's own)."""
+        self._battery_reading(b)
+
     def _battery_reading(self, b: BatterySample) -> None:
         """Count the charge; while armed, raise the battery failsafe as ArduCopter does."""
         m = self.battery

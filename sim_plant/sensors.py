@@ -183,7 +183,7 @@ class SensorSuite:
 
     __slots__ = (
         "spec", "seed", "home_alt_amsl_m", "compiled", "_started", "_fn",
-        "_sp", "_st", "_rng", "_q", "_out", "faults", "_battery",
+        "_sp", "_st", "_rng", "_q", "_out", "faults", "_battery", "_battery_taken_s",
     )
 
     def __init__(self, spec: SensorSpec, seed: int, home_alt_amsl_m: float = 0.0,
@@ -223,6 +223,7 @@ class SensorSuite:
         core.reset(self._sp, self._st, self._rng, self._q, self.seed)
         self._started = False
         self._battery = None
+        self._battery_taken_s = -1.0
 
     # ------------------------------------------------------------------ inspection
     @property
@@ -287,11 +288,27 @@ class SensorSuite:
         batt_s = self._battery
         te = t + _EPS_S
         batt = batt_s.sample(plant, te) if te >= batt_s.next_s else None  # type: ignore[union-attr]
+        if self._battery_taken_s == t:  # (this tick's reading went ahead: take_battery)
+            batt = None
         faults = self.faults
         if faults is not None and faults.active:
             imu, baro, mag, gps = faults.apply(t, imu, baro, mag, gps)
             batt = faults.battery(t, batt)
         return SensorFrame(t, imu, baro, mag, gps, None, batt)
+
+
+    def battery_due(self, plant: Plant) -> bool:
+        """The power module reads at ``plant.t_s`` (the tick :meth:`sample` is called next)."""
+        b = self._battery
+        return b is not None and plant.t_s + _EPS_S >= b.next_s
+
+    def take_battery(self, plant: Plant) -> BatterySample:
+        """This tick's power-module reading, ahead of :meth:`sample` (which then gives none
+        for it): the vehicle core hands it to the battery monitor and flies the tick
+        itself (``mavquad.vehicle_core``). Call only where :meth:`battery_due`."""
+        t = plant.t_s
+        self._battery_taken_s = t
+        return self._battery.sample(plant, t + _EPS_S)  # type: ignore[union-attr]
 
 
 class BatterySensor:

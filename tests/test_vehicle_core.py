@@ -35,6 +35,8 @@ OBJECTS = {
     "last baro": lambda s: s.fc.last_baro,
     "last IMU": lambda s: s.fc.last_imu,
     "battery": lambda s: (s.plant.battery.consumed_mah, s.plant.battery.voltage_v),
+    "battery monitor": lambda s: tuple(getattr(s.fc.battery, f)
+                                       for f in type(s.fc.battery).__slots__),
     "statistics": lambda s: (s.fc.stats.ticks_airborne, s.fc.stats.ticks_saturated),
     "quiet since": lambda s: s.fc.land_detector.quiet_since_s,
     "time": lambda s: (s.t_s, s.ticks, s.fc.t_s),
@@ -249,3 +251,55 @@ def test_a_command_sent_just_after_a_poll_is_answered_within_the_poll_interval()
     finally:
         bridge.close()
         client.close()
+
+
+def test_the_compiled_core_is_its_plain_function() -> None:
+    """``core_kernel.coast`` run as plain Python (the template module itself, its law the
+    PID) and its numba compilation give the same ticks from the same state, bit for bit."""
+    from mavquad import core_kernel
+    from mavquad.flightcore import coast as fcc
+
+    sim = Simulation(SimConfig(controller="pid", gains="tuned", seed=7))
+    sim.run_until(lambda s: s.fc.est.position_ok, 20.0)
+    for f in (lambda: sim.fc.set_mode("GUIDED"), sim.fc.arm, lambda: sim.fc.takeoff(6.0)):
+        assert f().ok
+    sim.run_for(6.0)
+    assert sim.fc.set_guided_target(pos_nwu_m=(3.0, -2.0, 7.0)).ok
+    sim.run_for(0.5)
+    core = sim.core
+    assert core.coasted > 0 and core._bind() and fcc.program(sim.fc, core.p)
+    core.p[fcc.P_BATT_NEXT] = math.inf
+    core.p[fcc.P_SEND_AT] = core.p[fcc.P_T_AFTER] = math.inf
+    core.p[fcc.P_WMIN] = sim.plant.omega_min
+    core.p[fcc.P_WMAX] = sim.plant.omega_max
+    core.p[fcc.P_BSTEP] = 0.02 - 1e-9
+    n0 = sim.plant._n_steps
+
+    def copies() -> list:
+        return [a.copy() if isinstance(a, np.ndarray) else a for a in core._arrays]
+
+    plain, compiled = copies(), copies()
+    compiled[19] = compiled[18].view(np.float64)  # (the law state's float view, re-made)
+    plain[19] = plain[18].view(np.float64)
+    core._coast(n0, 40, 0, *compiled)
+    core_kernel.coast(n0, 40, 0, *plain)
+    assert compiled[22][fcc.IO_K] == plain[22][fcc.IO_K] == 40
+    for i, (a, b) in enumerate(zip(plain, compiled, strict=True)):
+        if isinstance(a, np.ndarray) and a.dtype.names is None:
+            assert np.array_equal(a, b, equal_nan=True), i
+    assert plain[18].tobytes() == compiled[18].tobytes()
+
+
+def test_a_battery_failsafe_while_coasting_is_the_ticked_one() -> None:
+    """The battery monitor's readings are taken at the top of a core call; the one that
+    raises the low-battery failsafe (RTL) makes that tick Python's, bit for bit."""
+    pair = Pair("pid")
+    ready(pair)
+    volts = pair.sim.fc.battery.voltage_v
+    for s in (pair.ref, pair.sim):
+        assert s.params.set("BATT_LOW_TIMER", 1.0, save=False).ok
+        assert s.params.set("BATT_LOW_VOLT", volts + 0.2, save=False).ok
+    pair.fly(4.0)
+    assert pair.sim.fc.battery.failsafe > 0 and pair.sim.fc.mode.name == "RTL"
+    pair.fly(4.0)
+    assert pair.sim.core.coasted > 0

@@ -19,7 +19,8 @@ GCS input (``gcs_check_input``)        400 Hz              every ``POLL_TICKS`` 
 GCS output (streams, queued answers)   400 Hz, at stream   the tick a stream or answer
                                        rates               is due
 failsafes, EKF check, fence            10 Hz               their ticks, in Python
-battery monitor                        10 Hz               its sensor's ticks, Python
+battery monitor                        10 Hz               its sensor's ticks, at the
+                                                           top of a core call
 onboard log                            at its rates        its ticks, Python
 monitors (impact detector)             —                   20 Hz, after their tick
 =====================================  ==================  ============================
@@ -75,6 +76,7 @@ from mavquad.flightcore.laws.records import (
     M_TEMP,
 )
 from mavquad.flightcore.types import BaroSample, GpsSample, ImuSample, MagSample
+from mavquad.sim_plant.environment import NO_DISTURBANCE
 from mavquad.sim_plant.plant import BATTERY_STEP_S
 
 if TYPE_CHECKING:
@@ -245,8 +247,9 @@ class VehicleCore:
                 return 0
         self._paced = paced
         plant = sim.plant
-        if plant.on_ground or plant.crashed or not plant.environment.is_calm:
-            return 0
+        if (plant.on_ground or plant.crashed or not plant.environment.is_calm
+                or plant._last_disturbance is not NO_DISTURBANCE):
+            return 0  # (the last: a world just calmed, its force still in the plant's step)
         sensors = sim.sensors
         if not getattr(sensors, "_started", False) or (
                 sensors.faults is not None and sensors.faults.active):
@@ -283,6 +286,17 @@ class VehicleCore:
             return 1
         plant = sim.plant
         sensors = sim.sensors
+        if sensors.battery_due(plant):
+            # the battery monitor's reading, at the top of FlightController.tick: taken
+            # here; where it raises a failsafe (or anything else changes), the tick is
+            # Python's, without a second reading
+            level, mode = fc.battery.failsafe, fc.mode
+            fc.t_s = plant.t_s  # (the tick's time, as FlightController.tick sets it first)
+            fc.battery_reading(sensors.take_battery(plant))
+            if (fc.battery.failsafe != level or fc.mode is not mode or not fc.armed
+                    or not fcc.program(fc, p)):
+                sim.tick(top=False)
+                return 1
         p[fcc.P_BATT_NEXT] = sensors._battery.next_s
         p[fcc.P_SEND_AT] = bridge._next_due if bridge is not None else math.inf
         log = sim.onboard_log
@@ -325,10 +339,10 @@ class VehicleCore:
             io[fcc.IO_AIR] = air
             io[fcc.IO_SAT] = sat
             self._take_back(done)
-        if why in (fcc.WHY_DUE, fcc.WHY_GUARD):
-            sim.tick()
+        if why == fcc.WHY_GUARD or (why == fcc.WHY_DUE and not done):
+            sim.tick(top=done > 0)  # (the top of a first tick ran above)
             return done + 1
-        return done
+        return done  # (a tick that is due: the next call starts with it)
 
     def _pending(self) -> bool:
         """Input waits on a link, or a coastable hook has work (``Emulator.call``)."""
