@@ -146,6 +146,36 @@ def load_entry_points(prefix: str, template: str, sources: Iterable[Source],
     return module
 
 
+LAW_LINE = "from mavquad.flightcore.laws import pid as law\n"
+"""The line of a per-law template that names its law (``tools/batch/kernel.py``,
+``tools/core_kernel.py``)."""
+
+
+def load_law_template(prefix: str, template: Path, law: str, sources: Iterable[Source],
+                      functions: Sequence[str], what: str, suffix: str = ""
+                      ) -> types.ModuleType:
+    """A per-law copy of ``template`` (its :data:`LAW_LINE` naming ``law``'s module, then
+    ``suffix``), as ``<cache_dir>/<prefix>-<key>/<template stem>_<law>.py``, ``key`` the
+    hash of ``sources`` and numba's version: written and imported by
+    :func:`load_generated`, :func:`say_compiling` ``what`` where numba's cache lacks one
+    of ``functions``, the directory marked used and older versions pruned. The one scheme
+    of the batch kernels and the vehicle cores."""
+    assert numba is not None, "numba is not installed"
+    text = template.read_text()
+    if LAW_LINE not in text:
+        raise RuntimeError(f"{template} lost its law import line")
+    text = text.replace(LAW_LINE, f"from mavquad.flightcore.laws import {law} as law\n")
+    key = source_key(sources, extra=numba.__version__)[:16]
+    d = cache_dir() / f"{prefix}-{key}"
+    path = d / f"{template.stem}_{law}.py"
+    if not on_disk(path, functions):
+        say_compiling(what)
+    module = load_generated(path, text + suffix, f"_mavquad_{prefix}_{law}_{key}")
+    mark_used(d)
+    prune_versions(cache_dir(), f"{prefix}-")
+    return module
+
+
 def on_disk(path: Path, functions: Iterable[str]) -> bool:
     """numba's cache holds an index for each of ``functions`` of the generated module
     ``path`` (``__pycache__`` beside it). False where ``NUMBA_CACHE_DIR`` puts the cache

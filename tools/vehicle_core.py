@@ -87,7 +87,6 @@ POLL_TICKS = 4
 400 Hz)."""
 
 _TEMPLATE = Path(__file__).with_name("core_kernel.py")
-_TEMPLATE_LINE = "from mavquad.flightcore.laws import pid as law\n"
 _loaded: dict[str, ModuleType] = {}
 
 
@@ -110,36 +109,16 @@ def kernel(law: str) -> ModuleType:
     mod = _loaded.get(law)
     if mod is not None:
         return mod
-    import numba
-
-    from mavquad.flightcore.jitcache import (
-        cache_dir,
-        load_generated,
-        mark_used,
-        on_disk,
-        prune_versions,
-        say_compiling,
-        source_key,
-    )
+    from mavquad.flightcore.jitcache import load_law_template
     from mavquad.flightcore.laws import common
 
-    text = _TEMPLATE.read_text()
-    if _TEMPLATE_LINE not in text:
-        raise RuntimeError(f"{_TEMPLATE} lost its law import line")
-    text = text.replace(_TEMPLATE_LINE, f"from mavquad.flightcore.laws import {law} as law\n")
-    text += ("\n\nfrom numba import njit  # noqa: E402\n\n_save = njit(_save)\n"
-             "_load = njit(_load)\ncoast = njit(cache=True)(coast)\n")
-    digest = source_key(sources(), extra=numba.__version__ + law)[:16]
-    d = cache_dir() / f"core-{digest}"
-    path = d / f"core_{law}.py"
-    if not on_disk(path, ("coast",)):
-        say_compiling(f"the vehicle core for {law} (once per release and machine; a few "
-                      "seconds)")
     common.make_jitable()
-    mod = load_generated(path, text, f"_mavquad_core_{law}_{digest}")
+    mod = load_law_template(
+        "core", _TEMPLATE, law, sources(), ("coast",),
+        f"the vehicle core for {law} (once per release and machine; a few seconds)",
+        "\n\nfrom numba import njit  # noqa: E402\n\n_save = njit(_save)\n"
+        "_load = njit(_load)\ncoast = njit(cache=True)(coast)\n")
     _warm_up(mod, law)
-    mark_used(d)
-    prune_versions(cache_dir(), "core-")
     _loaded[law] = mod
     return mod
 

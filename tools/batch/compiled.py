@@ -26,13 +26,10 @@ import time
 from pathlib import Path
 from types import ModuleType
 
-from mavquad.flightcore.compiled import cache_dir
-
 LAW_MODULES = {"pid": "pid", "backstepping": "backstepping", "smc": "smc"}
 """Controller name → its module in ``mavquad.flightcore.laws`` (the laws the kernel compiles)."""
 
 _TEMPLATE = Path(__file__).with_name("kernel.py")
-_TEMPLATE_LINE = "from mavquad.flightcore.laws import pid as law\n"
 _loaded: dict[tuple[str, str], ModuleType] = {}
 LOAD_TIMES: dict[str, float] = {}
 """Seconds the last :func:`kernel` call per law took to import and load or compile
@@ -71,11 +68,6 @@ def pin_threading() -> None:
         numba.config.THREADING_LAYER = "workqueue"
 
 
-def kernel_path(law: str, digest: str | None = None) -> Path:
-    """The generated kernel file of ``law`` for the present sources."""
-    return cache_dir() / f"batch-{digest or source_hash()}" / f"kernel_{law}.py"
-
-
 def kernel(law: str) -> ModuleType:
     """The kernel module of controller ``law`` ("pid", "backstepping", "smc"), generated
     and imported once per process (its ``fly`` compiles on first call, or loads from
@@ -88,26 +80,11 @@ def kernel(law: str) -> ModuleType:
     if mod is not None:
         return mod
     pin_threading()
-    path = kernel_path(law, digest)
-    text = _TEMPLATE.read_text()
-    if _TEMPLATE_LINE not in text:
-        raise RuntimeError(f"{_TEMPLATE} lost its law import line")
-    text = text.replace(_TEMPLATE_LINE, f"from mavquad.flightcore.laws import {LAW_MODULES[law]} "
-                        f"as law\n")
-    from mavquad.flightcore.jitcache import (
-        load_generated,
-        mark_used,
-        on_disk,
-        prune_versions,
-        say_compiling,
-    )
+    from mavquad.flightcore.jitcache import load_law_template
 
-    if not on_disk(path, ("fly",)):
-        say_compiling(f"the batch kernel for {law} (once per release and machine; about a "
-                      "minute)")
-    mod = load_generated(path, text, f"_mavquad_batch_{law}_{digest}")
-    mark_used(path.parent)
-    prune_versions(cache_dir(), "batch-")
+    mod = load_law_template("batch", _TEMPLATE, LAW_MODULES[law], sources(), ("fly",),
+                            f"the batch kernel for {law} (once per release and machine; "
+                            "about a minute)")
     _loaded[key] = mod
     return mod
 
