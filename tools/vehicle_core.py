@@ -18,7 +18,9 @@ GCS input (``gcs_check_input``)        400 Hz              every ``POLL_TICKS`` 
                                                            ``Emulator.call``
 GCS output (streams, queued answers)   400 Hz, at stream   the tick a stream or answer
                                        rates               is due
-failsafes, EKF check, fence            10 Hz               their ticks, in Python
+failsafes, EKF check, fence            10 Hz               their ticks, after the
+                                                           tick's motor commands
+                                                           (``FlightController.checks``)
 battery monitor                        10 Hz               its sensor's ticks, at the
                                                            top of a core call
 onboard log                            at its rates        its ticks, Python
@@ -27,7 +29,7 @@ monitors (impact detector)             —                   20 Hz, after their 
 
 So a command or setpoint that arrives in lockstep is read within ``POLL_TICKS`` ticks
 (10 ms of simulated time; in real time and at a speed-up every tick is polled, as
-before), and everything else happens at the tick it happens at today.
+before), and everything else happens at its own tick, as before.
 
 The core is compiled per law from ``tools/core_kernel.py`` into the cache directory (as the
 batch kernels: a file named by a hash of every source it depends on, so numba's disk
