@@ -23,11 +23,13 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
+from mavquad.flightcore.estimator import estimate_of
 from mavquad.flightcore.land_detector import LAND_CONFIRM_S, LAND_THRUST_FRAC, LAND_VZ_MAX_MS
 from mavquad.flightcore.mission import MissionCmd
+from mavquad.flightcore.mixer import mixer_output
 from mavquad.flightcore.modes import TAKEOFF_DONE_M
 from mavquad.flightcore.step_shaping import ANG_JUMP_RAD, POS_JUMP_M, remember
-from mavquad.flightcore.types import ControlEffort, MixerOutput, StateEstimate, XyMode, ZMode
+from mavquad.flightcore.types import ControlEffort, XyMode, ZMode
 
 if TYPE_CHECKING:
     from mavquad.flightcore.flight_controller import FlightController
@@ -290,11 +292,7 @@ def take_back(fc: FlightController, p: Any, io: list[float], k: int, t_s: float,
     failsafes: ``FlightController.checks``) (``io`` the core's outputs as a list, ``eo``
     the estimator's output as a list; the sensors' samples are the caller's)."""
     fc.t_s = t_s
-    fc.est = StateEstimate(
-        t_s, (eo[0], eo[1], eo[2]), (eo[3], eo[4], eo[5]), (eo[6], eo[7], eo[8]),
-        (eo[9], eo[10], eo[11]), (eo[12], eo[13], eo[14]), (eo[15], eo[16], eo[17]),
-        eo[18] != 0.0, eo[19] != 0.0, eo[20] != 0.0,
-    )
+    fc.est = estimate_of(t_s, eo)
     sh = fc.shaper
     sh.pos = [p[P_PX], p[P_PY], p[P_PZ]]
     sh.vel = [p[P_VX], p[P_VY], p[P_VZ]]
@@ -310,14 +308,7 @@ def take_back(fc: FlightController, p: Any, io: list[float], k: int, t_s: float,
     fc.effort = ControlEffort(io[IO_U1], io[IO_U1 + 1], io[IO_U1 + 2], io[IO_U1 + 3],
                               io[IO_PHID], io[IO_THD], yaw)
     w = (io[IO_M1], io[IO_M1 + 1], io[IO_M1 + 2], io[IO_M1 + 3])
-    flags = int(io[IO_FLAGS])
-    if not flags:
-        fc.mix = MixerOutput(w)
-    else:
-        from mavquad.flightcore.laws.mixer import LIMIT_LOWER, LIMIT_RP, LIMIT_UPPER, LIMIT_YAW
-
-        fc.mix = MixerOutput(w, True, bool(flags & LIMIT_YAW), bool(flags & LIMIT_UPPER),
-                             bool(flags & LIMIT_LOWER), bool(flags & LIMIT_RP))
+    fc.mix = mixer_output(w, int(io[IO_FLAGS]))
     fc.omega_cmd = w
     q = p[P_QUIET]
     fc.land_detector.quiet_since_s = None if math.isnan(q) else q

@@ -142,6 +142,17 @@ class TruthEstimator:
 # --------------------------------------------------------------------------- complementary
 
 
+def estimate_of(t_s: float, o: Any) -> StateEstimate:
+    """The estimate at ``t_s`` [s] from ``laws.estimation``'s output ``o`` (N_O floats in
+    its O_* layout, a list): what ``ComplementaryEstimator.update`` returns and the vehicle
+    core hands back (``flightcore/coast.py``)."""
+    return StateEstimate(
+        t_s, (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8]),
+        (o[9], o[10], o[11]), (o[12], o[13], o[14]), (o[15], o[16], o[17]),
+        o[18] != 0.0, o[19] != 0.0, o[20] != 0.0,
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class EstimatorGains:
     """Tunables of :class:`ComplementaryEstimator` (defaults tuned for the default vehicle
@@ -420,9 +431,4 @@ class ComplementaryEstimator:
         else:
             m[M_GPS] = 0.0
         self._update(self._es, self._hist, self._gn, m, dt_s, self._out)
-        o = self._tolist()
-        return StateEstimate(
-            frame.t_s, (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8]),
-            (o[9], o[10], o[11]), (o[12], o[13], o[14]), (o[15], o[16], o[17]),
-            o[18] != 0.0, o[19] != 0.0, o[20] != 0.0,
-        )
+        return estimate_of(frame.t_s, self._tolist())

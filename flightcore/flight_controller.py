@@ -344,7 +344,7 @@ class FlightController:
         self.t_s = frame.t_s
         self._keep_samples(frame)
         if frame.battery is not None:                                      # (~10 Hz)
-            self._battery_reading(frame.battery)
+            self.battery_reading(frame.battery)
         est = self.estimator.update(frame, self.dt_s)                      # 1 estimator
         self.est = est
         ref = self.mode.run(self, est, self.dt_s)                          # 2 flight mode
@@ -409,12 +409,8 @@ class FlightController:
             self.last_mag = frame.mag
 
     def battery_reading(self, b: BatterySample) -> None:
-        """A power-module reading taken ahead of this tick's frame (the vehicle core's;
-        ``FlightController.tick`` takes the frame's own)."""
-        self._battery_reading(b)
-
-    def _battery_reading(self, b: BatterySample) -> None:
-        """Count the charge; while armed, raise the battery failsafe as ArduCopter does."""
+        """Count the charge; while armed, raise the battery failsafe as ArduCopter does
+        (the frame's reading, or one the vehicle core took ahead of its tick)."""
         m = self.battery
         m.update(b)
         if self.armed:

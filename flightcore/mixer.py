@@ -55,11 +55,9 @@ class Mixer:
         w1, w2, w3, w4, flags = self._mix(float(u.u1_n), float(u.u2_n), float(u.u3_n),
                                           float(u.u4_nm), self.b, self.d, self.w2_min,
                                           self.w2_max)
-        if not flags:
+        if not flags:  # (the common case, without a call)
             return MixerOutput((w1, w2, w3, w4))
-        return MixerOutput((w1, w2, w3, w4), True, bool(flags & LIMIT_YAW),
-                           bool(flags & LIMIT_UPPER), bool(flags & LIMIT_LOWER),
-                           bool(flags & LIMIT_RP))
+        return mixer_output((w1, w2, w3, w4), flags)
 
     def effort_of(self, omega_rads: tuple[float, float, float, float]) -> ControlEffort:
         """Eq. 2.52: the U that rotor speeds produce (the mixer's inverse)."""
@@ -71,3 +69,13 @@ class Mixer:
             u3_n=b * (w3 - w1),
             u4_nm=d * (-w1 + w2 - w3 + w4),
         )
+
+
+def mixer_output(omega_rads: tuple[float, float, float, float], flags: int) -> MixerOutput:
+    """The mixer's result as the flight controller keeps it: rotor speed commands [rad/s]
+    and the limits ``laws.mixer.mix``'s ``flags`` say were hit (the single vehicle's
+    mixer and the vehicle core's hand-back, ``flightcore/coast.py``)."""
+    if not flags:
+        return MixerOutput(omega_rads)
+    return MixerOutput(omega_rads, True, bool(flags & LIMIT_YAW), bool(flags & LIMIT_UPPER),
+                       bool(flags & LIMIT_LOWER), bool(flags & LIMIT_RP))

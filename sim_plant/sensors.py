@@ -166,6 +166,28 @@ class _Normals:
         return self._buf[i:j]
 
 
+def samples_of(o: Any, t_imu: float | None, t_baro: float | None, t_mag: float | None,
+               gps: bool) -> tuple[ImuSample | None, BaroSample | None, MagSample | None,
+                                   GpsSample | None]:
+    """The sample objects of the sensor core's output ``o`` (the ``records.M_*`` layout,
+    a list): the IMU, barometer and magnetometer samples taken at the times given [s]
+    (None: none), the GPS fix where ``gps`` (at its own measurement time). What
+    :meth:`SensorSuite.sample` hands on each tick, and the vehicle core the latest of
+    each after its ticks (``mavquad.vehicle_core``)."""
+    imu = baro = mag = fix = None
+    if t_imu is not None:
+        imu = ImuSample(t_imu, (o[M_GX], o[M_GY], o[M_GZ]), (o[M_AX], o[M_AY], o[M_AZ]))
+    if t_baro is not None:
+        baro = BaroSample(t_baro, o[M_PRESS], o[M_TEMP], o[M_ALT])
+    if t_mag is not None:
+        mag = MagSample(t_mag, (o[M_BX], o[M_BY], o[M_BZ]))
+    if gps:
+        fix = GpsSample(o[M_GPS_T], (o[M_GPS_X], o[M_GPS_Y], o[M_GPS_Z]),
+                        (o[M_GPS_VX], o[M_GPS_VY], o[M_GPS_VZ]), int(o[M_GPS_FIX]),
+                        int(o[M_GPS_SATS]), o[M_GPS_EPH], o[M_GPS_EPV])
+    return imu, baro, mag, fix
+
+
 class SensorSuite:
     """IMU, barometer, magnetometer and GPS with noise, bias, drift and latency.
 
@@ -274,17 +296,9 @@ class SensorSuite:
             o = self._out
             core.sample(self._sp, self._st, self._rng, self._q, t, plant.state.tolist(),
                         plant.body_rate_flu_rads(), plant.specific_force_flu_mss(), o)
-        imu = baro = mag = gps = None
-        if o[M_IMU]:
-            imu = ImuSample(t, (o[M_GX], o[M_GY], o[M_GZ]), (o[M_AX], o[M_AY], o[M_AZ]))
-        if o[M_BARO]:
-            baro = BaroSample(t, o[M_PRESS], o[M_TEMP], o[M_ALT])
-        if o[M_MAG]:
-            mag = MagSample(t, (o[M_BX], o[M_BY], o[M_BZ]))
-        if o[M_GPS]:
-            gps = GpsSample(o[M_GPS_T], (o[M_GPS_X], o[M_GPS_Y], o[M_GPS_Z]),
-                            (o[M_GPS_VX], o[M_GPS_VY], o[M_GPS_VZ]), int(o[M_GPS_FIX]),
-                            int(o[M_GPS_SATS]), o[M_GPS_EPH], o[M_GPS_EPV])
+        imu, baro, mag, gps = samples_of(o, t if o[M_IMU] else None,
+                                         t if o[M_BARO] else None,
+                                         t if o[M_MAG] else None, o[M_GPS] != 0.0)
         batt_s = self._battery
         te = t + _EPS_S
         batt = batt_s.sample(plant, te) if te >= batt_s.next_s else None  # type: ignore[union-attr]
@@ -295,7 +309,6 @@ class SensorSuite:
             imu, baro, mag, gps = faults.apply(t, imu, baro, mag, gps)
             batt = faults.battery(t, batt)
         return SensorFrame(t, imu, baro, mag, gps, None, batt)
-
 
     def battery_due(self, plant: Plant) -> bool:
         """The power module reads at ``plant.t_s`` (the tick :meth:`sample` is called next)."""

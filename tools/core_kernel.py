@@ -184,16 +184,23 @@ from mavquad.sim_plant.fast_dynamics import rk4_step_fast
 EPS_S = sens.EPS_S
 
 
-def _save(src, dst, off):
-    for j in range(src.shape[0]):
-        dst[off + j] = src[j]
-    return off + src.shape[0]
-
-
-def _load(dst, src, off):
-    for j in range(dst.shape[0]):
-        dst[j] = src[off + j]
-    return off + dst.shape[0]
+def _keep(arrays, srng, bf, bi, restore):
+    """Copy the call's mutable state (``arrays``, float64, then the generators ``srng``)
+    into the flat copies ``bf``/``bi``, or back from them where ``restore``."""
+    o = 0
+    n = srng.shape[1]
+    if restore:
+        for a in arrays:
+            a[:] = bf[o:o + a.shape[0]]
+            o += a.shape[0]
+        for i in range(srng.shape[0]):
+            srng[i, :] = bi[i * n:(i + 1) * n]
+    else:
+        for a in arrays:
+            bf[o:o + a.shape[0]] = a
+            o += a.shape[0]
+        for i in range(srng.shape[0]):
+            bi[i * n:(i + 1) * n] = srng[i, :]
 
 
 def coast(n0, n_max, restore, c, s, w, cmd, tau, eff, ext, acc, sp, sst, srng, sq, meas,
@@ -210,38 +217,7 @@ def coast(n0, n_max, restore, c, s, w, cmd, tau, eff, ext, acc, sp, sst, srng, s
     ``last`` the latest sample of each sensor (the M_* layout, the flags holding the
     sample's time, or −1). ``bf``, ``bi`` the copy taken at entry; ``restore``
     1: start from that copy instead (after a guard) and take none."""
-    if restore:
-        o = _load(s, bf, 0)
-        o = _load(w, bf, o)
-        o = _load(cmd, bf, o)
-        o = _load(acc, bf, o)
-        o = _load(sst, bf, o)
-        o = _load(sq, bf, o)
-        o = _load(es, bf, o)
-        o = _load(hist, bf, o)
-        o = _load(eo, bf, o)
-        o = _load(p, bf, o)
-        o = _load(last, bf, o)
-        o = _load(stf, bf, o)
-        for a in range(srng.shape[0]):
-            for b in range(srng.shape[1]):
-                srng[a, b] = bi[a * srng.shape[1] + b]
-    else:
-        o = _save(s, bf, 0)
-        o = _save(w, bf, o)
-        o = _save(cmd, bf, o)
-        o = _save(acc, bf, o)
-        o = _save(sst, bf, o)
-        o = _save(sq, bf, o)
-        o = _save(es, bf, o)
-        o = _save(hist, bf, o)
-        o = _save(eo, bf, o)
-        o = _save(p, bf, o)
-        o = _save(last, bf, o)
-        o = _save(stf, bf, o)
-        for a in range(srng.shape[0]):
-            for b in range(srng.shape[1]):
-                bi[a * srng.shape[1] + b] = srng[a, b]
+    _keep((s, w, cmd, acc, sst, sq, es, hist, eo, p, last, stf), srng, bf, bi, restore)
     gr = g[0]
     sr = st[0]
     mr = mdl[0]
@@ -287,8 +263,8 @@ def coast(n0, n_max, restore, c, s, w, cmd, tau, eff, ext, acc, sp, sst, srng, s
     pos = p[P_PX:P_PX + 3]
     vel = p[P_VX:P_VX + 3]
     accr = p[P_AX:P_AX + 3]
-    rates = acc[3:6].copy()
-    sf = acc[6:9].copy()
+    rates = acc[3:6]  # (the IMU reads the plant's last step outputs: views, kept current)
+    sf = acc[6:9]
     x = s.copy()
     r = np.zeros(N_R)
     r[R_ZPOS] = 1.0
@@ -312,9 +288,6 @@ def coast(n0, n_max, restore, c, s, w, cmd, tau, eff, ext, acc, sp, sst, srng, s
             why = WHY_DUE
             break
         # ---- 1 sensors (after the last plant step)
-        for j in range(3):
-            rates[j] = acc[3 + j]
-            sf[j] = acc[6 + j]
         sens.sample(sp, sst, srng, sq, t, s, rates, sf, meas)
         got_gps = meas[M_GPS] != 0.0
         if meas[M_IMU] != 0.0:

@@ -338,10 +338,9 @@ class OnboardLog:
         10 Hz or IMU record (the core's last tick then calls :meth:`tick`, after
         :meth:`coast_skip` of the others)."""
         fc = self.fc
-        w = self.writer
         if fc.armed != self._armed or self._disarm_seen:
             return 0
-        if w.path is None:
+        if not self.recording:
             return 0 if self._restart_pending else 1 << 30
         if fc.mode.number != self._mode or self._fast or self._imu_fast:
             return 0
@@ -355,7 +354,7 @@ class OnboardLog:
     def coast_skip(self, n: int) -> None:
         """``n`` ticks in which :meth:`tick` would only have counted (within
         :meth:`coast_budget`, less the one that calls it)."""
-        if self.writer.path is None:
+        if not self.recording:
             return
         if self._imu:
             self._c25 -= n

@@ -559,7 +559,7 @@ class Runner:
                 tick()
                 continue
             left = (end - sim.t_s) / dt
-            n = int(min(left, 400.0)) if left < math.inf else 400
+            n = int(min(left, 400.0))
             if n >= 1:
                 sim.run_ticks(n)
             else:

@@ -48,38 +48,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mavquad.flightcore import coast as fcc
-from mavquad.flightcore.laws.records import (
-    M_ALT,
-    M_AX,
-    M_AY,
-    M_AZ,
-    M_BARO,
-    M_BX,
-    M_BY,
-    M_BZ,
-    M_GPS,
-    M_GPS_EPH,
-    M_GPS_EPV,
-    M_GPS_FIX,
-    M_GPS_SATS,
-    M_GPS_T,
-    M_GPS_VX,
-    M_GPS_VY,
-    M_GPS_VZ,
-    M_GPS_X,
-    M_GPS_Y,
-    M_GPS_Z,
-    M_GX,
-    M_GY,
-    M_GZ,
-    M_IMU,
-    M_MAG,
-    M_PRESS,
-    M_TEMP,
-)
-from mavquad.flightcore.types import BaroSample, GpsSample, ImuSample, MagSample
+from mavquad.flightcore.laws.records import M_BARO, M_GPS, M_IMU, M_MAG
 from mavquad.sim_plant.environment import NO_DISTURBANCE
 from mavquad.sim_plant.plant import BATTERY_STEP_S
+from mavquad.sim_plant.sensors import samples_of
 
 if TYPE_CHECKING:
     from mavquad.simulation import Simulation
@@ -118,8 +90,8 @@ def kernel(law: str) -> ModuleType:
     mod = load_law_template(
         "core", _TEMPLATE, law, sources(), ("coast",),
         f"the vehicle core for {law} (once per release and machine; a few seconds)",
-        "\n\nfrom numba import njit  # noqa: E402\n\n_save = njit(_save)\n"
-        "_load = njit(_load)\ncoast = njit(cache=True)(coast)\n")
+        "\n\nfrom numba import njit  # noqa: E402\n\n_keep = njit(_keep)\n"
+        "coast = njit(cache=True)(coast)\n")
     _warm_up(mod, law)
     _loaded[law] = mod
     return mod
@@ -205,6 +177,7 @@ class VehicleCore:
                + sensors._q.size + est._es.size + est._hist.size + est._out.size
                + fcc.N_P + sensors._out.size)
         self._last = np.full(sensors._out.size, -1.0)
+        self._eo = est._out
         self._arrays = (
             plant._packed, plant.state, plant.omega_rads, plant._cmd, plant.tau_s,
             plant._eff, plant._ext, plant._acc,
@@ -357,18 +330,19 @@ class VehicleCore:
         plant.omega_cmd_rads = (c[0], c[1], c[2], c[3])
         # the sensors' latest samples, as FlightController._keep_samples keeps them
         o = self._last.tolist()
-        if o[M_IMU] >= 0.0:
-            fc.last_imu = ImuSample(o[M_IMU], (o[M_GX], o[M_GY], o[M_GZ]),
-                                    (o[M_AX], o[M_AY], o[M_AZ]))
-        if o[M_MAG] >= 0.0:
-            fc.last_mag = MagSample(o[M_MAG], (o[M_BX], o[M_BY], o[M_BZ]))
-        if o[M_BARO] >= 0.0:
-            fc.last_baro = BaroSample(o[M_BARO], o[M_PRESS], o[M_TEMP], o[M_ALT])
-        if o[M_GPS] >= 0.0:
-            fc.last_gps = GpsSample(o[M_GPS_T], (o[M_GPS_X], o[M_GPS_Y], o[M_GPS_Z]),
-                                    (o[M_GPS_VX], o[M_GPS_VY], o[M_GPS_VZ]), int(o[M_GPS_FIX]),
-                                    int(o[M_GPS_SATS]), o[M_GPS_EPH], o[M_GPS_EPV])
-        fcc.take_back(fc, p, io, k, t_last, self._arrays[16].tolist())  # type: ignore[index]
+        t_imu, t_baro, t_mag = o[M_IMU], o[M_BARO], o[M_MAG]
+        imu, baro, mag, gps = samples_of(o, t_imu if t_imu >= 0.0 else None,
+                                         t_baro if t_baro >= 0.0 else None,
+                                         t_mag if t_mag >= 0.0 else None, o[M_GPS] >= 0.0)
+        if imu is not None:
+            fc.last_imu = imu
+        if baro is not None:
+            fc.last_baro = baro
+        if mag is not None:
+            fc.last_mag = mag
+        if gps is not None:
+            fc.last_gps = gps
+        fcc.take_back(fc, p, io, k, t_last, self._eo.tolist())
         # the simulation's own per-tick work, for the last tick (Simulation.tick's order)
         log = sim.onboard_log
         if log is not None and log.recording:
